@@ -1,0 +1,410 @@
+"""Case definitions: TOML files validated against a schema, built-in cases by name.
+
+A case fixes geometry (domain, walls, fluid blocks), physics, time and outputs,
+in SI units, independent of the particle size d (which ``--d`` may override).
+Every error names the offending field and what is accepted. See docs/cases.md
+for the full reference; ``data/cases/*.toml`` are the built-in cases.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import os
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REQUIRED = object()
+
+
+class CaseError(ValueError):
+    """A case file or value that does not fit the schema."""
+
+
+def _number(lo=None, hi=None, lo_open=False):
+    def check(field, value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise CaseError(f"{field}: expected a number, got {type(value).__name__} {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise CaseError(f"{field}: expected a finite number, got {value}")
+        if lo is not None and (value < lo or (lo_open and value == lo)):
+            raise CaseError(f"{field} = {value} is out of range: accepted {_range(lo, hi, lo_open)}")
+        if hi is not None and value > hi:
+            raise CaseError(f"{field} = {value} is out of range: accepted {_range(lo, hi, lo_open)}")
+        return value
+    check.doc = f"number {_range(lo, hi, lo_open)}"
+    return check
+
+
+def _range(lo, hi, lo_open):
+    left = "(" if lo_open else "["
+    return f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}]"
+
+
+def _integer(lo, hi):
+    def check(field, value):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise CaseError(f"{field}: expected an integer, got {type(value).__name__} {value!r}")
+        if not lo <= value <= hi:
+            raise CaseError(f"{field} = {value} is out of range: accepted [{lo}, {hi}]")
+        return value
+    check.doc = f"integer [{lo}, {hi}]"
+    return check
+
+
+def _boolean(field, value):
+    if not isinstance(value, bool):
+        raise CaseError(f"{field}: expected true or false, got {value!r}")
+    return value
+
+
+def _string(field, value):
+    if not isinstance(value, str):
+        raise CaseError(f"{field}: expected a string, got {type(value).__name__} {value!r}")
+    return value
+
+
+def _choice(*options):
+    def check(field, value):
+        if value not in options:
+            raise CaseError(f"{field} = {value!r} is not accepted: choose one of {', '.join(map(repr, options))}")
+        return value
+    check.doc = "one of " + ", ".join(options)
+    return check
+
+
+def _vector(min_len=2, max_len=3, item=None):
+    item = item or _number()
+
+    def check(field, value):
+        if not isinstance(value, list) or not (min_len <= len(value) <= max_len):
+            raise CaseError(f"{field}: expected a list of {min_len}-{max_len} numbers, got {value!r}")
+        return [item(f"{field}[{k}]", x) for k, x in enumerate(value)]
+    return check
+
+
+def _interval(field, value):
+    v = _vector(2, 2)(field, value)
+    if not v[1] > v[0]:
+        raise CaseError(f"{field} = {value}: expected [lower, upper] with upper > lower")
+    return v
+
+
+def _names(allowed):
+    def check(field, value):
+        if not isinstance(value, list):
+            raise CaseError(f"{field}: expected a list of names, got {value!r}")
+        for k, x in enumerate(value):
+            if x not in allowed:
+                raise CaseError(f"{field}[{k}] = {x!r} is not accepted: choose from {', '.join(allowed)}")
+        return list(value)
+    return check
+
+
+def _table(field, value):
+    if not isinstance(value, dict):
+        raise CaseError(f"{field}: expected a table of name = value, got {value!r}")
+    return value
+
+
+FACES = ["x_lower", "x_upper", "y_lower", "y_upper", "z_lower", "z_upper"]
+
+SCHEMA: dict[str, dict[str, tuple]] = {
+    "": {
+        "name": (_string, REQUIRED),
+        "description": (_string, ""),
+        "source": (_string, ""),
+        "dimensions": (_integer(2, 3), REQUIRED),
+    },
+    "particles": {
+        "d": (_number(1e-4, 10.0), REQUIRED),
+        "jitter": (_number(0.0, 0.5), 0.0),
+        "seed": (_integer(0, 2**31 - 1), 0),
+    },
+    "physics": {
+        "rho0": (_number(1.0, 1e5), 1000.0),
+        "gamma": (_number(1.0, 10.0), 7.0),
+        "gravity": (_number(0.0, 100.0), 9.81),
+        "body_force": (_vector(2, 3), None),
+        "sound_speed": (_number(0.0, 1e4), 0.0),
+        "avis": (_number(0.0, 1.0), 0.01),
+        "bvis": (_number(0.0, 1.0), 0.001),
+        "h_over_d": (_number(1.0, 2.0), 1.0),
+        "nu_laminar": (_number(0.0, 10.0), 0.0),
+        "delta": (_number(0.0, 1.0), 0.1),
+        "side_walls": (_boolean, True),
+    },
+    "time": {
+        "t_end": (_number(0.0, 1e6, lo_open=True), REQUIRED),
+        "cfl": (_number(0.01, 0.5), 0.25),
+        "output_interval": (_number(0.0, 1e6, lo_open=True), REQUIRED),
+        "precision": (_choice("float32", "float64"), "float32"),
+    },
+    "domain": {
+        "x": (_interval, REQUIRED),
+        "y": (_interval, None),
+        "z": (_interval, REQUIRED),
+        "periodic_x": (_boolean, False),
+        "walls": (_names(FACES), []),
+    },
+    "output": {
+        "profile_x": (_interval, None),
+        "profile_points": (_integer(2, 100000), 200),
+        "gauges": (_table, {}),
+        "snapshots": (_boolean, False),
+    },
+    "neighbors": {
+        "skin": (_number(0.0, 2.0), 0.3),
+        "capacity_multiplier": (_number(1.0, 10.0), 1.25),
+    },
+}
+LIST_SCHEMA = {
+    "walls": {
+        "name": (_string, ""),
+        "point": (_vector(2, 3), REQUIRED),
+        "normal": (_vector(2, 3), REQUIRED),
+        "friction": (_boolean, True),
+    },
+    "fluid": {
+        "x": (_interval, REQUIRED),
+        "y": (_interval, None),
+        "z": (_interval, REQUIRED),
+        "velocity": (_vector(2, 3), None),
+    },
+}
+
+
+def _check_section(prefix, schema, raw):
+    out = {}
+    for key in raw:
+        if key not in schema:
+            raise CaseError(f"unknown key '{prefix}{key}': accepted keys are {', '.join(sorted(schema))}")
+    for key, (check, default) in schema.items():
+        field = f"{prefix}{key}"
+        if key in raw:
+            out[key] = check(field, raw[key])
+        elif default is REQUIRED:
+            raise CaseError(f"missing required field '{field}'")
+        else:
+            out[key] = copy.deepcopy(default)
+    return out
+
+
+@dataclasses.dataclass
+class Case:
+    """A validated case. ``raw`` is the TOML content (for provenance)."""
+
+    name: str
+    dimensions: int
+    particles: dict
+    physics: dict
+    time: dict
+    domain: dict
+    output: dict
+    neighbors: dict
+    walls: list
+    fluid: list
+    description: str = ""
+    source: str = ""
+    path: str | None = None
+    raw: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def d(self) -> float:
+        return self.particles["d"]
+
+    def with_overrides(self, *, d: float | None = None, t_end: float | None = None, **physics) -> "Case":
+        """A copy with particle size, end time or physics values replaced (validated)."""
+        raw = copy.deepcopy(self.raw)
+        if d is not None:
+            raw.setdefault("particles", {})["d"] = d
+        if t_end is not None:
+            raw.setdefault("time", {})["t_end"] = t_end
+        for k, v in physics.items():
+            if v is not None:
+                raw.setdefault("physics", {})[k] = v
+        return case_from_dict(raw, path=self.path)
+
+    @property
+    def max_fluid_height(self) -> float:
+        return max(b["z"][1] - self.domain["z"][0] for b in self.fluid)
+
+    def to_toml(self) -> str:
+        return _dump_toml(self.raw)
+
+
+def case_from_dict(raw: dict, path: str | None = None) -> Case:
+    """Validate a parsed TOML table into a :class:`Case`."""
+    if not isinstance(raw, dict):
+        raise CaseError("a case must be a TOML table")
+    top = {k: v for k, v in raw.items() if k not in SCHEMA and k not in LIST_SCHEMA}
+    sections = {}
+    for key in raw:
+        if key in SCHEMA and key != "" and not isinstance(raw[key], dict):
+            raise CaseError(f"'{key}' must be a table ([{key}]), got {raw[key]!r}")
+    base = _check_section("", SCHEMA[""], top)
+    for name, schema in SCHEMA.items():
+        if name:
+            sections[name] = _check_section(f"{name}.", schema, raw.get(name, {}))
+    lists = {}
+    for name, schema in LIST_SCHEMA.items():
+        items = raw.get(name, [])
+        if not isinstance(items, list):
+            raise CaseError(f"'{name}' must be an array of tables ([[{name}]])")
+        lists[name] = [_check_section(f"{name}[{k}].", schema, it if isinstance(it, dict) else
+                                      _raise(CaseError(f"{name}[{k}] must be a table")))
+                       for k, it in enumerate(items)]
+    case = Case(name=base["name"], dimensions=base["dimensions"], description=base["description"],
+                source=base["source"], walls=lists["walls"], fluid=lists["fluid"], path=path,
+                raw=copy.deepcopy(raw), **sections)
+    _check_consistency(case)
+    return case
+
+
+def _raise(err):
+    raise err
+
+
+def _check_consistency(case: Case) -> None:
+    dim = case.dimensions
+    dom = case.domain
+    if dim == 3 and dom["y"] is None:
+        raise CaseError("domain.y is required for a 3-D case (dimensions = 3)")
+    if dim == 2 and dom["y"] is not None:
+        raise CaseError("domain.y must not be given for a 2-D case (the 2-D model is the x-z plane)")
+    if dim == 2 and any(f.startswith("y_") for f in dom["walls"]):
+        raise CaseError("domain.walls: y_lower/y_upper exist only in 3-D; the 2-D side walls are physics.side_walls")
+    if dom["periodic_x"] and any(f.startswith("x_") for f in dom["walls"]):
+        raise CaseError("domain.walls: x_lower/x_upper cannot be walls when domain.periodic_x = true")
+    if not case.fluid:
+        raise CaseError("at least one [[fluid]] block is required")
+    axes = ["x", "y", "z"] if dim == 3 else ["x", "z"]
+    for k, block in enumerate(case.fluid):
+        if dim == 3 and block["y"] is None:
+            raise CaseError(f"fluid[{k}].y is required in 3-D")
+        if dim == 2 and block["y"] is not None:
+            raise CaseError(f"fluid[{k}].y must not be given in 2-D")
+        for a in axes:
+            lo, hi = block[a]
+            if lo < dom[a][0] - 1e-12 or hi > dom[a][1] + 1e-12:
+                raise CaseError(f"fluid[{k}].{a} = [{lo}, {hi}] lies outside domain.{a} = {dom[a]}")
+            if hi - lo < case.d * (1 - 1e-9):
+                raise CaseError(f"fluid[{k}].{a} = [{lo}, {hi}] is thinner than one particle (d = {case.d} m)")
+        if block["velocity"] is not None and len(block["velocity"]) != dim:
+            raise CaseError(f"fluid[{k}].velocity must have {dim} components")
+    for k, wall in enumerate(case.walls):
+        for key in ("point", "normal"):
+            if len(wall[key]) != dim:
+                raise CaseError(f"walls[{k}].{key} must have {dim} components")
+        if all(c == 0 for c in wall["normal"]):
+            raise CaseError(f"walls[{k}].normal must be a non-zero vector")
+    bf = case.physics["body_force"]
+    if bf is not None and len(bf) != dim:
+        raise CaseError(f"physics.body_force must have {dim} components")
+    out = case.output
+    if out["profile_x"] is not None:
+        lo, hi = out["profile_x"]
+        if lo < dom["x"][0] or hi > dom["x"][1]:
+            raise CaseError(f"output.profile_x = {out['profile_x']} lies outside domain.x = {dom['x']}")
+    for gname, pos in out["gauges"].items():
+        pos = [pos] if isinstance(pos, (int, float)) and not isinstance(pos, bool) else pos
+        pos = _vector(1, 2)(f"output.gauges.{gname}", pos)
+        if dim == 2 and len(pos) != 1:
+            raise CaseError(f"output.gauges.{gname}: a 2-D gauge is one x coordinate")
+        if not dom["x"][0] <= pos[0] <= dom["x"][1]:
+            raise CaseError(f"output.gauges.{gname}: x = {pos[0]} lies outside domain.x = {dom['x']}")
+        if dim == 3 and len(pos) == 2 and not dom["y"][0] <= pos[1] <= dom["y"][1]:
+            raise CaseError(f"output.gauges.{gname}: y = {pos[1]} lies outside domain.y = {dom['y']}")
+    if case.time["output_interval"] > case.time["t_end"]:
+        raise CaseError(f"time.output_interval = {case.time['output_interval']} exceeds time.t_end = {case.time['t_end']}")
+    if case.physics["gravity"] == 0 and case.physics["sound_speed"] == 0:
+        raise CaseError("physics.sound_speed must be given (> 0) when physics.gravity = 0")
+
+
+def gauge_positions(case: Case) -> tuple[list[str], np.ndarray]:
+    """Gauge names and horizontal positions (G, D-1); 3-D gauges default to y = 0."""
+    names, pos = [], []
+    for gname, p in case.output["gauges"].items():
+        p = [float(p)] if isinstance(p, (int, float)) else [float(x) for x in p]
+        if case.dimensions == 3 and len(p) == 1:
+            p = p + [0.0]
+        names.append(gname)
+        pos.append(p)
+    return names, np.asarray(pos, float).reshape(len(names), case.dimensions - 1)
+
+
+def load_case(path_or_name: str | os.PathLike) -> Case:
+    """Load a TOML case file, or a built-in case by name (see :func:`builtin_cases`)."""
+    p = Path(path_or_name)
+    if not p.suffix == ".toml" and not p.exists():
+        builtins = builtin_cases()
+        if str(path_or_name) not in builtins:
+            raise CaseError(f"unknown case '{path_or_name}': give a .toml file or one of {', '.join(sorted(builtins))}")
+        p = builtins[str(path_or_name)]
+    if not p.exists():
+        raise CaseError(f"case file not found: {p}")
+    try:
+        raw = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise CaseError(f"{p}: malformed TOML: {err}") from None
+    try:
+        return case_from_dict(raw, path=str(p))
+    except CaseError as err:
+        raise CaseError(f"{p}: {err}") from None
+
+
+def data_dir() -> Path:
+    """The project's data/ folder (source checkout or editable install), or $JAXSPH_DATA."""
+    env = os.environ.get("JAXSPH_DATA")
+    if env:
+        return Path(env)
+    return Path(__file__).resolve().parent.parent / "data"
+
+
+def builtin_cases() -> dict[str, Path]:
+    """Built-in case names -> TOML paths (data/cases/NAME.toml)."""
+    return {p.stem: p for p in sorted((data_dir() / "cases").glob("*.toml"))}
+
+
+def _dump_toml(raw: dict) -> str:
+    """Minimal TOML writer for case tables (provenance attribute of results)."""
+    lines = []
+
+    def val(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+        if isinstance(v, list):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {val(x)}" for k, x in v.items()) + " }"
+        return repr(v)
+
+    for k, v in raw.items():
+        if not isinstance(v, (dict, list)) or (isinstance(v, list) and not (v and isinstance(v[0], dict))):
+            lines.append(f"{k} = {val(v)}")
+    for k, v in raw.items():
+        if isinstance(v, dict):
+            lines.append(f"\n[{k}]")
+            lines += [f"{kk} = {val(vv)}" for kk, vv in v.items()]
+        elif isinstance(v, list) and v and isinstance(v[0], dict):
+            for item in v:
+                lines.append(f"\n[[{k}]]")
+                lines += [f"{kk} = {val(vv)}" for kk, vv in item.items()]
+    return "\n".join(lines) + "\n"
+
+
+def describe_schema() -> str:
+    """Human-readable list of every field with its type/range and default."""
+    rows = []
+    for sec, schema in list(SCHEMA.items()) + [(f"[[{k}]]", v) for k, v in LIST_SCHEMA.items()]:
+        for key, (check, default) in schema.items():
+            doc = getattr(check, "doc", check.__name__.strip("_"))
+            dflt = "required" if default is REQUIRED else repr(default)
+            rows.append(f"{(sec + '.' if sec else '') + key:32s} {doc:28s} {dflt}")
+    return "\n".join(rows)

@@ -1,0 +1,167 @@
+"""Right-hand side of the SPH equations: momentum Eq. (4) and continuity Eq. (5).
+
+Vector form of Eq. (4) used here (r_ij = r_i - r_j, e_ij = r_ij/|r_ij|,
+v_ij = v_i - v_j, W'_ij = dW/dl at |r_ij|, grad_i W_ij = W'_ij e_ij):
+
+    dv_i/dt = sum_j m_j [ -(p_i/rho_i^2 + p_j/rho_j^2) W'_ij e_ij
+                          + kappa nu_ij / rho_ij  W'_ij/|r_ij| ( v_ij + (v_ij.e_ij) e_ij / 3 ) ]
+              + walls + g
+
+    drho_i/dt = sum_j m_j v_ij . e_ij W'_ij  + walls
+                + delta h c_s sum_j 2 (rho_j - rho_i - rho^H_ji) (-|r_ij| W'_ij)/(r^2 + eta^2) m_j/rho_j
+
+the last line the optional delta-SPH density diffusion (Molteni & Colagrossi
+2009) with the hydrostatic correction rho^H_ji = rho0 g.(r_j - r_i)/c_s^2 of
+Fourtakas et al. (2019).
+
+with nu_ij = nu_laminar + nu_a (Eq. 8, nu_a = avis d^2 |v_ij| / l_a) and rho_ij the
+mean density. The paper's "v'" is nu/rho_ij; the constant kappa makes the pair
+operator converge to nu * laplacian(v) for divergence-free flow (a Taylor
+expansion of the sum gives (1/2 + 1/(6(D+2))) laplacian(v), so kappa = 24/13 in
+2-D and 15/8 in 3-D), i.e. nu is a true kinematic viscosity and the Poiseuille
+test can check it. In Eq. (8) l_a = sqrt(|r_ij|^2 + (0.1 h)^2) keeps nu_a finite
+for coincident particles; |v_ij| is a smooth norm so derivatives stay finite at
+zero velocity.
+
+Pairs come from an ordered sparse neighbour list (each pair once); the pair force
+is added to i and subtracted from j, so linear momentum is conserved to round-off.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+
+from . import eos, kernels, walls as walls_mod
+from .state import ParticleState, Params
+
+
+def viscous_kappa(dim: int) -> float:
+    """kappa of the vector form of Eq. (4) for D = dim (see module docstring)."""
+    return 1.0 / (0.5 + 1.0 / (6.0 * (dim + 2)))
+
+
+@dataclasses.dataclass(frozen=True)
+class Model:
+    """Static description of one SPH model (hashable; closed over by jitted code).
+
+    dim: 2 (x-z width-averaged plane) or 3.
+    d: particle size (m).  rho0: reference density (kg/m^3).  gamma: Tait exponent.
+    c_s: speed of sound (m/s).  gravity: (D,) m/s^2, balanced hydrostatically.
+    body_force: (D,) m/s^2, an extra driving acceleration (e.g. Poiseuille).
+    walls: the plane walls.  side_walls: 2-D only, Eq. (9) friction of the side
+    walls at +-d/2 on every particle.  h_over_d_max: the largest h/d the neighbour
+    list supports (calibration of h/d builds lists for its upper bound).
+    """
+
+    dim: int
+    d: float
+    rho0: float
+    gamma: float
+    c_s: float
+    gravity: tuple
+    body_force: tuple
+    walls: walls_mod.Walls
+    side_walls: bool = False
+    h_over_d_max: float = 1.0
+    velocity_eps: float = 1e-6  # m/s, regularises |v| in Eqs. (8)-(9)
+
+    def __hash__(self):
+        return id(self)
+
+    def __eq__(self, other):
+        return self is other
+
+    @property
+    def cutoff(self) -> float:
+        """Kernel support radius for the largest h/d (m)."""
+        return kernels.SUPPORT * self.h_over_d_max * self.d
+
+
+def rates(state: ParticleState, pairs, params: Params, model: Model,
+          displacement: Callable, density_step=0.0):
+    """Density rate, updated density and acceleration, sharing one pass of pair geometry.
+
+    Continuity is evaluated first with ``state.density``; the density used by the
+    momentum equation is ``state.density + density_step * drho`` (``density_step`` =
+    dt inside the step, so pressure and position are at the same time level, which
+    keeps the kick-drift-kick scheme stable; 0 for a plain evaluation).
+
+    pairs: (2, M) int array of (i, j) pairs, each once; entries equal to N are empty
+    slots (jax-md's convention). Returns (accel (N, D), drho (N,), rho_new (N,)).
+    """
+    dim, n = model.dim, state.capacity
+    dtype = state.position.dtype
+    h = params.h_over_d * model.d
+    kappa = viscous_kappa(dim)
+    x, v, m, act = state.position, state.velocity, state.mass, state.active
+    rho0_state = state.density
+
+    i, j = pairs[0], pairs[1]
+    valid = (i < n) & (j < n)
+    i = jnp.where(valid, i, 0)
+    j = jnp.where(valid, j, 0)
+    valid = valid & act[i] & act[j]
+    dr = jax.vmap(displacement)(x[i], x[j])
+    r2 = jnp.sum(dr * dr, -1)
+    r = kernels.safe_distance(r2)
+    e = dr / jnp.where(r > 0, r, 1.0)[:, None]
+    dw = kernels.dkernel(r, h, dim)
+    f = kernels.dkernel_over_r(r, h, dim)  # W'/r, finite at r = 0
+    grad_w = dw[:, None] * e
+    vij = v[i] - v[j]
+    eta2 = (0.1 * h) ** 2
+
+    # Continuity, Eq. (5), and optional delta-SPH diffusion (Molteni & Colagrossi 2009).
+    rho = rho0_state
+    div = jnp.sum(vij * grad_w, -1)
+    # Hydrostatic part of rho_j - rho_i removed (Fourtakas et al. 2019), else the
+    # diffusion drains the hydrostatic density gradient of a resting column.
+    g = jnp.asarray(model.gravity, dtype)
+    rho_h = -model.rho0 * (dr @ g) / model.c_s**2
+    diff = params.delta * h * model.c_s * 2.0 * (rho[j] - rho[i] - rho_h) * (-f * r2) / (r2 + eta2)
+    to_i = jnp.where(valid, m[j] * div + diff * m[j] / rho[j], 0.0)
+    to_j = jnp.where(valid, m[i] * div - diff * m[i] / rho[i], 0.0)
+    drho = jax.ops.segment_sum(to_i, i, n) + jax.ops.segment_sum(to_j, j, n)
+    wgeom = walls_mod.wall_geometry(x, model.walls, h, dim)
+    drho = jnp.where(act, drho + walls_mod.wall_density_rate(wgeom, v, rho, model.walls), 0.0)
+    rho = rho0_state + density_step * drho
+    p = eos.pressure(rho, model.rho0, model.c_s, model.gamma)
+
+    # Momentum, Eq. (4): pressure and viscous parts of one antisymmetric pair vector.
+    press = -(p[i] / rho[i] ** 2 + p[j] / rho[j] ** 2)
+    speed = walls_mod.safe_norm(vij, model.velocity_eps)
+    l_a = jnp.sqrt(r2 + eta2)
+    nu = params.nu_laminar + params.avis * model.d**2 * speed / l_a  # Eq. (8)
+    rho_bar = 0.5 * (rho[i] + rho[j])
+    vis = (kappa * nu / rho_bar * f)[:, None] * (vij + jnp.sum(vij * e, -1, keepdims=True) * e / 3.0)
+    mm = jnp.where(valid, m[i] * m[j], 0.0)[:, None]
+    parts = [mm * press[:, None] * grad_w, mm * vis]
+    if model.walls.count:
+        parts.append(mm * grad_w)  # sum_j m_j grad W: the kernel truncation at walls
+    pair_force = jnp.concatenate(parts, -1)
+    force = (jax.ops.segment_sum(pair_force, i, n) - jax.ops.segment_sum(pair_force, j, n)) / m[:, None]
+    accel_p = force[:, :dim]
+    if model.walls.count:
+        # Only the pressure-difference part is restored along walls; the truncation
+        # part -2 p_i/rho_i^2 sum_j m_j grad W is what the walls' normal terms balance.
+        trunc = -2.0 * (p / rho**2)[:, None] * force[:, 2 * dim:]
+        accel_p = trunc + walls_mod.tangential_wall_support(accel_p - trunc, wgeom, model.walls)
+    accel = accel_p + force[:, dim:2 * dim]
+
+    # Non-discrete walls and 2-D side walls.
+    wa = walls_mod.wall_acceleration(
+        wgeom, v, rho, p, model.walls, d=model.d, dim=dim, gravity=g,
+        bvis=params.bvis, nu_laminar=params.nu_laminar, kappa=kappa,
+        velocity_eps=model.velocity_eps)
+    accel = accel + wa
+    if model.side_walls and dim == 2:
+        accel = accel + walls_mod.side_wall_friction(
+            v, h=h, d=model.d, bvis=params.bvis, nu_laminar=params.nu_laminar,
+            kappa3=viscous_kappa(3), velocity_eps=model.velocity_eps)
+
+    accel = accel + g + jnp.asarray(model.body_force, dtype)
+    accel = jnp.where(act[:, None], accel, 0.0)
+    return accel, drho, rho

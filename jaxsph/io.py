@@ -1,0 +1,122 @@
+"""Result Datasets (CF-style attributes) and atomic netCDF4 files."""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from ._version import __version__
+
+CONVENTIONS = "CF-1.8"
+
+
+def _attrs(units, long_name, **extra):
+    return {"units": units, "long_name": long_name, **extra}
+
+
+def make_dataset(setup_, times, records, snapshots, meta) -> xr.Dataset:
+    """Assemble the result Dataset of a run from its per-output records."""
+    case, model, params = setup_.case, setup_.model, setup_.params
+    dim = model.dim
+    per_width = dim == 2
+    mass_u = "kg m-1" if per_width else "kg"
+    energy_u = "J m-1" if per_width else "J"
+    stack = lambda key: np.stack([np.asarray(r[key]) for r in records])
+    t = np.asarray(times, float)
+    coords = {
+        "time": ("time", t, _attrs("s", "time after the gate is removed", standard_name="time", axis="T")),
+        "x": ("x", setup_.profile_x, _attrs("m", "distance along the channel axis", axis="X")),
+        "gauge": ("gauge", np.asarray(setup_.gauge_names, dtype=object), {"long_name": "gauge name"}),
+        "gauge_x": ("gauge", setup_.gauge_xy[:, 0] if len(setup_.gauge_names) else np.zeros(0),
+                    _attrs("m", "gauge position along the channel")),
+    }
+    if dim == 3:
+        coords["gauge_y"] = ("gauge", setup_.gauge_xy[:, 1] if len(setup_.gauge_names) else np.zeros(0),
+                             _attrs("m", "gauge position across the channel"))
+    data = {
+        "depth": (("time", "x"), stack("depth"),
+                  _attrs("m", "water depth on the channel axis (Eqs. 10-11)")),
+        "gauge_depth": (("time", "gauge"), stack("gauge_depth").reshape(len(t), -1),
+                        _attrs("m", "water depth at gauges (Eqs. 10-11)")),
+        "front_x": ("time", stack("front_x"), _attrs("m", "wave-front position (foremost particle edge)")),
+        "total_mass": ("time", stack("total_mass"),
+                       _attrs(mass_u, "total fluid mass" + (" per unit width" if per_width else ""))),
+        "kinetic_energy": ("time", stack("kinetic_energy"), _attrs(energy_u, "kinetic energy")),
+        "potential_energy": ("time", stack("potential_energy"),
+                             _attrs(energy_u, "gravitational potential energy above z = 0")),
+        "active_particles": ("time", stack("active_particles").astype(np.int32),
+                             _attrs("1", "number of active particles")),
+        "max_speed": ("time", stack("max_speed"), _attrs("m s-1", "largest particle speed")),
+    }
+    if snapshots:
+        axes = ["x", "y", "z"][:3] if dim == 3 else ["x", "z"]
+        coords["component"] = ("component", np.asarray(axes, dtype=object))
+        data["particle_position"] = (("time", "particle", "component"),
+                                     np.stack([s["position"] for s in snapshots]), _attrs("m", "particle position"))
+        data["particle_velocity"] = (("time", "particle", "component"),
+                                     np.stack([s["velocity"] for s in snapshots]),
+                                     _attrs("m s-1", "particle velocity"))
+        data["particle_density"] = (("time", "particle"), np.stack([s["density"] for s in snapshots]),
+                                    _attrs("kg m-2" if per_width else "kg m-3", "particle density"))
+        data["particle_active"] = (("time", "particle"),
+                                   np.stack([s["active"] for s in snapshots]).astype(np.int8),
+                                   {"long_name": "slot in use", "flag_values": np.array([0, 1], np.int8),
+                                    "flag_meanings": "inactive active"})
+    wall = float(meta.get("wall_time_s", 0.0))
+    n_particles = int(records[0]["active_particles"])
+    n_steps = int(meta.get("n_steps", 0))
+    attrs = {
+        "Conventions": CONVENTIONS,
+        "title": f"jaxsph result: {case.name}",
+        "institution": "jaxsph",
+        "source": f"jaxsph {__version__} (Tis Isat WCSPH, Dzebo et al. 2013)",
+        "references": "Dzebo, Zagar, Cetina, Petkovsek (2013), Strojniski vestnik 59(9)",
+        "jaxsph_version": __version__,
+        "case": case.name,
+        "case_description": case.description,
+        "case_source": case.source,
+        "case_toml": case.to_toml(),
+        "dimensions": dim,
+        "particle_size_m": model.d,
+        "smoothing_length_m": float(params.h_over_d) * model.d,
+        "sound_speed_m_s": model.c_s,
+        "rho0_kg_m3": model.rho0,
+        "dt_s": setup_.dt,
+        "n_steps": n_steps,
+        "n_particles": n_particles,
+        "wall_time_s": wall,
+        "compile_time_s": float(meta.get("compile_time_s", 0.0)),
+        "particle_steps_per_s": (n_particles * n_steps / wall) if wall > 0 else 0.0,
+        "neighbor_reallocations": int(meta.get("reallocations", 0)),
+        "precision": case.time["precision"],
+        "side_walls": int(model.side_walls),
+    }
+    for k, v in params.as_dict().items():
+        attrs[f"param_{k}"] = v
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def write_netcdf(ds: xr.Dataset, path) -> Path:
+    """Write ``ds`` to ``path`` atomically (temporary file in the same folder, then
+    rename), so a crash never leaves a truncated file behind."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        ds.to_netcdf(tmp, format="NETCDF4", engine="netcdf4")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def read_netcdf(path) -> xr.Dataset:
+    """Open a result file fully into memory (the file is closed afterwards)."""
+    with xr.open_dataset(path, engine="netcdf4") as ds:
+        return ds.load()

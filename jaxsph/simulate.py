@@ -1,0 +1,344 @@
+"""Running a case: chunks of jitted steps under ``lax.scan``, neighbour-overflow
+re-allocation, blow-up detection and the observables of the result Dataset.
+
+The loop is: for each output interval, one compiled ``advance`` runs a fixed
+number of steps; afterwards the host checks the neighbour buffer (overflow ->
+re-allocate from the chunk's start state and run the chunk again, so an overflow
+never changes a result) and the fault record (NaN/Inf, a particle behind a wall,
+a particle outside the domain -> stop with a diagnostic, keeping what was computed).
+"""
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time as _time
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import cases as cases_mod
+from . import depth as depth_mod
+from . import eos, forces, integrator, lattice, neighbors as nb_mod, walls as walls_mod
+from .state import ParticleState, Params, check_params
+
+FAULT_NONFINITE = 1
+FAULT_BEHIND_WALL = 2
+FAULT_OUTSIDE = 4
+_FAULT_NAMES = {FAULT_NONFINITE: "non-finite position/velocity/density",
+                FAULT_BEHIND_WALL: "particle behind a wall",
+                FAULT_OUTSIDE: "particle outside the domain"}
+MAX_REALLOCATIONS = 8
+
+
+class SimulationError(RuntimeError):
+    """A run that blew up. ``partial`` holds the Dataset of the outputs before it."""
+
+    def __init__(self, message, partial=None, step=None, time=None, particles=None):
+        super().__init__(message)
+        self.partial = partial
+        self.step = step
+        self.time = time
+        self.particles = particles
+
+
+def params_from_case(case: cases_mod.Case) -> Params:
+    ph = case.physics
+    return Params(avis=ph["avis"], bvis=ph["bvis"], h_over_d=ph["h_over_d"],
+                  nu_laminar=ph["nu_laminar"], delta=ph["delta"])
+
+
+@dataclasses.dataclass
+class Setup:
+    """Everything static about a run, built from a case (see :func:`setup`)."""
+
+    case: cases_mod.Case
+    params: Params
+    model: forces.Model
+    domain: nb_mod.Domain
+    builder: object
+    dt: float
+    output_every: int
+    n_outputs: int
+    initial: ParticleState
+    profile_x: np.ndarray
+    gauge_names: list
+    gauge_xy: np.ndarray
+    dtype: object
+
+    @property
+    def n_steps(self) -> int:
+        return self.output_every * self.n_outputs
+
+
+def _domain_walls(case, dim):
+    dom = case.domain
+    axes = ["x", "y", "z"] if dim == 3 else ["x", "z"]
+    planes = []
+    for face in dom["walls"]:
+        ax, side = face.split("_")
+        a = axes.index(ax)
+        point = [0.0] * dim
+        normal = [0.0] * dim
+        point[a] = dom[ax][0] if side == "lower" else dom[ax][1]
+        normal[a] = 1.0 if side == "lower" else -1.0
+        planes.append(walls_mod.plane_wall(point, normal, True))
+    for w in case.walls:
+        planes.append(walls_mod.plane_wall(w["point"], w["normal"], w["friction"]))
+    return planes
+
+
+def setup(case: cases_mod.Case, params: Params | None = None, *, h_over_d_max: float | None = None,
+          builder_factory: Callable | None = None) -> Setup:
+    """Build model, domain, neighbour builder, time step and initial state of ``case``."""
+    params = params_from_case(case) if params is None else params
+    check_params(params)
+    dim, d = case.dimensions, case.d
+    ph = case.physics
+    dtype = jnp.float64 if case.time["precision"] == "float64" else jnp.float32
+    if dtype == jnp.float64 and not jax.config.jax_enable_x64:
+        jax.config.update("jax_enable_x64", True)
+    g = ph["gravity"]
+    h_max_fluid = case.max_fluid_height
+    c_s = ph["sound_speed"] or eos.default_sound_speed(g, h_max_fluid)
+    gravity = tuple([0.0] * (dim - 1) + [-g])
+    body = tuple(ph["body_force"] or [0.0] * dim)
+    hd_max = max(float(params.h_over_d), h_over_d_max or 0.0)
+    walls = walls_mod.make_walls(_domain_walls(case, dim), dim, dtype)
+    model = forces.Model(dim=dim, d=d, rho0=ph["rho0"], gamma=ph["gamma"], c_s=c_s, gravity=gravity,
+                         body_force=body, walls=walls, side_walls=bool(ph["side_walls"] and dim == 2),
+                         h_over_d_max=hd_max)
+    axes = ["x", "y", "z"] if dim == 3 else ["x", "z"]
+    domain = nb_mod.Domain(lower=tuple(case.domain[a][0] for a in axes),
+                           upper=tuple(case.domain[a][1] for a in axes),
+                           periodic=tuple([case.domain["periodic_x"]] + [False] * (dim - 1)))
+    h = float(params.h_over_d) * d
+    v_ref = np.sqrt(2.0 * g * h_max_fluid) + float(np.linalg.norm(body)) * case.time["t_end"]
+    nu_max = float(params.nu_laminar) + 4.0 * float(params.avis) * d * v_ref \
+        + float(params.bvis) * d * v_ref / walls_mod.L_MIN_FRACTION
+    accel_max = g + float(np.linalg.norm(body))
+    dt = integrator.time_step(h=h, c_s=c_s, nu_max=nu_max, accel_max=accel_max, cfl=case.time["cfl"])
+    output_every = max(1, int(round(case.time["output_interval"] / dt)))
+    n_outputs = max(1, int(np.ceil(case.time["t_end"] / (output_every * dt) - 1e-9)))
+    factory = builder_factory or (lambda dom, cutoff, skin: nb_mod.JaxMDNeighbors(
+        dom, cutoff, skin, case.neighbors["capacity_multiplier"]))
+    builder = factory(domain, model.cutoff, case.neighbors["skin"] * hd_max * d)
+
+    pos, vel, rho = lattice.fluid_particles(case.fluid, dim, d, rho0=ph["rho0"], c_s=c_s,
+                                            gamma=ph["gamma"], g=g, jitter=case.particles["jitter"],
+                                            seed=case.particles["seed"])
+    n = pos.shape[0]
+    state = ParticleState(
+        position=jnp.asarray(pos, dtype), velocity=jnp.asarray(vel, dtype), density=jnp.asarray(rho, dtype),
+        mass=jnp.full((n,), ph["rho0"] * d**dim, dtype), active=jnp.ones((n,), bool),
+        acceleration=jnp.zeros((n, dim), dtype), density_rate=jnp.zeros((n,), dtype))
+    lo, hi = case.output["profile_x"] or case.domain["x"]
+    profile_x = np.linspace(lo, hi, case.output["profile_points"])
+    names, gxy = cases_mod.gauge_positions(case)
+    return Setup(case=case, params=params, model=model, domain=domain, builder=builder, dt=dt,
+                 output_every=output_every, n_outputs=n_outputs, initial=state, profile_x=profile_x,
+                 gauge_names=names, gauge_xy=gxy, dtype=dtype)
+
+
+def make_step(model: forces.Model, domain: nb_mod.Domain, builder, dt: float):
+    """Pure ``init_fn(state, nbrs, params)`` and ``step_fn(state, nbrs, params)``."""
+    disp = nb_mod.displacement_fn(domain)
+
+    def fns(params):
+        rates_fn = lambda s, nbrs, ds: forces.rates(s, nb_mod.pairs(nbrs), params, model, disp, ds)
+        return integrator.kick_drift_kick(rates_fn, builder.update, lambda x: nb_mod.wrap(x, domain), dt)
+
+    def init_fn(state, nbrs, params):
+        return fns(params)[0](state, nbrs)
+
+    def step_fn(state, nbrs, params):
+        return fns(params)[1](state, nbrs)
+
+    return init_fn, step_fn
+
+
+def fault_check(state: ParticleState, model: forces.Model, domain: nb_mod.Domain):
+    """(code, bad) for one state: bitmask of FAULT_* and the (N,) offending particles."""
+    act = state.active
+    finite = (jnp.all(jnp.isfinite(state.position), -1) & jnp.all(jnp.isfinite(state.velocity), -1)
+              & jnp.isfinite(state.density))
+    nonfinite = act & ~finite
+    if model.walls.count:
+        behind = act & jnp.any(walls_mod.wall_distances(state.position, model.walls) < 0, -1)
+    else:
+        behind = jnp.zeros_like(act)
+    lo = jnp.asarray(domain.lower, state.position.dtype)
+    hi = jnp.asarray(domain.upper, state.position.dtype)
+    bounded = ~jnp.asarray(domain.periodic)
+    outside = act & jnp.any(bounded & ((state.position < lo) | (state.position > hi)), -1)
+    code = (FAULT_NONFINITE * jnp.any(nonfinite) + FAULT_BEHIND_WALL * jnp.any(behind)
+            + FAULT_OUTSIDE * jnp.any(outside)).astype(jnp.int32)
+    return code, nonfinite | behind | outside
+
+
+def make_advance(model, domain, builder, dt, n_steps: int):
+    """Jitted ``advance(state, nbrs, params, step0)`` running ``n_steps`` steps.
+
+    Returns (state, nbrs, fault_step, fault_code, fault_mask); fault_step is -1 when
+    every step was sound, else the global index of the first faulty step.
+    """
+    _, step_fn = make_step(model, domain, builder, dt)
+
+    def advance(state, nbrs, params, step0):
+        def body(carry, k):
+            s, nb, f_step, f_code, f_mask = carry
+            s, nb = step_fn(s, nb, params)
+            code, bad = fault_check(s, model, domain)
+            first = (f_step < 0) & (code > 0)
+            f_step = jnp.where(first, step0 + k + 1, f_step)
+            f_code = jnp.where(first, code, f_code)
+            f_mask = jnp.where(first, bad, f_mask)
+            return (s, nb, f_step, f_code, f_mask), None
+
+        init = (state, nbrs, jnp.asarray(-1, jnp.int32), jnp.asarray(0, jnp.int32),
+                jnp.zeros(state.active.shape, bool))
+        out, _ = jax.lax.scan(body, init, jnp.arange(n_steps, dtype=jnp.int32))
+        return out
+
+    return jax.jit(advance)
+
+
+def make_observe(setup_: Setup):
+    """Jitted observables of one state (dict of arrays)."""
+    model, dim = setup_.model, setup_.model.dim
+    profile = np.zeros((len(setup_.profile_x), dim - 1))
+    profile[:, 0] = setup_.profile_x
+    profile = jnp.asarray(profile, setup_.dtype)
+    gauges = jnp.asarray(setup_.gauge_xy, setup_.dtype)
+    g = jnp.asarray(model.gravity, setup_.dtype)
+    d = model.d
+
+    def observe(state: ParticleState, params: Params):
+        h = params.h_over_d * d
+        dep = lambda pts: depth_mod.depth_at(pts, state.position, state.mass, state.active,
+                                             rho0=model.rho0, h=h, dim=dim)
+        act = state.active
+        m = jnp.where(act, state.mass, 0.0)
+        x = state.position[:, 0]
+        front = jnp.max(jnp.where(act, x, -jnp.inf)) + 0.5 * d
+        return {
+            "depth": dep(profile),
+            "gauge_depth": dep(gauges) if gauges.shape[0] else jnp.zeros((0,), setup_.dtype),
+            "front_x": front,
+            "total_mass": jnp.sum(m),
+            "kinetic_energy": 0.5 * jnp.sum(m * jnp.sum(state.velocity**2, -1)),
+            "potential_energy": -jnp.sum(m * (state.position @ g)),
+            "active_particles": jnp.sum(act.astype(jnp.int32)),
+            "max_speed": jnp.max(jnp.where(act, jnp.sqrt(jnp.sum(state.velocity**2, -1)), 0.0)),
+        }
+
+    return jax.jit(observe)
+
+
+class Progress:
+    """One-line progress display on stderr: steps, simulated time, particle-steps/s, ETA."""
+
+    def __init__(self, total_steps, dt, n_particles, enabled=True, stream=None):
+        self.total, self.dt, self.n = total_steps, dt, n_particles
+        self.enabled = enabled
+        self.stream = stream or sys.stderr
+        self.tty = getattr(self.stream, "isatty", lambda: False)()
+        self.t0 = _time.perf_counter()
+        self.last = -1e9
+
+    def update(self, steps, final=False):
+        if not self.enabled:
+            return
+        now = _time.perf_counter()
+        if not final and now - self.last < (0.5 if self.tty else 10.0):
+            return
+        self.last = now
+        el = max(now - self.t0, 1e-9)
+        rate = steps * self.n / el
+        eta = (self.total - steps) * el / max(steps, 1)
+        line = (f"step {steps}/{self.total}  t = {steps * self.dt:.4f} s  "
+                f"{rate:.3g} particle-steps/s  ETA {eta:.0f} s")
+        end = "\n" if (final or not self.tty) else ""
+        self.stream.write(("\r" if self.tty else "") + line + end)
+        self.stream.flush()
+
+
+def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: bool = False,
+        setup_: Setup | None = None, snapshots: bool | None = None, return_state: bool = False):
+    """Run a case to its end time; returns the result ``xarray.Dataset``
+    (and the final :class:`ParticleState` with ``return_state=True``).
+
+    Raises :class:`SimulationError` on a blow-up, with the outputs so far in ``.partial``.
+    """
+    from . import io
+
+    if isinstance(case, str):
+        case = cases_mod.load_case(case)
+    s = setup_ or setup(case, params)
+    params = s.params
+    snaps = case.output["snapshots"] if snapshots is None else snapshots
+    init_fn, _ = make_step(s.model, s.domain, s.builder, s.dt)
+    advance = make_advance(s.model, s.domain, s.builder, s.dt, s.output_every)
+    observe = make_observe(s)
+
+    nbrs = s.builder.allocate(s.initial.position)
+    state = jax.jit(init_fn)(s.initial, nbrs, params)
+    records, times, snap_list = [], [], []
+
+    def record(st, step):
+        records.append(jax.device_get(observe(st, params)))
+        times.append(step * s.dt)
+        if snaps:
+            snap_list.append(jax.device_get({"position": st.position, "velocity": st.velocity,
+                                             "density": st.density, "active": st.active}))
+
+    record(state, 0)
+    # Compile outside the timed loop: wall_time_s measures stepping only.
+    t_compile = _time.perf_counter()
+    compiled = advance.lower(state, nbrs, params, jnp.asarray(0, jnp.int32)).compile()
+    compile_s = _time.perf_counter() - t_compile
+    n_active = int(np.sum(np.asarray(s.initial.active)))
+    prog = Progress(s.n_steps, s.dt, n_active, enabled=progress)
+    wall = 0.0
+    reallocations = 0
+    step = 0
+    meta = lambda: {"wall_time_s": wall, "compile_time_s": compile_s, "n_steps": step,
+                    "reallocations": reallocations}
+    for chunk in range(s.n_outputs):
+        start_state, start_nbrs = state, nbrs
+        for attempt in range(MAX_REALLOCATIONS + 1):
+            t0 = _time.perf_counter()
+            out = compiled(start_state, start_nbrs, params, jnp.asarray(step, jnp.int32))
+            jax.block_until_ready(out)
+            wall += _time.perf_counter() - t0
+            new_state, new_nbrs, f_step, f_code, f_mask = out
+            if not nb_mod.overflowed(new_nbrs):
+                break
+            # Overflow: the chunk's pairs were incomplete. Re-size from the chunk start and redo it.
+            reallocations += 1
+            start_nbrs = s.builder.allocate(start_state.position,
+                                            extra_capacity=int(2 ** attempt))
+            compiled = advance.lower(start_state, start_nbrs, params,
+                                     jnp.asarray(step, jnp.int32)).compile()
+        else:
+            raise SimulationError(f"neighbour buffer still overflowing after {MAX_REALLOCATIONS} re-allocations")
+        f_step = int(f_step)
+        if f_step >= 0:
+            bad = np.flatnonzero(np.asarray(f_mask))
+            code = int(f_code)
+            what = ", ".join(name for bit, name in _FAULT_NAMES.items() if code & bit)
+            pos = np.asarray(new_state.position)[bad[:5]]
+            msg = (f"simulation stopped at step {f_step} (t = {f_step * s.dt:.6g} s): {what}; "
+                   f"{bad.size} particle(s), first indices {bad[:10].tolist()}, "
+                   f"positions {np.array2string(pos, precision=4)}; "
+                   f"results up to t = {times[-1]:.6g} s are kept")
+            partial = io.make_dataset(s, times, records, snap_list, meta())
+            raise SimulationError(msg, partial=partial, step=f_step, time=f_step * s.dt, particles=bad)
+        state, nbrs = new_state, new_nbrs
+        step += s.output_every
+        record(state, step)
+        prog.update(step)
+    prog.update(step, final=True)
+    ds = io.make_dataset(s, times, records, snap_list, meta())
+    return (ds, state) if return_state else ds

@@ -1,0 +1,392 @@
+"""Non-discrete walls: analytic planes whose effect is the SPH sum over the continuum
+behind them (Tis Isat, paper section 1.1 and its ref. [9]).
+
+A plane wall is ``n . r = c`` with the unit normal ``n`` pointing into the fluid;
+a particle at distance ``l = n . r_i - c`` (> 0 in the fluid) has the part of its
+kernel support with ``zeta < -l`` (zeta along n, measured from the particle) cut
+off by the wall. Treating that region as fluid at the particle's density, at rest,
+with the pressure continued hydrostatically, ``p_w(s) = p_i + rho_i g . s``, turns
+every particle-particle sum of Eqs. (4)-(5) into an integral over a half-space,
+i.e. a function of l/h alone (derivation in docs/physics.md):
+
+    Gamma(l) = int_{zeta<-l} W ds                  (cut-off kernel volume, -)
+    Sigma(l) = int_{zeta=-l} W dA  = -dGamma/dl    (kernel on the plane, 1/m)
+    beta(l)  = -int_{zeta<-l} W'(r)/r ds          (1/m^2)
+    gamma(l) = -int_{zeta<-l} W'(r)/r zeta^2/r^2 ds (1/m^2)
+
+Wall terms, for each wall within 2h of particle i:
+
+    pressure    a_i += 2 p_i/rho_i Sigma n  -  g Gamma  -  l (g.n) Sigma n
+    continuity  drho_i/dt += -rho_i Sigma (v_i . n)
+    friction    a_i += -kappa nu_w [ beta v_i + (gamma v_n n + gamma_t v_t) / 3 ]
+
+with gamma_t = (beta - gamma)/(D - 1), nu_w = nu_laminar + nu_b and nu_b from
+Eq. (9). The friction term is Eq. (4)'s viscous pair term integrated over the
+wall continuum at rest, so it is consistent with the particle-particle terms.
+Corners are the sum of the planes involved (exact only for planes meeting at a
+right angle with both cut-offs not overlapping, i.e. further than 2h from the
+corner line along either plane; documented limitation).
+
+The four dimensionless functions of lambda = l/h are tabulated once in float64
+with Gauss-Legendre quadrature of their integral representation (exact for the
+3-D polynomial integrands, ~1e-13 in 2-D) together with their exact lambda
+derivatives, and evaluated with cubic Hermite interpolation (C^1, error ~1e-12),
+so values and autodiff derivatives are smooth in l and in h.
+"""
+from __future__ import annotations
+
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import kernels
+
+N_TABLE = 1025  # lambda grid on [0, 2]; lambda = 1 falls on a node (kernel knot)
+_GL_NODES = 24
+L_MIN_FRACTION = 0.1  # nu_b uses l_b >= 0.1 d: Eq. (9) is singular at l_b -> 0
+
+
+class Walls(NamedTuple):
+    """A set of plane walls (a pytree).
+
+    normals: (W, D) unit normals pointing into the fluid.
+    offsets: (W,) c in ``n . r = c`` (m).
+    friction: (W,) 1.0 where the wall has Eq. (9) friction, 0.0 for a frictionless wall.
+    """
+
+    normals: jnp.ndarray
+    offsets: jnp.ndarray
+    friction: jnp.ndarray
+
+    @property
+    def count(self) -> int:
+        return int(self.offsets.shape[0])
+
+
+def plane_wall(point, normal, friction: bool = True):
+    """One plane through ``point`` with (not necessarily unit) ``normal`` into the fluid."""
+    n = np.asarray(normal, dtype=float)
+    norm = np.linalg.norm(n)
+    if not np.isfinite(norm) or norm == 0.0:
+        raise ValueError(f"wall normal must be a non-zero vector, got {list(normal)}")
+    n = n / norm
+    return n, float(np.dot(n, np.asarray(point, dtype=float))), 1.0 if friction else 0.0
+
+
+def make_walls(planes, dim: int, dtype=jnp.float32) -> Walls:
+    """Stack ``plane_wall`` tuples into a :class:`Walls` pytree."""
+    if not planes:
+        return Walls(jnp.zeros((0, dim), dtype), jnp.zeros((0,), dtype), jnp.zeros((0,), dtype))
+    normals = np.stack([p[0] for p in planes])
+    if normals.shape[1] != dim:
+        raise ValueError(f"wall normals must have {dim} components, got {normals.shape[1]}")
+    return Walls(
+        jnp.asarray(normals, dtype),
+        jnp.asarray([p[1] for p in planes], dtype),
+        jnp.asarray([p[2] for p in planes], dtype),
+    )
+
+
+# ----------------------------------------------------------------------------
+# Tabulation of the wall integrals (numpy, float64, h = 1).
+# ----------------------------------------------------------------------------
+
+def _w(r, dim):
+    return kernels.shape(r, xp=np) / kernels.normalisation(dim, 1.0)
+
+
+def _dw_over_r(r, dim):
+    return kernels.dkernel_over_r(r, 1.0, dim, xp=np)
+
+
+def _dw(r, dim):
+    return kernels.dshape(r, xp=np) / kernels.normalisation(dim, 1.0)
+
+
+def _segments(a, b, knot):
+    """Gauss-Legendre nodes/weights on [a, b] split at ``knot`` where a < knot < b.
+
+    a, b, knot: arrays of one shape S; returns nodes (S, 2n) and weights (S, 2n).
+    """
+    x, w = np.polynomial.legendre.leggauss(_GL_NODES)
+    k = np.clip(knot, a, b)
+    out_x, out_w = [], []
+    for lo, hi in ((a, k), (k, b)):
+        half = 0.5 * (hi - lo)[..., None]
+        out_x.append(0.5 * (hi + lo)[..., None] + half * x)
+        out_w.append(half * w)
+    return np.concatenate(out_x, -1), np.concatenate(out_w, -1)
+
+
+def _plane_integral(f, lam, dim):
+    """P[f](lam) = int over the plane at normal distance lam of f(r, lam) dA (h = 1)."""
+    lam = np.asarray(lam, float)
+    if dim == 2:
+        tmax = np.sqrt(np.clip(4.0 - lam**2, 0.0, None))
+        tk = np.sqrt(np.clip(1.0 - lam**2, 0.0, None))
+        t, w = _segments(np.zeros_like(lam), tmax, tk)
+        r = np.sqrt(lam[..., None] ** 2 + t**2)
+        return 2.0 * np.sum(w * f(r, lam[..., None]), -1)
+    r, w = _segments(np.minimum(lam, 2.0), np.full_like(lam, 2.0), np.ones_like(lam))
+    return 2.0 * math.pi * np.sum(w * f(r, lam[..., None]) * r, -1)
+
+
+def _half_space_integral(f, lam, dim):
+    """H[f](lam) = int_{zeta > lam} P[f](zeta) dzeta (h = 1); f may depend on zeta."""
+    lam = np.asarray(lam, float)
+    z, w = _segments(np.minimum(lam, 2.0), np.full_like(lam, 2.0), np.ones_like(lam))
+    p = _plane_integral(f, z.reshape(-1), dim).reshape(z.shape)
+    return np.sum(w * p, -1)
+
+
+@functools.lru_cache(maxsize=None)
+def wall_table(dim: int):
+    """(values, derivatives), each (4, N_TABLE) float64: Gamma, Sigma, beta, gamma
+    at lambda = linspace(0, 2, N_TABLE), h = 1."""
+    lam = np.linspace(0.0, 2.0, N_TABLE)
+    W = lambda r, z: _w(r, dim)
+    dW_r = lambda r, z: _dw_over_r(r, dim)
+    gam = -_half_space_integral(lambda r, z: dW_r(r, z) * (z / r) ** 2, lam, dim)
+    values = np.stack([
+        _half_space_integral(W, lam, dim),
+        _plane_integral(W, lam, dim),
+        -_half_space_integral(dW_r, lam, dim),
+        gam,
+    ])
+    derivs = np.stack([
+        -values[1],
+        _plane_integral(lambda r, z: _dw(r, dim) * z / r, lam, dim),
+        _plane_integral(dW_r, lam, dim),
+        _plane_integral(lambda r, z: dW_r(r, z) * (z / r) ** 2, lam, dim),
+    ])
+    values[:, -1] = 0.0
+    derivs[:, -1] = 0.0
+    return values, derivs
+
+
+class WallIntegrals(NamedTuple):
+    """The four wall functions at distances l (already scaled by h)."""
+
+    volume: jnp.ndarray  # Gamma, -
+    plane: jnp.ndarray  # Sigma, 1/m
+    beta: jnp.ndarray  # 1/m^2
+    gamma: jnp.ndarray  # 1/m^2
+
+
+def wall_integrals(l, h, dim: int) -> WallIntegrals:
+    """Gamma, Sigma, beta, gamma for distances ``l`` (m, any shape) from a plane.
+
+    Zero for l >= 2h; l <= 0 (on or behind the wall) is clamped to 0, and is
+    reported as a fault by the driver, never used silently.
+    """
+    values, derivs = wall_table(dim)
+    dtype = jnp.result_type(l)
+    vals = jnp.asarray(values, dtype)
+    ders = jnp.asarray(derivs, dtype)
+    step = 2.0 / (N_TABLE - 1)
+    lam = jnp.clip(l / h, 0.0, 2.0)
+    i = jnp.clip(jnp.floor(lam / step).astype(jnp.int32), 0, N_TABLE - 2)
+    t = lam / step - i
+    t2, t3 = t * t, t * t * t
+    h00 = 2 * t3 - 3 * t2 + 1
+    h10 = t3 - 2 * t2 + t
+    h01 = -2 * t3 + 3 * t2
+    h11 = t3 - t2
+    f = (h00 * vals[:, i] + h01 * vals[:, i + 1]
+         + step * (h10 * ders[:, i] + h11 * ders[:, i + 1]))
+    return WallIntegrals(f[0], f[1] / h, f[2] / h**2, f[3] / h**2)
+
+
+def safe_norm(v, eps):
+    """|v| along the last axis with a finite derivative at v = 0."""
+    return jnp.sqrt(jnp.sum(v * v, -1) + eps * eps)
+
+
+def wall_distances(position, walls: Walls):
+    """(N, W) signed distances l = n . r - c (m); negative behind a wall."""
+    return position @ walls.normals.T - walls.offsets
+
+
+class WallGeometry(NamedTuple):
+    """Distances (N, W) of every particle to every wall, the wall integrals there,
+    and corner_gradient (N, D): grad_i of the kernel volume behind both walls of
+    every right-angle corner, which the sum over planes would count twice."""
+
+    distance: jnp.ndarray
+    integrals: WallIntegrals
+    corner_gradient: jnp.ndarray
+
+
+def wall_geometry(position, walls: Walls, h, dim: int) -> WallGeometry:
+    l = wall_distances(position, walls)
+    grad = jnp.zeros_like(position)
+    for a, b in corner_pairs(walls):
+        one = jnp.ones_like(l[:, a])
+        vol = lambda x, y: corner_volume(x, y, h, dim)
+        _, dq_a = jax.jvp(vol, (l[:, a], l[:, b]), (one, jnp.zeros_like(one)))
+        _, dq_b = jax.jvp(vol, (l[:, a], l[:, b]), (jnp.zeros_like(one), one))
+        grad = grad + dq_a[:, None] * walls.normals[a] + dq_b[:, None] * walls.normals[b]
+    return WallGeometry(l, wall_integrals(l, h, dim), grad)
+
+
+def wall_density_rate(geom: WallGeometry, velocity, rho, walls: Walls):
+    """Wall term of Eq. (5): drho_i/dt = rho_i v_i . grad Gamma_walls  (N,),
+    with Gamma_walls = sum of planes minus the right-angle corner overlaps."""
+    if walls.count == 0:
+        return jnp.zeros_like(rho)
+    planes = -jnp.sum(geom.integrals.plane * (velocity @ walls.normals.T), -1)
+    return 2.0 * rho * (planes - jnp.sum(velocity * geom.corner_gradient, -1))
+
+
+def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, dim, gravity,
+                      bvis, nu_laminar, kappa, velocity_eps):
+    """Wall terms of Eq. (4) (N, D): pressure with hydrostatic continuation, and friction.
+
+    gravity: (D,) the hydrostatic gravity g (m/s^2) used for the pressure continuation.
+    kappa: the viscous operator constant of Eq. (4) (see :mod:`jaxsph.forces`).
+    """
+    if walls.count == 0:
+        return jnp.zeros_like(velocity)
+    l, wi = geom.distance, geom.integrals
+    n = walls.normals  # (W, D)
+    g_n = n @ gravity  # (W,)
+    # p_w(s) = p_i + rho_i (g.n)(n.s): only the normal part of g continues the pressure.
+    coef_n = (2.0 * p / rho)[:, None] * wi.plane - (wi.volume + l * wi.plane) * g_n  # (N, W)
+    accel = coef_n @ n + (2.0 * p / rho)[:, None] * geom.corner_gradient
+    # Friction: Eq. (4)'s viscous term over the wall continuum, nu_b from Eq. (9).
+    v_n = velocity @ n.T  # (N, W)
+    speed = safe_norm(velocity, velocity_eps)[:, None]
+    l_b = jnp.maximum(l, L_MIN_FRACTION * d)
+    nu_w = (nu_laminar + bvis * d**2 * speed / l_b) * walls.friction
+    gamma_t = (wi.beta - wi.gamma) / (dim - 1)
+    c_v = jnp.sum(nu_w * (wi.beta + gamma_t / 3.0), -1)  # multiplies v
+    c_n = nu_w * (wi.gamma - gamma_t) / 3.0 * v_n  # extra along n
+    return accel - kappa * (c_v[:, None] * velocity + c_n @ n)
+
+
+MAX_TANGENTIAL_FRACTION = float(__import__("os").environ.get("MTF", 0.45))
+
+
+def tangential_wall_support(accel_pressure, geom: WallGeometry, walls: Walls):
+    """Pressure acceleration from the fluid sum with its wall-tangential part restored.
+
+    Along a wall the pressure varies (hydrostatically along a vertical wall), and
+    the continuum behind the wall carries that variation: for a linear pressure
+    field its share of the tangential pressure force is Gamma(l) (the cut-off
+    kernel volume), the fluid sum carries 1 - Gamma(l). Dividing the tangential
+    part by 1 - Gamma(l) is the wall integral of a pressure continued with the
+    fluid's own tangential gradient; unlike a hydrostatic continuation it vanishes
+    at a free surface, where there is no fluid to continue. Applied wall by wall
+    (exact for orthogonal corners); Gamma is capped at 0.45 for l -> 0.
+    """
+    if walls.count == 0:
+        return accel_pressure
+    frac = jnp.minimum(geom.integrals.volume, MAX_TANGENTIAL_FRACTION)
+    scale = frac / (1.0 - frac)  # (N, W)
+    a = accel_pressure
+    for k in range(walls.count):
+        n = walls.normals[k]
+        a_n = (a @ n)[:, None] * n
+        a = a + scale[:, k:k + 1] * (a - a_n)
+    return a
+
+
+def side_wall_friction(velocity, *, h, d, bvis, nu_laminar, kappa3, velocity_eps):
+    """Friction of the two side walls at +-d/2 on every particle of the 2-D
+    width-averaged model (N, 2).
+
+    The 2-D particle is a slab of width d between two walls at l_b = d/2: the
+    same wall friction as in 3-D, with the 3-D kernel, for a velocity parallel to
+    both walls. This is why bvis is smaller in the paper's 2-D runs.
+    """
+    wi = wall_integrals(jnp.asarray(0.5 * d, velocity.dtype), h, 3)
+    speed = safe_norm(velocity, velocity_eps)
+    nu_w = nu_laminar + bvis * d**2 * speed / (0.5 * d)
+    gamma_t = (wi.beta - wi.gamma) / 2.0
+    return -2.0 * kappa3 * (nu_w * (wi.beta + gamma_t / 3.0))[:, None] * velocity
+
+
+# ----------------------------------------------------------------------------
+# Corners of two orthogonal walls: the quadrant behind both is counted once.
+# ----------------------------------------------------------------------------
+N_CORNER = 129  # (lambda1, lambda2) grid on [0, 2]^2
+ORTHOGONAL_TOL = 0.02  # |n1 . n2| below this: treated as a right-angle corner
+
+
+def _edge_line(rho, dim):
+    """L(rho) = int over the D-2 directions along the corner edge of W (h = 1).
+
+    In 3-D this is the 2-D plane integral Sigma_2 with the 3-D normalisation:
+    L = (0.7 pi / pi) Sigma_2(rho), evaluated from the 2-D wall table."""
+    if dim == 2:
+        return _w(rho, 2)
+    values, derivs = wall_table(2)
+    step = 2.0 / (N_TABLE - 1)
+    lam = np.clip(rho, 0.0, 2.0)
+    i = np.clip(np.floor(lam / step).astype(int), 0, N_TABLE - 2)
+    t = lam / step - i
+    b = _hermite_basis(t)
+    sig = (b[0] * values[1, i] + b[2] * values[1, i + 1]
+           + step * (b[1] * derivs[1, i] + b[3] * derivs[1, i + 1]))
+    return 0.7 * sig
+
+
+@functools.lru_cache(maxsize=None)
+def corner_table(dim: int):
+    """Q(l1, l2) = int over {zeta1 < -l1, zeta2 < -l2} of W, with dQ/dl1, dQ/dl2 and
+    d2Q/dl1dl2 = L(sqrt(l1^2 + l2^2)); each (N_CORNER, N_CORNER), h = 1, float64."""
+    lam = np.linspace(0.0, 2.0, N_CORNER)
+    x, w = np.polynomial.legendre.leggauss(32)
+    # nodes on [lam, 2] for every lam, split at 1 where lam < 1
+    z, wz = _segments(lam, np.full_like(lam, 2.0), np.ones_like(lam))  # (N, K)
+    rho = np.sqrt(lam[:, None, None] ** 2 + z[None, :, :] ** 2)  # (N1, N2, K): l1 fixed, z2 nodes
+    line = _edge_line(rho.reshape(-1), dim).reshape(rho.shape)
+    d1 = -np.sum(wz[None] * line, -1)  # dQ/dl1 at (l1, l2) = -int_{l2}^2 L(sqrt(l1^2+z2^2)) dz2
+    # Q(l1, l2) = -int_{l1}^{2} dQ/dl1(z1, l2) dz1
+    d1_at = np.empty((N_CORNER, z.shape[1], N_CORNER))
+    for k in range(N_CORNER):
+        zz = z[k]  # nodes in l1 direction starting at lam[k]
+        r = np.sqrt(zz[:, None, None] ** 2 + z[None, :, :] ** 2)  # (K, N2, K)
+        d1_at[k] = -np.sum(wz[None] * _edge_line(r.reshape(-1), dim).reshape(r.shape), -1)
+    q = -np.einsum("ak,akb->ab", wz, d1_at)
+    d2 = d1.T.copy()
+    cross = _edge_line(np.sqrt(lam[:, None] ** 2 + lam[None, :] ** 2), dim)
+    return q, d1, d2, cross
+
+
+def corner_pairs(walls: Walls) -> tuple:
+    """Static tuple of (a, b) indices of wall pairs meeting at a right angle."""
+    n = np.asarray(walls.normals)
+    return tuple((a, b) for a in range(len(n)) for b in range(a + 1, len(n))
+                 if abs(float(n[a] @ n[b])) < ORTHOGONAL_TOL)
+
+
+def _hermite_basis(t):
+    t2, t3 = t * t, t * t * t
+    return (2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2)
+
+
+def corner_volume(l1, l2, h, dim: int):
+    """Q(l1, l2): kernel volume behind both walls of a right-angle corner (-),
+    bicubic Hermite interpolation of :func:`corner_table`; zero beyond 2h."""
+    q, d1, d2, c = (jnp.asarray(a, jnp.result_type(l1)) for a in corner_table(dim))
+    step = 2.0 / (N_CORNER - 1)
+    lam = [jnp.clip(l / h, 0.0, 2.0) for l in (l1, l2)]
+    idx = [jnp.clip(jnp.floor(x / step).astype(jnp.int32), 0, N_CORNER - 2) for x in lam]
+    t = [x / step - i for x, i in zip(lam, idx)]
+    b1, b2 = _hermite_basis(t[0]), _hermite_basis(t[1])
+    i, j = idx
+    total = 0.0
+    # Hermite weights: basis 0, 2 multiply node values, 1, 3 node derivatives (times step).
+    nodes = ((0, b1[0], b1[1]), (1, b1[2], b1[3]))
+    nodes2 = ((0, b2[0], b2[1]), (1, b2[2], b2[3]))
+    for oi, v1, s1 in nodes:
+        for oj, v2, s2 in nodes2:
+            ii, jj = i + oi, j + oj
+            total = total + (v1 * v2 * q[ii, jj] + step * s1 * v2 * d1[ii, jj]
+                             + step * v1 * s2 * d2[ii, jj] + step * step * s1 * s2 * c[ii, jj])
+    return total
