@@ -4,25 +4,31 @@ behind them (Tis Isat, paper section 1.1 and its ref. [9]).
 A plane wall is ``n . r = c`` with the unit normal ``n`` pointing into the fluid;
 a particle at distance ``l = n . r_i - c`` (> 0 in the fluid) has the part of its
 kernel support with ``zeta < -l`` (zeta along n, measured from the particle) cut
-off by the wall. Treating that region as fluid at the particle's density, at rest,
-with the pressure continued hydrostatically, ``p_w(s) = p_i + rho_i g . s``, turns
-every particle-particle sum of Eqs. (4)-(5) into an integral over a half-space,
-i.e. a function of l/h alone (derivation in docs/physics.md):
+off by the wall. Treating that region as a fluid continuum at the particle's
+density turns every particle-particle sum of Eqs. (4)-(5) into an integral over a
+half-space, i.e. a function of l/h alone (derivation in docs/physics.md):
 
     Gamma(l) = int_{zeta<-l} W ds                  (cut-off kernel volume, -)
     Sigma(l) = int_{zeta=-l} W dA  = -dGamma/dl    (kernel on the plane, 1/m)
-    beta(l)  = -int_{zeta<-l} W'(r)/r ds          (1/m^2)
-    gamma(l) = -int_{zeta<-l} W'(r)/r zeta^2/r^2 ds (1/m^2)
+    beta1(l)  = -int_{zeta<-l} W'(r)/r |zeta| ds             (1/m)
+    gamma1(l) = -int_{zeta<-l} W'(r)/r |zeta| zeta^2/r^2 ds  (1/m)
 
 Wall terms, for each wall within 2h of particle i:
 
-    pressure    a_i += 2 p_i/rho_i Sigma n  -  g Gamma  -  l (g.n) Sigma n
-    continuity  drho_i/dt += -rho_i Sigma (v_i . n)
-    friction    a_i += -kappa nu_w [ beta v_i + (gamma v_n n + gamma_t v_t) / 3 ]
+    pressure    a_i += 2 p_i/rho_i Sigma n  -  (g.n) (Gamma + l Sigma) n
+    continuity  drho_i/dt += -2 rho_i Sigma (v_i . n)
+    friction    a_i += -kappa nu_w / l [ beta1 v_i + (gamma1 v_n n + gamma1_t v_t) / 3 ]
 
-with gamma_t = (beta - gamma)/(D - 1), nu_w = nu_laminar + nu_b and nu_b from
-Eq. (9). The friction term is Eq. (4)'s viscous pair term integrated over the
-wall continuum at rest, so it is consistent with the particle-particle terms.
+with gamma1_t = (beta1 - gamma1)/(D - 1), nu_w = nu_laminar + nu_b and nu_b from
+Eq. (9). For pressure and continuity the continuum behind the wall is the mirror
+image of the particle (pressure p_i continued along n with rho g.n, normal
+velocity reflected): then the wall does no net work on the fluid (the factor 2
+of the continuity term; with a factor 1 the measured closed-box runs gained
+energy and blew up). The friction term is Eq. (4)'s viscous pair term integrated
+over the wall continuum with the velocity continued linearly through zero at
+the wall (v_w = -v_i delta/l at depth delta behind it: no slip), so it is
+consistent with the particle-particle terms; a continuum simply at rest was
+measured to let the Poiseuille flow slip by 7 %.
 Corners are the sum of the planes involved (exact only for planes meeting at a
 right angle with both cut-offs not overlapping, i.e. further than 2h from the
 corner line along either plane; documented limitation).
@@ -145,23 +151,22 @@ def _half_space_integral(f, lam, dim):
 
 @functools.lru_cache(maxsize=None)
 def wall_table(dim: int):
-    """(values, derivatives), each (4, N_TABLE) float64: Gamma, Sigma, beta, gamma
+    """(values, derivatives), each (4, N_TABLE) float64: Gamma, Sigma, beta1, gamma1
     at lambda = linspace(0, 2, N_TABLE), h = 1."""
     lam = np.linspace(0.0, 2.0, N_TABLE)
     W = lambda r, z: _w(r, dim)
     dW_r = lambda r, z: _dw_over_r(r, dim)
-    gam = -_half_space_integral(lambda r, z: dW_r(r, z) * (z / r) ** 2, lam, dim)
     values = np.stack([
         _half_space_integral(W, lam, dim),
         _plane_integral(W, lam, dim),
-        -_half_space_integral(dW_r, lam, dim),
-        gam,
+        -_half_space_integral(lambda r, z: dW_r(r, z) * z, lam, dim),
+        -_half_space_integral(lambda r, z: dW_r(r, z) * z * (z / r) ** 2, lam, dim),
     ])
     derivs = np.stack([
         -values[1],
         _plane_integral(lambda r, z: _dw(r, dim) * z / r, lam, dim),
-        _plane_integral(dW_r, lam, dim),
-        _plane_integral(lambda r, z: dW_r(r, z) * (z / r) ** 2, lam, dim),
+        _plane_integral(lambda r, z: dW_r(r, z) * z, lam, dim),
+        _plane_integral(lambda r, z: dW_r(r, z) * z * (z / r) ** 2, lam, dim),
     ])
     values[:, -1] = 0.0
     derivs[:, -1] = 0.0
@@ -173,8 +178,8 @@ class WallIntegrals(NamedTuple):
 
     volume: jnp.ndarray  # Gamma, -
     plane: jnp.ndarray  # Sigma, 1/m
-    beta: jnp.ndarray  # 1/m^2
-    gamma: jnp.ndarray  # 1/m^2
+    beta1: jnp.ndarray  # 1/m
+    gamma1: jnp.ndarray  # 1/m
 
 
 def wall_integrals(l, h, dim: int) -> WallIntegrals:
@@ -198,7 +203,7 @@ def wall_integrals(l, h, dim: int) -> WallIntegrals:
     h11 = t3 - t2
     f = (h00 * vals[:, i] + h01 * vals[:, i + 1]
          + step * (h10 * ders[:, i] + h11 * ders[:, i + 1]))
-    return WallIntegrals(f[0], f[1] / h, f[2] / h**2, f[3] / h**2)
+    return WallIntegrals(f[0], f[1] / h, f[2] / h, f[3] / h)
 
 
 def safe_norm(v, eps):
@@ -262,13 +267,14 @@ def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, 
     speed = safe_norm(velocity, velocity_eps)[:, None]
     l_b = jnp.maximum(l, L_MIN_FRACTION * d)
     nu_w = (nu_laminar + bvis * d**2 * speed / l_b) * walls.friction
-    gamma_t = (wi.beta - wi.gamma) / (dim - 1)
-    c_v = jnp.sum(nu_w * (wi.beta + gamma_t / 3.0), -1)  # multiplies v
-    c_n = nu_w * (wi.gamma - gamma_t) / 3.0 * v_n  # extra along n
+    beta, gamma = wi.beta1 / l_b, wi.gamma1 / l_b
+    gamma_t = (beta - gamma) / (dim - 1)
+    c_v = jnp.sum(nu_w * (beta + gamma_t / 3.0), -1)  # multiplies v
+    c_n = nu_w * (gamma - gamma_t) / 3.0 * v_n  # extra along n
     return accel - kappa * (c_v[:, None] * velocity + c_n @ n)
 
 
-MAX_TANGENTIAL_FRACTION = float(__import__("os").environ.get("MTF", 0.45))
+MAX_TANGENTIAL_FRACTION = 0.45
 
 
 def tangential_wall_support(accel_pressure, geom: WallGeometry, walls: Walls):
@@ -303,11 +309,13 @@ def side_wall_friction(velocity, *, h, d, bvis, nu_laminar, kappa3, velocity_eps
     same wall friction as in 3-D, with the 3-D kernel, for a velocity parallel to
     both walls. This is why bvis is smaller in the paper's 2-D runs.
     """
-    wi = wall_integrals(jnp.asarray(0.5 * d, velocity.dtype), h, 3)
+    l_b = 0.5 * d
+    wi = wall_integrals(jnp.asarray(l_b, velocity.dtype), h, 3)
     speed = safe_norm(velocity, velocity_eps)
-    nu_w = nu_laminar + bvis * d**2 * speed / (0.5 * d)
-    gamma_t = (wi.beta - wi.gamma) / 2.0
-    return -2.0 * kappa3 * (nu_w * (wi.beta + gamma_t / 3.0))[:, None] * velocity
+    nu_w = nu_laminar + bvis * d**2 * speed / l_b
+    beta, gamma = wi.beta1 / l_b, wi.gamma1 / l_b
+    gamma_t = (beta - gamma) / 2.0
+    return -2.0 * kappa3 * (nu_w * (beta + gamma_t / 3.0))[:, None] * velocity
 
 
 # ----------------------------------------------------------------------------

@@ -1,0 +1,24 @@
+"""Shared helpers for the physics tests."""
+import numpy as np
+
+from jaxsph import eos
+
+
+def layer_mean_pressure_error(ds, case, n_last, min_depth_layers=3):
+    """Max over layers deeper than ``min_depth_layers`` d of |<p> - rho0 g (H - z)| / (rho0 g (H - z)),
+    <p> the mean over the layer's particles and the last ``n_last`` outputs."""
+    d = case.d
+    H = case.fluid[0]["z"][1]
+    s = ds.attrs
+    rho = ds.particle_density.values[-n_last:]
+    z = ds.particle_position.values[-n_last:, :, -1]
+    p = np.asarray(eos.pressure(rho, s["rho0_kg_m3"], s["sound_speed_m_s"], case.physics["gamma"]))
+    layer = np.floor(z / d).astype(int)
+    worst = 0.0
+    for k in range(int(round(H / d)) - min_depth_layers):
+        sel = layer == k
+        if not sel.any():
+            continue
+        ref = case.physics["rho0"] * case.physics["gravity"] * (H - z[sel])
+        worst = max(worst, abs(p[sel].mean() - ref.mean()) / ref.mean())
+    return worst

@@ -1,0 +1,93 @@
+"""The wall integrals against brute-force quadrature of their definitions."""
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph import kernels, walls
+
+
+def _brute(dim, lam, n=241):
+    """Gamma, Sigma, beta1, gamma1 at lam (h = 1) by midpoint sums over the cut-off region."""
+    s = (np.arange(n) + 0.5) / n * 4 - 2
+    cell = (4 / n) ** dim
+    grids = np.meshgrid(*([s] * dim), indexing="ij")
+    zeta = grids[-1]
+    r = np.sqrt(sum(g**2 for g in grids))
+    w = kernels.shape(r, xp=np) / kernels.normalisation(dim, 1.0)
+    f = kernels.dkernel_over_r(r, 1.0, dim, xp=np)
+    cut = zeta < -lam
+    z = np.abs(zeta)
+    gam = np.sum(w[cut]) * cell
+    beta1 = -np.sum((f * z)[cut]) * cell
+    gamma1 = -np.sum((f * z * zeta**2 / np.where(r > 0, r, 1.0) ** 2)[cut]) * cell
+    return gam, beta1, gamma1
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("lam", [0.25, 0.5, 1.0, 1.5])
+def test_wall_integrals_match_brute_force(dim, lam):
+    n = 401 if dim == 2 else 121
+    gam, beta1, gamma1 = _brute(dim, lam, n)
+    wi = walls.wall_integrals(jnp.asarray(lam), 1.0, dim)
+    # midpoint sums on an n-grid cut at a plane: O(1/n) boundary error
+    tol = 3.0 / n
+    assert float(wi.volume) == pytest.approx(gam, abs=tol)
+    assert float(wi.beta1) == pytest.approx(beta1, abs=tol * 3)
+    assert float(wi.gamma1) == pytest.approx(gamma1, abs=tol * 3)
+
+
+def test_limits_at_the_wall_and_beyond_support():
+    for dim in (2, 3):
+        wi = walls.wall_integrals(jnp.asarray([0.0, 2.0, 3.0]), 1.0, dim)
+        assert float(wi.volume[0]) == pytest.approx(0.5, abs=1e-9)
+        np.testing.assert_allclose(np.asarray(wi)[:, 1:], 0.0, atol=1e-10)
+
+
+def test_3d_plane_integral_closed_form():
+    # Sigma_3(l) = 2 pi int_l^2 W(r) r dr: a polynomial in l, integrated exactly here
+    inner = np.polynomial.Polynomial([1, 0, -1.5, 0.75])
+    outer = 0.25 * np.polynomial.Polynomial([2, -1]) ** 3
+    x = np.polynomial.Polynomial([0, 1])
+    ai, ao = (inner * x).integ(), (outer * x).integ()
+    for lam in (0.0, 0.3, 0.9, 1.2, 1.8):
+        if lam < 1:
+            val = ai(1) - ai(lam) + ao(2) - ao(1)
+        else:
+            val = ao(2) - ao(lam)
+        exact = 2 * math.pi * val / math.pi
+        assert float(walls.wall_integrals(jnp.asarray(lam), 1.0, 3).plane) == pytest.approx(exact, abs=1e-10)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_sigma_is_minus_dgamma_and_derivatives_smooth(dim):
+    h = 0.013
+    l = jnp.linspace(0.05, 1.95, 37) * h
+    vol = lambda x: walls.wall_integrals(x, h, dim).volume
+    dvol = jax.vmap(jax.grad(vol))(l)
+    np.testing.assert_allclose(dvol, -walls.wall_integrals(l, h, dim).plane, rtol=1e-6, atol=1e-6 / h)
+    # d/dh exists and is finite (h/d is a calibration parameter)
+    g = jax.grad(lambda hh: jnp.sum(walls.wall_integrals(l, hh, dim).beta1))(h)
+    assert np.isfinite(float(g))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_corner_volume_matches_brute_force(dim):
+    n = 401 if dim == 2 else 121
+    s = (np.arange(n) + 0.5) / n * 4 - 2
+    grids = np.meshgrid(*([s] * dim), indexing="ij")
+    r = np.sqrt(sum(g**2 for g in grids))
+    w = kernels.shape(r, xp=np) / kernels.normalisation(dim, 1.0)
+    for l1, l2 in ((0.5, 0.5), (0.2, 1.1), (1.5, 0.7)):
+        cut = (grids[0] < -l1) & (grids[-1] < -l2)
+        brute = w[cut].sum() * (4 / n) ** dim
+        val = float(walls.corner_volume(jnp.asarray(l1), jnp.asarray(l2), 1.0, dim))
+        assert val == pytest.approx(brute, abs=3.0 / n)
+    assert float(walls.corner_volume(jnp.asarray(0.0), jnp.asarray(0.0), 1.0, dim)) == pytest.approx(0.25, abs=1e-8)
+
+
+def test_plane_wall_rejects_zero_normal():
+    with pytest.raises(ValueError, match="non-zero"):
+        walls.plane_wall([0, 0], [0, 0])
