@@ -1,0 +1,127 @@
+"""Poiseuille flow, momentum conservation, neighbour overflow, 3-D symmetry, derivatives."""
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxsph
+from jaxsph import cases, forces, neighbors, simulate, walls
+from jaxsph.state import ParticleState, Params
+
+
+def test_poiseuille_profile_within_5_percent():
+    case = jaxsph.load_case("poiseuille")
+    ds, state = jaxsph.run(case, return_state=True)
+    z = np.asarray(state.position[:, 1])
+    u = np.asarray(state.velocity[:, 0])
+    f, nu = case.physics["body_force"][0], case.physics["nu_laminar"]
+    L = case.domain["z"][1] - case.domain["z"][0]
+    u_max = f * L**2 / (8 * nu)
+    exact = f * z * (L - z) / (2 * nu)
+    # measured 1.6 % of u_max (a wall continuum at rest instead of no-slip gave 7.8 %)
+    assert np.max(np.abs(u - exact)) < 0.05 * u_max
+    assert np.abs(np.asarray(state.velocity[:, 1])).max() < 0.01 * u_max
+
+
+def _periodic_box_case(dim=2, n=12, precision="float64"):
+    d = 0.01
+    L = n * d
+    raw = {
+        "name": "periodic-box", "dimensions": dim,
+        "particles": {"d": d, "jitter": 0.3, "seed": 3},
+        "physics": {"gravity": 0.0, "sound_speed": 5.0, "avis": 0.01, "bvis": 0.0, "nu_laminar": 1e-4},
+        "time": {"t_end": 0.05, "output_interval": 0.01, "precision": precision},
+        "domain": {"x": [0.0, L], "z": [0.0, L], "periodic_x": True, "walls": []},
+        "fluid": [{"x": [0.0, L], "z": [0.0, L]}],
+    }
+    return cases.case_from_dict(raw)
+
+
+def test_linear_momentum_conserved_to_round_off():
+    # periodic along x, no walls: z is bounded only by the box, so keep the run
+    # short and the velocities along x; the pair forces cancel pair by pair.
+    case = _periodic_box_case()
+    s = jaxsph.setup(case)
+    rng = np.random.default_rng(0)
+    v = rng.normal(scale=0.05, size=s.initial.velocity.shape)
+    v[:, 1] *= 0.01
+    s.initial = s.initial.replace(velocity=jnp.asarray(v))
+    ds, state = jaxsph.run(case, setup_=s, return_state=True)
+    m = np.asarray(state.mass)
+    p0 = (m[:, None] * v).sum(0)
+    p1 = (m[:, None] * np.asarray(state.velocity)).sum(0)
+    scale = (m[:, None] * np.abs(v)).sum()
+    assert np.all(np.abs(p1 - p0) < 1e-12 * scale * s.n_steps)
+    assert float(ds.kinetic_energy[-1]) < float(ds.kinetic_energy[0])  # viscosity dissipates
+
+
+def test_neighbour_overflow_gives_same_result():
+    case = jaxsph.load_case("dambreak-3d").with_overrides(t_end=0.05)
+    raw = case.raw
+    raw["time"]["precision"] = "float64"
+    raw["time"]["output_interval"] = 0.01
+    big = cases.case_from_dict({**raw, "neighbors": {"capacity_multiplier": 3.0}})
+    small = cases.case_from_dict({**raw, "neighbors": {"capacity_multiplier": 1.0, "skin": 0.05}})
+    ds_big, st_big = jaxsph.run(big, return_state=True)
+    ds_small, st_small = jaxsph.run(small, return_state=True)
+    assert ds_small.attrs["neighbor_reallocations"] >= 1
+    assert ds_big.attrs["neighbor_reallocations"] == 0
+    np.testing.assert_allclose(np.asarray(st_small.position), np.asarray(st_big.position), atol=1e-10)
+    np.testing.assert_allclose(ds_small.depth.values, ds_big.depth.values, atol=1e-10)
+
+
+def test_3d_dam_break_stays_symmetric():
+    case = jaxsph.load_case("dambreak-3d")
+    raw = case.raw
+    raw["time"]["precision"] = "float64"
+    case = cases.case_from_dict(raw)
+    ds, state = jaxsph.run(case, return_state=True)
+    left = ds.gauge_depth.sel(gauge="g1_left").values
+    right = ds.gauge_depth.sel(gauge="g1_right").values
+    H = case.fluid[0]["z"][1]
+    assert left.max() > 0.1 * H  # the wave reached the gauges
+    # float64 round-off grows through the chaotic particle dynamics; 1e-6 H is far
+    # below any physical asymmetry (a particle displaced by d changes depths by ~d/4).
+    np.testing.assert_allclose(left, right, atol=1e-6 * H)
+    x = np.asarray(state.position)
+    mirrored = x * np.array([1.0, -1.0, 1.0])
+    key = lambda p: np.lexsort((np.round(p[:, 1], 6), np.round(p[:, 2], 6), np.round(p[:, 0], 6)))
+    # same particle set after mirroring y -> -y
+    a = x[key(x)]
+    b = mirrored[key(mirrored)]
+    assert np.abs(a - b).max() < 1e-6 * H
+
+
+def _pair_state(v_scale, coincident=False):
+    d = 0.01
+    x = np.array([[0.0, 0.05], [0.6 * d, 0.05], [0.3 * d, 0.055]])
+    if coincident:
+        x[1] = x[0]
+    n = len(x)
+    return ParticleState(position=jnp.asarray(x), velocity=jnp.full((n, 2), v_scale),
+                         density=jnp.full((n,), 1001.0), mass=jnp.full((n,), 0.1),
+                         active=jnp.ones(n, bool), acceleration=jnp.zeros((n, 2)),
+                         density_rate=jnp.zeros(n))
+
+
+@pytest.mark.parametrize("coincident", [False, True])
+def test_derivatives_finite_at_zero_velocity_and_coincident_particles(coincident):
+    d = 0.01
+    model = forces.Model(dim=2, d=d, rho0=1000.0, gamma=7.0, c_s=10.0, gravity=(0.0, -9.81),
+                         body_force=(0.0, 0.0),
+                         walls=walls.make_walls([walls.plane_wall([0, 0], [0, 1])], 2, jnp.float64),
+                         side_walls=True)
+    disp = neighbors.displacement_fn(neighbors.Domain((-1.0, 0.0), (1.0, 1.0), (False, False)))
+    pairs = jnp.array([[0, 0, 1], [1, 2, 2]])
+    state = _pair_state(0.0, coincident)
+
+    def loss(avis, bvis, hd, vel):
+        p = Params(avis=avis, bvis=bvis, h_over_d=hd)
+        a, dr, _ = forces.rates(state.replace(velocity=vel), pairs, p, model, disp, 1e-4)
+        return jnp.sum(a**2) + jnp.sum(dr**2)
+
+    grads = jax.grad(loss, argnums=(0, 1, 2, 3))(0.01, 0.001, 1.2, state.velocity)
+    for g in jax.tree_util.tree_leaves(grads):
+        assert np.all(np.isfinite(np.asarray(g)))
