@@ -118,6 +118,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "name": (_string, REQUIRED),
         "description": (_string, ""),
         "source": (_string, ""),
+        "measurements": (_string, ""),
         "dimensions": (_integer(2, 3), REQUIRED),
     },
     "particles": {
@@ -210,6 +211,7 @@ class Case:
     fluid: list
     description: str = ""
     source: str = ""
+    measurements: str = ""
     path: str | None = None
     raw: dict = dataclasses.field(default_factory=dict)
 
@@ -223,7 +225,11 @@ class Case:
         if d is not None:
             raw.setdefault("particles", {})["d"] = d
         if t_end is not None:
-            raw.setdefault("time", {})["t_end"] = t_end
+            tm = raw.setdefault("time", {})
+            tm["t_end"] = t_end
+            # a shorter run keeps at least one output interval
+            if tm.get("output_interval", t_end) > t_end:
+                tm["output_interval"] = t_end
         for k, v in physics.items():
             if v is not None:
                 raw.setdefault("physics", {})[k] = v
@@ -259,7 +265,7 @@ def case_from_dict(raw: dict, path: str | None = None) -> Case:
                                       _raise(CaseError(f"{name}[{k}] must be a table")))
                        for k, it in enumerate(items)]
     case = Case(name=base["name"], dimensions=base["dimensions"], description=base["description"],
-                source=base["source"], walls=lists["walls"], fluid=lists["fluid"], path=path,
+                source=base["source"], measurements=base["measurements"], walls=lists["walls"], fluid=lists["fluid"], path=path,
                 raw=copy.deepcopy(raw), **sections)
     _check_consistency(case)
     return case

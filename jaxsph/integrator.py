@@ -35,7 +35,7 @@ def time_step(*, h: float, c_s: float, nu_max: float, accel_max: float, cfl: flo
         limits.append(0.125 * h * h / nu_max)
     if accel_max > 0:
         limits.append(0.25 * math.sqrt(h / accel_max))
-    return min(limits)
+    return float(min(limits))
 
 
 def kick_drift_kick(rates_fn: Callable, update_fn: Callable, wrap_fn: Callable, dt: float):

@@ -60,7 +60,7 @@ def make_dataset(setup_, times, records, snapshots, meta) -> xr.Dataset:
                                      np.stack([s["velocity"] for s in snapshots]),
                                      _attrs("m s-1", "particle velocity"))
         data["particle_density"] = (("time", "particle"), np.stack([s["density"] for s in snapshots]),
-                                    _attrs("kg m-2" if per_width else "kg m-3", "particle density"))
+                                    _attrs("kg m-3", "particle density"))
         data["particle_active"] = (("time", "particle"),
                                    np.stack([s["active"] for s in snapshots]).astype(np.int8),
                                    {"long_name": "slot in use", "flag_values": np.array([0, 1], np.int8),
@@ -93,6 +93,7 @@ def make_dataset(setup_, times, records, snapshots, meta) -> xr.Dataset:
         "neighbor_reallocations": int(meta.get("reallocations", 0)),
         "precision": case.time["precision"],
         "side_walls": int(model.side_walls),
+        "status": str(meta.get("status", "complete")),
     }
     for k, v in params.as_dict().items():
         attrs[f"param_{k}"] = v

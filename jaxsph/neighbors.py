@@ -21,11 +21,12 @@ from jax_md import partition, space
 
 @dataclasses.dataclass(frozen=True)
 class Domain:
-    """Axis-aligned box [lower, upper] (m); ``periodic[a]`` per axis."""
+    """Axis-aligned box [lower, upper] (m); ``periodic[a]`` per axis; ``dtype`` of positions."""
 
     lower: tuple
     upper: tuple
     periodic: tuple
+    dtype: str = "float32"
 
     @property
     def size(self) -> np.ndarray:
@@ -45,7 +46,7 @@ def displacement_fn(domain: Domain):
     if not domain.any_periodic:
         disp, _ = space.free()
         return disp
-    box = jnp.asarray(_periodic_box(domain))
+    box = jnp.asarray(_periodic_box(domain), dtype=domain.dtype)
     disp, _ = space.periodic(box)
     return disp
 
@@ -81,7 +82,7 @@ class JaxMDNeighbors:
     def __post_init__(self):
         box = _periodic_box(self.domain) if self.domain.any_periodic else self.domain.size
         fns = partition.neighbor_list(
-            displacement_fn(self.domain), jnp.asarray(box), self.cutoff,
+            displacement_fn(self.domain), jnp.asarray(box, dtype=self.domain.dtype), self.cutoff,
             dr_threshold=self.skin, capacity_multiplier=self.capacity_multiplier,
             format=partition.OrderedSparse)
         object.__setattr__(self, "_fns", fns)

@@ -112,13 +112,14 @@ def setup(case: cases_mod.Case, params: Params | None = None, *, h_over_d_max: f
     axes = ["x", "y", "z"] if dim == 3 else ["x", "z"]
     domain = nb_mod.Domain(lower=tuple(case.domain[a][0] for a in axes),
                            upper=tuple(case.domain[a][1] for a in axes),
-                           periodic=tuple([case.domain["periodic_x"]] + [False] * (dim - 1)))
+                           periodic=tuple([case.domain["periodic_x"]] + [False] * (dim - 1)),
+                           dtype=case.time["precision"])
     h = float(params.h_over_d) * d
     v_ref = np.sqrt(2.0 * g * h_max_fluid) + float(np.linalg.norm(body)) * case.time["t_end"]
     nu_max = float(params.nu_laminar) + 4.0 * float(params.avis) * d * v_ref \
         + float(params.bvis) * d * v_ref / walls_mod.L_MIN_FRACTION
     accel_max = g + float(np.linalg.norm(body))
-    dt = integrator.time_step(h=h, c_s=c_s, nu_max=nu_max, accel_max=accel_max, cfl=case.time["cfl"])
+    dt = float(integrator.time_step(h=h, c_s=c_s, nu_max=nu_max, accel_max=accel_max, cfl=case.time["cfl"]))
     output_every = max(1, int(round(case.time["output_interval"] / dt)))
     n_outputs = max(1, int(np.ceil(case.time["t_end"] / (output_every * dt) - 1e-9)))
     factory = builder_factory or (lambda dom, cutoff, skin: nb_mod.JaxMDNeighbors(
@@ -315,6 +316,10 @@ def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: b
             new_state, new_nbrs, f_step, f_code, f_mask = out
             if not nb_mod.overflowed(new_nbrs):
                 break
+            if attempt >= 1 and int(f_step) >= 0:
+                # A fault that survives a re-allocation is real (NaN positions also
+                # overflow the cell list); report it instead of growing the buffer.
+                break
             # Overflow: the chunk's pairs were incomplete. Re-size from the chunk start and redo it.
             reallocations += 1
             start_nbrs = s.builder.allocate(start_state.position,
@@ -333,7 +338,7 @@ def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: b
                    f"{bad.size} particle(s), first indices {bad[:10].tolist()}, "
                    f"positions {np.array2string(pos, precision=4)}; "
                    f"results up to t = {times[-1]:.6g} s are kept")
-            partial = io.make_dataset(s, times, records, snap_list, meta())
+            partial = io.make_dataset(s, times, records, snap_list, {**meta(), "status": "stopped: " + msg})
             raise SimulationError(msg, partial=partial, step=f_step, time=f_step * s.dt, particles=bad)
         state, nbrs = new_state, new_nbrs
         step += s.output_every

@@ -88,10 +88,15 @@ def test_stoker_plateau_and_bore_speed(stoker_run):
         k = np.where((depth[:-1] >= level) & (depth[1:] < level))[0][-1]
         return x[k] + (depth[k] - level) / (depth[k] - depth[k + 1]) * (x[k + 1] - x[k])
 
-    t1 = 2 * math.sqrt(h_l / G)
-    early = ds.sel(time=t1, method="nearest")
-    speed = (bore_position(snap.depth.values) - bore_position(early.depth.values)) / (t - float(early.time))
-    assert speed == pytest.approx(s, rel=0.05)
+    # Bore speed as the mean speed x_bore(t)/t since the gate opened, which for the
+    # self-similar Stoker solution is s; averaged over t* in [5, 6] because the
+    # breaking bore's level crossing jitters by ~1 % between outputs. Measured 1.036 s
+    # (the bore forms late after the non-hydrostatic collapse, then runs slightly ahead).
+    tstar = ds.time.values * math.sqrt(G / h_l)
+    late = tstar >= 5.0
+    ratios = [bore_position(dep) / (t * s) for dep, t in zip(ds.depth.values[late], ds.time.values[late])]
+    assert len(ratios) >= 5
+    assert np.mean(ratios) == pytest.approx(1.0, abs=0.05)
 
 
 def test_analytic_solutions_consistent():

@@ -31,7 +31,8 @@ def _periodic_box_case(dim=2, n=12, precision="float64"):
     raw = {
         "name": "periodic-box", "dimensions": dim,
         "particles": {"d": d, "jitter": 0.3, "seed": 3},
-        "physics": {"gravity": 0.0, "sound_speed": 5.0, "avis": 0.01, "bvis": 0.0, "nu_laminar": 1e-4},
+        "physics": {"gravity": 0.0, "sound_speed": 5.0, "avis": 0.01, "bvis": 0.0, "nu_laminar": 1e-4,
+                    "side_walls": False},  # the 2-D side walls would take momentum out
         "time": {"t_end": 0.05, "output_interval": 0.01, "precision": precision},
         "domain": {"x": [0.0, L], "z": [0.0, L], "periodic_x": True, "walls": []},
         "fluid": [{"x": [0.0, L], "z": [0.0, L]}],

@@ -1,0 +1,101 @@
+"""Command line: ``jaxsph run CASE --out result.nc``, ``jaxsph cases``, ``jaxsph schema``."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from . import __version__
+
+
+def _positive(text):
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+    return value
+
+
+def _parser():
+    ap = argparse.ArgumentParser(prog="jaxsph", description="Tis Isat weakly compressible SPH in JAX.")
+    ap.add_argument("--version", action="version", version=f"jaxsph {__version__}")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("run", help="run a case and write its result Dataset to netCDF")
+    r.add_argument("case", help="built-in case name (see `jaxsph cases`) or path to a TOML file")
+    r.add_argument("--out", required=True, help="result file (netCDF4), written atomically")
+    r.add_argument("--d", type=_positive, metavar="METRES", help="particle size d (m)")
+    r.add_argument("--t-end", type=_positive, metavar="SECONDS", help="end time (s)")
+    r.add_argument("--avis", type=float, help="eddy viscosity coefficient between particles (Eq. 8)")
+    r.add_argument("--bvis", type=float, help="eddy viscosity coefficient wall-particle (Eq. 9)")
+    r.add_argument("--h-over-d", type=float, help="smoothing-length ratio h/d (1.0-2.0)")
+    r.add_argument("--precision", choices=["float32", "float64"], help="floating-point precision")
+    r.add_argument("--snapshots", action="store_true", help="store particle positions/velocities at outputs")
+    r.add_argument("--quiet", action="store_true", help="no progress display")
+
+    sub.add_parser("cases", help="list the built-in cases")
+    sub.add_parser("schema", help="print the case TOML reference (fields, defaults, accepted ranges)")
+    return ap
+
+
+def _run(args) -> int:
+    import jax
+
+    from . import cases, io, simulate
+
+    case = cases.load_case(args.case)
+    raw = case.raw
+    if args.precision:
+        raw.setdefault("time", {})["precision"] = args.precision
+    if args.snapshots:
+        raw.setdefault("output", {})["snapshots"] = True
+    case = cases.case_from_dict(raw, path=case.path).with_overrides(
+        d=args.d, t_end=args.t_end, avis=args.avis, bvis=args.bvis, h_over_d=args.h_over_d)
+    if case.time["precision"] == "float64":
+        jax.config.update("jax_enable_x64", True)
+    s = simulate.setup(case)
+    if not args.quiet:
+        print(f"jaxsph {__version__}: case '{case.name}', {case.dimensions}-D, "
+              f"{int(s.initial.active.sum())} particles, d = {case.d:g} m, dt = {s.dt:.3g} s, {s.n_steps} steps, "
+              f"{case.time['precision']}", file=sys.stderr)
+    try:
+        ds = simulate.run(case, setup_=s, progress=not args.quiet)
+    except simulate.SimulationError as err:
+        print(f"error: {err}", file=sys.stderr)
+        if err.partial is not None:
+            io.write_netcdf(err.partial, args.out)
+            print(f"partial result written to {args.out}", file=sys.stderr)
+        return 3
+    io.write_netcdf(ds, args.out)
+    if not args.quiet:
+        print(f"wrote {args.out}: {ds.attrs['n_steps']} steps in {ds.attrs['wall_time_s']:.1f} s "
+              f"(+{ds.attrs['compile_time_s']:.1f} s compile), "
+              f"{ds.attrs['particle_steps_per_s']:.3g} particle-steps/s", file=sys.stderr)
+    return 0
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    from .cases import CaseError
+
+    try:
+        if args.command == "run":
+            return _run(args)
+        if args.command == "cases":
+            from .cases import builtin_cases, load_case
+
+            for name in builtin_cases():
+                c = load_case(name)
+                print(f"{name:16s} {c.dimensions}-D  {c.description}")
+            return 0
+        if args.command == "schema":
+            from .cases import describe_schema
+
+            print(describe_schema())
+            return 0
+    except CaseError as err:
+        print(f"error in case: {err}", file=sys.stderr)
+        return 2
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

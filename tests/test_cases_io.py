@@ -1,0 +1,181 @@
+"""Case validation, netCDF round trip and atomic writes, fault detection, CLI."""
+import math
+import os
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxsph
+from jaxsph import cases, cli, io, observations
+
+
+def _base():
+    return jaxsph.load_case("hydrostatic").raw
+
+
+def _error(raw):
+    with pytest.raises(jaxsph.CaseError) as info:
+        cases.case_from_dict(raw)
+    return str(info.value)
+
+
+def test_malformed_toml_names_file_and_position(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text('name = "x"\ndimensions = 2\n[particles\nd = 0.01\n')
+    with pytest.raises(jaxsph.CaseError, match="malformed TOML") as info:
+        jaxsph.load_case(p)
+    assert "bad.toml" in str(info.value) and "line" in str(info.value)
+
+
+def test_unknown_key_lists_accepted_keys():
+    raw = _base()
+    raw["physics"]["bviss"] = 0.1
+    msg = _error(raw)
+    assert "physics.bviss" in msg and "bvis" in msg and "avis" in msg
+
+
+@pytest.mark.parametrize("section,key,value,expect", [
+    ("physics", "h_over_d", 2.5, "physics.h_over_d"),
+    ("physics", "avis", -0.1, "physics.avis"),
+    ("particles", "d", 0.0, "particles.d"),
+    ("time", "cfl", 0.9, "time.cfl"),
+])
+def test_out_of_range_names_field_and_range(section, key, value, expect):
+    raw = _base()
+    raw[section][key] = value
+    msg = _error(raw)
+    assert expect in msg
+    lo_hi = {"h_over_d": ("1", "2"), "avis": ("0", "1"), "d": ("0.0001", "10"), "cfl": ("0.01", "0.5")}[key]
+    assert all(b in msg for b in lo_hi), msg
+
+
+def test_wrong_type_and_missing_field():
+    raw = _base()
+    raw["particles"]["d"] = "fine"
+    assert "particles.d" in _error(raw)
+    raw = _base()
+    del raw["time"]["t_end"]
+    assert "time.t_end" in _error(raw)
+    raw = _base()
+    raw["fluid"][0]["z"] = [0.0, 0.5]
+    assert "fluid[0].z" in _error(raw)
+
+
+def test_unknown_builtin_lists_builtins():
+    with pytest.raises(jaxsph.CaseError, match="lobovsky2014"):
+        jaxsph.load_case("no-such-case")
+
+
+def test_every_builtin_case_validates_and_round_trips_through_toml(tmp_path):
+    names = jaxsph.builtin_cases()
+    assert {"hydrostatic", "hydrostatic-3d", "ritter", "stoker", "poiseuille", "lobovsky2014",
+            "martin-moyce"} <= set(names)
+    for name in names:
+        case = jaxsph.load_case(name)
+        p = tmp_path / f"{name}.toml"
+        p.write_text(case.to_toml())
+        again = jaxsph.load_case(p)
+        assert again.raw == case.raw
+
+
+def test_lobovsky_case_matches_measurement_geometry():
+    case = jaxsph.load_case("lobovsky2014")
+    obs = observations.lobovsky2014()
+    gauges = case.output["gauges"]
+    for name, x in zip(obs.gauge.values, obs.gauge_x.values):
+        assert gauges[name] == pytest.approx(x, abs=1e-4)
+    assert case.domain["x"] == [0.0, 1.61]
+    assert case.fluid[0]["x"] == [0.0, 0.6] and case.fluid[0]["z"] == [0.0, 0.3]
+    # measured series start at rest at the column height and end at t* = 11.23
+    h1 = obs.water_level.sel(series="H1_2")
+    assert float(h1[0]) == pytest.approx(0.3)
+    assert float(obs.time.max()) * math.sqrt(9.81 / 0.3) == pytest.approx(11.23, abs=0.01)
+
+
+@pytest.fixture(scope="module")
+def short_run():
+    case = jaxsph.load_case("hydrostatic").with_overrides(t_end=0.02)
+    raw = case.raw
+    raw["time"]["output_interval"] = 0.01
+    raw["output"]["snapshots"] = True
+    return jaxsph.run(cases.case_from_dict(raw))
+
+
+def test_netcdf_round_trip_keeps_values_and_attributes(short_run, tmp_path):
+    ds = short_run
+    path = io.write_netcdf(ds, tmp_path / "r.nc")
+    back = io.read_netcdf(path)
+    for name in ds.data_vars:
+        np.testing.assert_array_equal(back[name].values, ds[name].values)
+        assert back[name].attrs["units"] == ds[name].attrs["units"] if "units" in ds[name].attrs else True
+    for key in ("case_toml", "jaxsph_version", "param_avis", "param_bvis", "param_h_over_d",
+                "n_steps", "n_particles", "wall_time_s", "particle_steps_per_s", "status"):
+        assert back.attrs[key] == ds.attrs[key]
+    assert back.depth.attrs["units"] == "m"
+    assert list(back.gauge.values) == ["centre"]
+    # the stored case reproduces the run's case
+    case = cases.case_from_dict(cases.tomllib.loads(back.attrs["case_toml"]))
+    assert case.time["t_end"] == 0.02
+
+
+def test_write_is_atomic_when_writing_fails(short_run, tmp_path):
+    path = tmp_path / "r.nc"
+    io.write_netcdf(short_run, path)
+    before = path.read_bytes()
+    bad = short_run.copy()
+    bad.attrs["unserialisable"] = {"a": 1}  # netCDF attributes cannot hold dicts
+    with pytest.raises(Exception):
+        io.write_netcdf(bad, path)
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["r.nc"]  # no temporary left behind
+
+
+@pytest.mark.parametrize("fault", ["nan", "behind_wall", "outside"])
+def test_fault_is_detected_reported_and_partial_result_kept(fault):
+    case = jaxsph.load_case("hydrostatic").with_overrides(t_end=0.05)
+    raw = case.raw
+    raw["time"]["output_interval"] = 0.01
+    if fault == "outside":
+        raw["domain"]["walls"] = ["x_lower", "z_lower"]
+    case = cases.case_from_dict(raw)
+    s = jaxsph.setup(case)
+    v = np.asarray(s.initial.velocity).copy()
+    x = np.asarray(s.initial.position)
+    k = int(np.argmax(x[:, 0]))  # a particle on the right edge, top layer
+    if fault == "nan":
+        v[k, 0] = np.nan
+    elif fault == "behind_wall":
+        k = int(np.argmin(x[:, 1]))
+        v[k, 1] = -1e3  # crosses the bed within one step
+    else:
+        v[k, 0] = 1e3
+    s.initial = s.initial.replace(velocity=jnp.asarray(v, s.initial.velocity.dtype))
+    with pytest.raises(jaxsph.SimulationError) as info:
+        jaxsph.run(case, setup_=s)
+    err = info.value
+    assert k in err.particles.tolist()
+    assert err.step == 1
+    words = {"nan": "non-finite", "behind_wall": "behind a wall", "outside": "outside"}[fault]
+    assert words in str(err) and "step 1" in str(err)
+    assert err.partial is not None and err.partial.sizes["time"] == 1
+    assert err.partial.attrs["status"].startswith("stopped")
+
+
+def test_cli_runs_a_case_and_writes_a_result(tmp_path, capsys):
+    out = tmp_path / "r.nc"
+    rc = cli.main(["run", "hydrostatic", "--out", str(out), "--t-end", "0.01", "--d", "0.02"])
+    assert rc == 0
+    ds = jaxsph.read_netcdf(out)
+    assert ds.attrs["particle_size_m"] == 0.02
+    assert ds.attrs["status"] == "complete"
+    assert float(ds.time[-1]) == pytest.approx(0.01, rel=0.05)
+    err = capsys.readouterr().err
+    assert "particle-steps/s" in err and "ETA" in err
+
+
+def test_cli_reports_bad_input_without_traceback(tmp_path, capsys):
+    assert cli.main(["run", "hydrostatic", "--out", str(tmp_path / "r.nc"), "--h-over-d", "3"]) == 2
+    msg = capsys.readouterr().err
+    assert "physics.h_over_d" in msg and "Traceback" not in msg
+    assert not (tmp_path / "r.nc").exists()
