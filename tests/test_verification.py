@@ -59,7 +59,7 @@ def test_linear_momentum_conserved_to_round_off():
 
 
 def test_neighbour_overflow_gives_same_result():
-    case = jaxsph.load_case("dambreak-3d").with_overrides(t_end=0.05)
+    case = jaxsph.load_case("dambreak-3d").with_overrides(d=0.015, t_end=0.05)
     raw = case.raw
     raw["time"]["precision"] = "float64"
     raw["time"]["output_interval"] = 0.01
