@@ -90,8 +90,14 @@ def _domain_walls(case, dim):
 
 
 def setup(case: cases_mod.Case, params: Params | None = None, *, h_over_d_max: float | None = None,
-          builder_factory: Callable | None = None) -> Setup:
-    """Build model, domain, neighbour builder, time step and initial state of ``case``."""
+          builder_factory: Callable | None = None, dt: float | None = None) -> Setup:
+    """Build model, domain, neighbour builder, time step and initial state of ``case``.
+
+    h_over_d_max: build the neighbour cutoff for this h/d (>= params.h_over_d), so
+    that h/d can vary (calibration) with static shapes. dt: impose the time step
+    (s) instead of the CFL/viscous value for ``params`` (calibration runs all
+    parameter values with one dt, that of the most restrictive bound).
+    """
     params = params_from_case(case) if params is None else params
     check_params(params)
     dim, d = case.dimensions, case.d
@@ -119,7 +125,11 @@ def setup(case: cases_mod.Case, params: Params | None = None, *, h_over_d_max: f
     nu_max = float(params.nu_laminar) + 4.0 * float(params.avis) * d * v_ref \
         + float(params.bvis) * d * v_ref / walls_mod.L_MIN_FRACTION
     accel_max = g + float(np.linalg.norm(body))
-    dt = float(integrator.time_step(h=h, c_s=c_s, nu_max=nu_max, accel_max=accel_max, cfl=case.time["cfl"]))
+    dt_cfl = float(integrator.time_step(h=h, c_s=c_s, nu_max=nu_max, accel_max=accel_max, cfl=case.time["cfl"]))
+    if dt is None:
+        dt = dt_cfl
+    elif not 0 < dt <= 1.0001 * dt_cfl:
+        raise ValueError(f"dt = {dt} s: accepted range (0, {dt_cfl:.6g}] s (the stability limit for these parameters)")
     output_every = max(1, int(round(case.time["output_interval"] / dt)))
     n_outputs = max(1, int(np.ceil(case.time["t_end"] / (output_every * dt) - 1e-9)))
     factory = builder_factory or (lambda dom, cutoff, skin: nb_mod.JaxMDNeighbors(

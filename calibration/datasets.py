@@ -1,0 +1,54 @@
+"""The shipped measurements as :class:`Observations` in the documented long format.
+
+``data/lobovsky2014/depth_observations.csv`` and
+``data/martin_moyce1952/front_observations.csv`` are derived, by
+:func:`write_derived_files`, from the files copied from ../shared/data (their
+SOURCE.md says where those come from); nothing is added or smoothed.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from jaxsph import observations as raw_obs
+from jaxsph.cases import data_dir
+
+from .observations import Observations, load_csv, write_csv
+
+LOBOVSKY_FILE = "lobovsky2014/depth_observations.csv"
+MARTIN_MOYCE_FILE = "martin_moyce1952/front_observations.csv"
+
+
+def _lobovsky_from_source() -> Observations:
+    ds = raw_obs.lobovsky2014()
+    t, x, h = [], [], []
+    for k in range(ds.sizes["series"]):
+        s = ds.isel(series=k)
+        ok = np.isfinite(s.time.values)
+        t.append(s.time.values[ok])
+        h.append(s.water_level.values[ok])
+        x.append(np.full(ok.sum(), float(s.gauge_x)))
+    t, x, h = (np.concatenate(a) for a in (t, x, h))
+    return Observations("depth", t, x, np.full(t.size, np.nan), h, np.full(t.size, np.nan),
+                        source="Lobovsky et al. (2014), data/lobovsky2014/water_levels_H300.csv")
+
+
+def _martin_moyce_from_source() -> Observations:
+    ds = raw_obs.martin_moyce1952()
+    n = ds.sizes["time"]
+    return Observations("front", ds.time.values, np.full(n, np.nan), np.full(n, np.nan), ds.front_x.values,
+                        np.full(n, np.nan), source="Martin & Moyce (1952) via PySPH, data/martin_moyce1952/")
+
+
+def write_derived_files() -> None:
+    write_csv(_lobovsky_from_source(), data_dir() / LOBOVSKY_FILE)
+    write_csv(_martin_moyce_from_source(), data_dir() / MARTIN_MOYCE_FILE)
+
+
+def lobovsky2014_depths() -> Observations:
+    """Water levels at gauges H1-H4 (all 7 measured series, 300 Hz), depth format."""
+    return load_csv(data_dir() / LOBOVSKY_FILE)
+
+
+def martin_moyce_front() -> Observations:
+    """Surge-front positions, a = 2.25 in column (series pysph_mm_data_2), front format."""
+    return load_csv(data_dir() / MARTIN_MOYCE_FILE)

@@ -1,0 +1,192 @@
+"""Observations to fit: water depths at points and times, and wave-front positions.
+
+File format (long CSV, one observation per row, SI units fixed by the column names):
+
+    depth:  time_s, x_m[, y_m], depth_m[, sigma_m]
+    front:  time_s, front_x_m[, sigma_m]
+
+``y_m`` defaults to the channel axis (y = 0, 3-D cases only); ``sigma_m`` is the
+observation's standard uncertainty (m), defaulting to the job's noise floor. A
+gauge hydrograph is many rows with one (x, y); an axis profile is many rows with
+one time. The equivalent xarray layout (``to_dataset``/``from_dataset``) has one
+dimension ``obs`` with variables ``depth`` (or ``front_x``), ``sigma`` and
+coordinates ``time``, ``x``, ``y``, and ``kind`` = "depth" | "front" in attrs.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+
+class ObservationError(ValueError):
+    """An observation file or dataset is malformed or does not fit the case."""
+
+
+DEPTH_COLUMNS = ("time_s", "x_m", "y_m", "depth_m", "sigma_m")
+FRONT_COLUMNS = ("time_s", "front_x_m", "sigma_m")
+MAX_DEPTH_M = 100.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Observations:
+    """A set of observations of one kind ("depth" or "front").
+
+    time (K,) s; x, y (K,) m (front: x, y unused = nan); value (K,) m; sigma (K,) m
+    (nan where the file gave none); source: provenance text.
+    """
+
+    kind: str
+    time: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    value: np.ndarray
+    sigma: np.ndarray
+    source: str = ""
+
+    @property
+    def size(self) -> int:
+        return int(self.time.size)
+
+    def points(self) -> np.ndarray:
+        """Unique horizontal observation points (P, 2) and the index (K,) of each row's point."""
+        xy = np.stack([self.x, np.nan_to_num(self.y)], -1)
+        uniq, inverse = np.unique(xy, axis=0, return_inverse=True)
+        return uniq, inverse.reshape(-1)
+
+    def with_sigma(self, default: float) -> "Observations":
+        s = np.where(np.isfinite(self.sigma), self.sigma, default)
+        return dataclasses.replace(self, sigma=s)
+
+    def validate_for(self, case) -> "Observations":
+        """Check that every observation lies inside the case's domain and time span."""
+        t_end = case.time["t_end"]
+        bad = np.flatnonzero((self.time < 0) | (self.time > t_end * (1 + 1e-9)))
+        if bad.size:
+            raise ObservationError(f"{bad.size} observation time(s) outside the case's time span [0, {t_end}] s, "
+                                   f"first: row {bad[0] + 1}, time_s = {self.time[bad[0]]}")
+        if self.kind == "depth":
+            lo, hi = case.domain["x"]
+            bad = np.flatnonzero((self.x < lo) | (self.x > hi))
+            if bad.size:
+                raise ObservationError(f"{bad.size} observation point(s) outside domain.x = [{lo}, {hi}] m, "
+                                       f"first: row {bad[0] + 1}, x_m = {self.x[bad[0]]}")
+            if case.dimensions == 3:
+                lo, hi = case.domain["y"]
+                y = np.nan_to_num(self.y)
+                bad = np.flatnonzero((y < lo) | (y > hi))
+                if bad.size:
+                    raise ObservationError(f"observation y_m = {y[bad[0]]} (row {bad[0] + 1}) outside "
+                                           f"domain.y = [{lo}, {hi}] m")
+            elif np.any(np.isfinite(self.y) & (self.y != 0)):
+                raise ObservationError("y_m given for a 2-D case: the 2-D model is the channel axis only")
+        return self
+
+    def to_dataset(self) -> xr.Dataset:
+        name = "depth" if self.kind == "depth" else "front_x"
+        long = "observed water depth" if self.kind == "depth" else "observed wave-front position"
+        return xr.Dataset(
+            {name: ("obs", self.value, {"units": "m", "long_name": long}),
+             "sigma": ("obs", self.sigma, {"units": "m", "long_name": "observation standard uncertainty"})},
+            coords={"time": ("obs", self.time, {"units": "s", "long_name": "time after the gate opens"}),
+                    "x": ("obs", self.x, {"units": "m", "long_name": "distance along the channel"}),
+                    "y": ("obs", self.y, {"units": "m", "long_name": "distance from the channel axis"})},
+            attrs={"kind": self.kind, "source": self.source})
+
+
+def from_dataset(ds: xr.Dataset) -> Observations:
+    kind = ds.attrs.get("kind")
+    if kind not in ("depth", "front"):
+        raise ObservationError(f"dataset attribute kind = {kind!r}: accepted 'depth' or 'front'")
+    name = "depth" if kind == "depth" else "front_x"
+    for v in (name, "time"):
+        if v not in ds:
+            raise ObservationError(f"dataset lacks variable '{v}'")
+        if ds[v].attrs.get("units") not in ("m", "s"):
+            raise ObservationError(f"variable '{v}' must have units 'm' or 's', got {ds[v].attrs.get('units')!r}")
+    k = ds.sizes["obs"]
+    get = lambda v: np.asarray(ds[v].values, float) if v in ds else np.full(k, np.nan)
+    obs = Observations(kind, get("time"), get("x"), get("y"), get(name), get("sigma"),
+                       str(ds.attrs.get("source", "")))
+    _check_values(obs, "dataset")
+    return obs
+
+
+def _check_values(obs: Observations, where: str):
+    if obs.size == 0:
+        raise ObservationError(f"{where}: no observations")
+    checks = [("time_s", obs.time, 0.0, 1e6), ("value", obs.value, 0.0, MAX_DEPTH_M)]
+    if obs.kind == "depth":
+        checks.append(("x_m", obs.x, -1e6, 1e6))
+    for name, v, lo, hi in checks:
+        bad = np.flatnonzero(~np.isfinite(v) | (v < lo) | (v > hi))
+        if bad.size:
+            raise ObservationError(f"{where}: {name} = {v[bad[0]]} in row {bad[0] + 1}: accepted range "
+                                   f"[{lo}, {hi}] (finite)")
+    bad = np.flatnonzero(np.isfinite(obs.sigma) & ~(obs.sigma > 0))
+    if bad.size:
+        raise ObservationError(f"{where}: sigma_m = {obs.sigma[bad[0]]} in row {bad[0] + 1}: must be > 0")
+
+
+def load_csv(path) -> Observations:
+    """Read a long-format observation CSV (depth or front, told apart by its columns)."""
+    path = Path(path)
+    if not path.exists():
+        raise ObservationError(f"{path}: file not found")
+    with path.open(newline="") as f:
+        rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
+    if not rows:
+        raise ObservationError(f"{path}: empty file")
+    header = [h.strip() for h in rows[0]]
+    if "depth_m" in header:
+        kind, required, allowed = "depth", ("time_s", "x_m", "depth_m"), DEPTH_COLUMNS
+    elif "front_x_m" in header:
+        kind, required, allowed = "front", ("time_s", "front_x_m"), FRONT_COLUMNS
+    else:
+        raise ObservationError(f"{path}: header {header} has neither depth_m (columns {', '.join(DEPTH_COLUMNS)})"
+                               f" nor front_x_m (columns {', '.join(FRONT_COLUMNS)})")
+    unknown = [h for h in header if h not in allowed]
+    missing = [h for h in required if h not in header]
+    if unknown or missing:
+        raise ObservationError(f"{path}: unknown column(s) {unknown}, missing {missing}; "
+                               f"accepted columns: {', '.join(allowed)} (units in the names: s, m)")
+    data = {h: [] for h in header}
+    for k, row in enumerate(rows[1:], start=2):
+        if len(row) != len(header):
+            raise ObservationError(f"{path}, line {k}: {len(row)} fields, expected {len(header)}")
+        for h, text in zip(header, row):
+            text = text.strip()
+            try:
+                data[h].append(float(text) if text else math.nan)
+            except ValueError:
+                raise ObservationError(f"{path}, line {k}: column '{h}' is not a number: {text!r}") from None
+    col = lambda h: np.asarray(data[h], float) if h in data else np.full(len(rows) - 1, np.nan)
+    value = col("depth_m" if kind == "depth" else "front_x_m")
+    obs = Observations(kind, col("time_s"), col("x_m") if kind == "depth" else np.full(value.size, np.nan),
+                       col("y_m"), value, col("sigma_m"), source=str(path))
+    _check_values(obs, str(path))
+    return obs
+
+
+def write_csv(obs: Observations, path) -> Path:
+    path = Path(path)
+    cols = ["time_s", "x_m", "y_m", "depth_m", "sigma_m"] if obs.kind == "depth" else ["time_s", "front_x_m", "sigma_m"]
+    vals = ([obs.time, obs.x, obs.y, obs.value, obs.sigma] if obs.kind == "depth"
+            else [obs.time, obs.value, obs.sigma])
+    keep = [k for k, v in enumerate(vals) if cols[k] in ("time_s", "x_m", "depth_m", "front_x_m")
+            or np.any(np.isfinite(v))]
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow([cols[k] for k in keep])
+        for row in zip(*[vals[k] for k in keep]):
+            w.writerow(["" if not np.isfinite(v) else f"{v:.9g}" for v in row])
+    return path
+
+
+def select(obs: Observations, mask) -> Observations:
+    m = np.asarray(mask, bool)
+    return dataclasses.replace(obs, time=obs.time[m], x=obs.x[m], y=obs.y[m], value=obs.value[m], sigma=obs.sigma[m])

@@ -1,0 +1,126 @@
+"""Calibration building blocks: parameters, observation files, the exact forward-mode Jacobian."""
+import numpy as np
+import pytest
+
+import jaxsph
+from calibration import Parameter, ParameterError, ParameterSpace, Problem, load_csv, space_from_dict
+from calibration import observations as obs_mod
+from calibration.estimators import ForwardMode
+from calibration.rollout import gaussian_filter_matrix, interpolation_matrix
+
+
+def _space():
+    return ParameterSpace((Parameter("avis", 0.001, 0.1, 0.01), Parameter("bvis", 1e-5, 0.01, 0.001),
+                           Parameter("h_over_d", 1.0, 1.5, 1.1)))
+
+
+def test_unconstrained_transform_round_trips_and_stays_inside_bounds():
+    sp = _space()
+    theta = np.array([0.02, 0.004, 1.3])
+    u = sp.to_unconstrained(theta)
+    np.testing.assert_allclose(sp.from_unconstrained(u), theta, rtol=1e-12)
+    far = sp.from_unconstrained(np.array([-50.0, 50.0, 0.0]))
+    assert np.all(far >= sp.lower) and np.all(far <= sp.upper)
+    # the analytic Jacobian of the transform matches a difference quotient
+    e = 1e-6
+    num = (sp.from_unconstrained(u + e) - sp.from_unconstrained(u - e)) / (2 * e)
+    np.testing.assert_allclose(sp.dtheta_du(theta), num, rtol=1e-6)
+
+
+@pytest.mark.parametrize("spec,field", [
+    ({"avis": {"lower": 0.0, "upper": 2.0}}, "avis"),
+    ({"h_over_d": {"lower": 0.5, "upper": 1.5}}, "h_over_d"),
+    ({"bvis": {"lower": 0.01, "upper": 0.001}}, "bvis"),
+    ({"nu": {"lower": 0.0, "upper": 1.0}}, "nu"),
+    ({"avis": {"lower": 0.001, "upper": 0.1, "start": 0.5}}, "start"),
+    ({"avis": {"lower": 0.001, "upper": 0.1, "step": 0.5}}, "step"),
+])
+def test_bad_parameter_specs_are_named(spec, field):
+    with pytest.raises(ParameterError, match=field):
+        space_from_dict(spec)
+
+
+def test_filter_and_interpolation_preserve_constants_and_lines():
+    t = np.linspace(0.0, 1.0, 101)
+    f = gaussian_filter_matrix(t, 0.05)
+    np.testing.assert_allclose(f @ np.ones_like(t), 1.0, rtol=1e-12)
+    # a symmetric filter leaves a straight line unchanged away from the record's ends
+    line = 2.0 * t + 1.0
+    inner = (t > 0.3) & (t < 0.7)  # 6 tau from the ends: truncation ~exp(-18)
+    np.testing.assert_allclose((f @ line)[inner], line[inner], rtol=1e-9)
+    m = interpolation_matrix(t, np.array([0.0, 0.333, 1.0]))
+    np.testing.assert_allclose(m @ line, 2.0 * np.array([0.0, 0.333, 1.0]) + 1.0, rtol=1e-12)
+
+
+def test_observation_csv_round_trip_and_clear_errors(tmp_path):
+    p = tmp_path / "obs.csv"
+    p.write_text("time_s,x_m,depth_m,sigma_m\n0.1,0.3,0.25,0.002\n0.2,0.3,0.21,\n")
+    obs = load_csv(p)
+    assert obs.kind == "depth" and obs.size == 2
+    assert np.isnan(obs.sigma[1]) and obs.with_sigma(0.005).sigma[1] == 0.005
+    q = obs_mod.write_csv(obs, tmp_path / "again.csv")
+    again = load_csv(q)
+    np.testing.assert_allclose(again.value, obs.value)
+
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time_s,x_m,depth_mm\n0.1,0.3,250\n")
+    with pytest.raises(obs_mod.ObservationError, match="depth_m"):
+        load_csv(bad)
+    bad.write_text("time_s,x_m,depth_m\n0.1,0.3,-0.2\n")
+    with pytest.raises(obs_mod.ObservationError, match="row 1"):
+        load_csv(bad)
+    bad.write_text("time_s,x_m,depth_m,colour\n0.1,0.3,0.2,red\n")
+    with pytest.raises(obs_mod.ObservationError, match="colour"):
+        load_csv(bad)
+    case = jaxsph.load_case("lobovsky2014")
+    outside = tmp_path / "outside.csv"
+    outside.write_text("time_s,x_m,depth_m\n0.1,2.5,0.2\n")
+    with pytest.raises(obs_mod.ObservationError, match="domain.x"):
+        load_csv(outside).validate_for(case)
+    late = tmp_path / "late.csv"
+    late.write_text("time_s,x_m,depth_m\n5.0,0.3,0.2\n")
+    with pytest.raises(obs_mod.ObservationError, match="time span"):
+        load_csv(late).validate_for(case)
+
+
+def test_shipped_observation_files_load_and_fit_their_cases():
+    from calibration import datasets
+
+    lob = datasets.lobovsky2014_depths()
+    assert set(np.round(np.unique(lob.x), 4)) == {0.3, 0.865, 1.114, 1.3625}
+    lob.validate_for(jaxsph.load_case("lobovsky2014"))
+    mm = datasets.martin_moyce_front()
+    assert mm.kind == "front" and mm.size == 15
+    mm.validate_for(jaxsph.load_case("martin-moyce"))
+
+
+@pytest.fixture(scope="module")
+def short_problem():
+    # a short float64 window, well inside the predictability horizon (benchmarks/chaos.py)
+    raw = jaxsph.load_case("lobovsky2014").with_overrides(d=0.03, t_end=0.12).raw
+    raw["time"]["precision"] = "float64"
+    case = jaxsph.cases.case_from_dict(raw)
+    t = np.linspace(0.0, 0.12, 13)
+    obs = obs_mod.Observations("depth", np.tile(t, 2), np.repeat([0.3, 0.7], t.size),
+                               np.full(2 * t.size, np.nan), np.full(2 * t.size, 0.2),
+                               np.full(2 * t.size, np.nan))
+    return Problem(case, _space(), obs, tau=0.01)
+
+
+def test_forward_mode_matches_small_step_differences_inside_the_horizon(short_problem):
+    pr = short_problem
+    theta = np.array([0.01, 0.001, 1.1])
+    est = ForwardMode()(pr, theta)
+    assert pr.n_steps > 250
+    for k, name in enumerate(pr.space.names):
+        e = np.zeros(3)
+        e[k] = 1e-6 * theta[k]
+        fd = (pr.predict(theta + e) - pr.predict(theta - e)) / (2 * e[k])
+        jk = est.jacobian[:, k]
+        assert np.linalg.norm(fd) > 0, name
+        # Measured: 5e-5 relative (avis). Truncation of a 1e-6 central difference is
+        # ~1e-12; what remains is float64 round-off amplified by the rollout (the pair
+        # order changes when a neighbour rebuild happens at theta+e but not at theta-e)
+        # and divided by the step. 1e-3 is two decades above it and two below the 10 %
+        # that defines the predictability horizon.
+        assert np.linalg.norm(jk - fd) <= 1e-3 * np.linalg.norm(fd), name
