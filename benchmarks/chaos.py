@@ -70,25 +70,31 @@ def horizon(problem, space, theta):
     return rows
 
 
-def noise(problem, space, theta, members, taus):
+def noise(problem, space, theta, members, taus, params=None, split=None):
     def series(th, m):
         return problem.raw_series(th, member=m)[0]  # (T, 4)
 
     base = np.stack([series(theta, m) for m in range(members)])
     out = []
+    t = problem.t_grid
+    windows = {"all": t >= 0} if split is None else {"all": t >= 0, f"t<{split}": t < split, f"t>={split}": t >= split}
     for k, name in enumerate(space.names):
+        if params and name not in params:
+            continue
         th = theta.copy()
         th[k] *= 1.1
         pert = np.stack([series(th, m) for m in range(members)])
         for tau in taus:
-            f = gaussian_filter_matrix(problem.t_grid, tau)
+            f = gaussian_filter_matrix(t, tau)
             b = np.einsum("st,mtg->msg", f, base)
             p = np.einsum("st,mtg->msg", f, pert)
-            spread = np.sqrt(np.mean(np.var(b, axis=0, ddof=1)))  # per-realisation rms spread (m)
-            paired = p - b  # common random numbers: same lattice
-            change = np.sqrt(np.mean(np.mean(paired, 0) ** 2))  # rms systematic change of the mean (m)
-            se = np.sqrt(np.mean(np.var(paired, 0, ddof=1) / members))
-            out.append((name, tau, spread, change, se, change / max(se, 1e-300)))
+            for wname, w in windows.items():
+                bw, pw = b[:, w], p[:, w]
+                spread = np.sqrt(np.mean(np.var(bw, axis=0, ddof=1)))  # per-realisation rms spread (m)
+                paired = pw - bw  # common random numbers: same lattice
+                change = np.sqrt(np.mean(np.mean(paired, 0) ** 2))  # rms change of the mean (m)
+                se = np.sqrt(np.mean(np.var(paired, 0, ddof=1) / members))
+                out.append((name, tau, wname, spread, change, se, change / max(se, 1e-300)))
     return out
 
 
@@ -99,6 +105,8 @@ def main():
     ap.add_argument("--t-end", type=float, default=1.964)
     ap.add_argument("--delta", type=float, default=0.1)
     ap.add_argument("--skip-horizon", action="store_true")
+    ap.add_argument("--params", nargs="*", default=None, help="subset of avis bvis h_over_d for the noise table")
+    ap.add_argument("--split", type=float, default=0.8, help="window boundary (s) of the noise table")
     args = ap.parse_args()
     problem, space = make_problem(args.d, args.t_end, args.delta)
     theta = np.array([0.01, 0.001, 1.1])
@@ -112,11 +120,12 @@ def main():
         for name, n_h, t_h, rate, mx in horizon(problem, space, theta):
             print(f"| {name} | {n_h} | {t_h:.3f} | {rate:.4f} (e-fold every {1 / rate if rate > 0 else np.inf:.0f}) "
                   f"| {mx:.3g} |")
-    print(f"\n| parameter (+10 %) | tau (s) | realisation spread (mm) | change of ensemble mean (mm) | "
+    print(f"\n| parameter (+10 %) | tau (s) | window | realisation spread (mm) | change of ensemble mean (mm) | "
           f"s.e. of change (mm) | change / s.e. |")
-    print("|---|---|---|---|---|---|")
-    for name, tau, spread, change, se, snr in noise(problem, space, theta, args.members, [0.0, 0.02, 0.05, 0.1]):
-        print(f"| {name} | {tau} | {1e3 * spread:.2f} | {1e3 * change:.2f} | {1e3 * se:.2f} | {snr:.1f} |")
+    print("|---|---|---|---|---|---|---|")
+    for name, tau, wname, spread, change, se, snr in noise(problem, space, theta, args.members,
+                                                            [0.0, 0.02, 0.05, 0.1], args.params, args.split):
+        print(f"| {name} | {tau} | {wname} | {1e3 * spread:.2f} | {1e3 * change:.2f} | {1e3 * se:.2f} | {snr:.1f} |")
     print(f"# wall time {time.time() - t0:.0f} s")
 
 

@@ -48,12 +48,10 @@ def measure(case_name, d, steps, precision):
     # forced rebuild: every particle displaced by more than skin/2 triggers jax-md's rebuild
     shift = jnp.zeros_like(state0.position).at[:, -1].set(0.6 * s.builder.skin)
     upd = jax.jit(s.builder.update)
-    x_a, x_b = state0.position + shift, state0.position
-    flip = [0]
+    x_moved = state0.position + shift  # against nbrs (reference = state0): always rebuilds
 
     def rebuild():
-        flip[0] ^= 1
-        return upd(x_a if flip[0] else x_b, nbrs).idx
+        return upd(x_moved, nbrs).idx
     t_rebuild = _best(rebuild)
 
     advance = simulate.make_advance(s.model, s.domain, s.builder, s.dt, steps)

@@ -58,11 +58,37 @@ class FitResult:
         return "\n".join(lines)
 
 
-def residuals(problem: Problem, y, sigma):
-    return (y - problem.filtered_observations()) / sigma
+def _as_list(problems):
+    problems = list(problems) if isinstance(problems, (list, tuple)) else [problems]
+    names = problems[0].space.names
+    for pr in problems[1:]:
+        if pr.space.names != names or not np.allclose(pr.space.lower, problems[0].space.lower) \
+                or not np.allclose(pr.space.upper, problems[0].space.upper):
+            raise ValueError("all problems of one fit must share the same parameters and bounds")
+    return problems
 
 
-def effective_samples(problem: Problem) -> float:
+def joint_estimate(problems, estimator, theta) -> Estimate:
+    """One estimate over several problems (cases): rows stacked, costs summed."""
+    ests = [estimator(pr, theta) for pr in problems]
+    se = None if any(e.jacobian_se is None for e in ests) else np.concatenate([e.jacobian_se for e in ests])
+    return Estimate(np.concatenate([e.y for e in ests]), np.concatenate([e.jacobian for e in ests]),
+                    np.concatenate([e.members_y for e in ests], axis=1)
+                    if len({e.members_y.shape[0] for e in ests}) == 1 else ests[0].members_y,
+                    se, sum(e.simulations for e in ests), sum(e.wall_time_s for e in ests))
+
+
+def observed(problems) -> np.ndarray:
+    return np.concatenate([pr.filtered_observations() for pr in problems])
+
+
+def residuals(problems, y, sigma):
+    return (y - observed(problems)) / sigma
+
+
+def effective_samples(problem) -> float:
+    if isinstance(problem, (list, tuple)):
+        return sum(effective_samples(p) for p in problem)
     """Independent observations: a time-filtered dense record decorrelates over
     about sqrt(2 pi) tau, so K samples spanning T carry ~T / (sqrt(2 pi) tau)."""
     obs = problem.observations
@@ -77,13 +103,15 @@ def effective_samples(problem: Problem) -> float:
     return total
 
 
-def uncertainty(problem: Problem, theta, jac, r, sigma):
+def uncertainty(problems, theta, jac, r, sigma):
     """Covariance (P, P) of theta from the Jacobian (K, P) of the predictions and
     the weighted residuals r (K,): (J^T W J)^-1 s^2, inflated by K / K_eff for
     the time correlation of filtered records, s^2 the reduced chi-square (at least 1)."""
     k, p = jac.shape
     jw = jac / sigma[:, None]
-    k_eff = effective_samples(problem)
+    problems = _as_list(problems)
+    space = problems[0].space
+    k_eff = effective_samples(problems)
     dof = max(k_eff - p, 1.0)
     s2 = max(float(r @ r) * (k_eff / k) / dof, 1.0)
     info = jw.T @ jw * (k_eff / k)
@@ -95,43 +123,54 @@ def uncertainty(problem: Problem, theta, jac, r, sigma):
     ci = np.stack([theta - 1.96 * sd, theta + 1.96 * sd], -1)
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(sd, sd)
-    width = problem.space.upper - problem.space.lower
+    width = space.upper - space.lower
     identifiable = np.isfinite(sd) & (2 * 1.96 * sd < width)
-    for name, ok in zip(problem.space.names, identifiable):
+    for name, ok in zip(space.names, identifiable):
         if not ok:
             warnings.warn(f"parameter '{name}' is not identifiable from these observations: its 95 % interval "
                           f"is wider than its bounds", stacklevel=2)
     return cov, ci, corr, identifiable
 
 
-def _sigma(problem, noise_floor):
-    return np.where(np.isfinite(problem.observations.sigma), problem.observations.sigma, noise_floor)
+def _sigma(problems, noise_floor):
+    s = np.concatenate([pr.observations.sigma for pr in problems])
+    return np.where(np.isfinite(s), s, noise_floor)
 
 
-def levenberg_marquardt(problem: Problem, estimator, *, start=None, noise_floor=0.005, max_iter=10,
-                        tol=1e-3, damping=1e-2, progress=True, callback=None) -> FitResult:
+def levenberg_marquardt(problems, estimator, *, start=None, noise_floor=0.005, max_iter=10,
+                        tol=1e-3, damping=1e-2, progress=True, callback=None, history=None) -> FitResult:
     """Levenberg-Marquardt on the unconstrained coordinates with ``estimator``'s Jacobian.
 
     noise_floor: sigma (m) for observations without one (measure it: benchmarks/chaos.py).
     tol: stop when the relative loss decrease of an accepted step is below tol.
     callback(iteration) is called after every iteration (e.g. to append to a file).
+    problems: one :class:`Problem` or several sharing the parameters (a joint fit).
+    history: iterations of an interrupted fit to resume from (its last accepted
+    iterate and damping are the starting point).
     """
-    sp = problem.space
+    problems = _as_list(problems)
+    sp = problems[0].space
+    history = list(history or [])
+    accepted = [it for it in history if it.accepted]
+    if accepted:
+        start, damping = accepted[-1].theta, accepted[-1].damping
     theta = np.asarray(sp.start if start is None else start, float)
     u = sp.to_unconstrained(theta)
-    sigma = _sigma(problem, noise_floor)
-    t_start = time.perf_counter()
-    history, sims = [], 0.0
+    sigma = _sigma(problems, noise_floor)
+    t_start = time.perf_counter() - (history[-1].wall_time_s if history else 0.0)
+    sims = history[-1].simulations if history else 0.0
 
     def evaluate(th):
-        est: Estimate = estimator(problem, th)
-        r = residuals(problem, est.y, sigma)
+        est: Estimate = joint_estimate(problems, estimator, th)
+        r = residuals(problems, est.y, sigma)
         return est, r, 0.5 * float(r @ r) / r.size
 
     est, r, loss = evaluate(theta)
     sims += est.simulations
     lam = damping
-    for it in range(max_iter):
+    rel = np.inf
+    n_done = sum(1 for it in history if it.gradient is not None)
+    for it in range(n_done, max_iter):
         ju = (est.jacobian / sigma[:, None]) * sp.dtheta_du(theta)[None, :]
         g = ju.T @ r / r.size
         a = ju.T @ ju / r.size
@@ -157,34 +196,41 @@ def levenberg_marquardt(problem: Problem, estimator, *, start=None, noise_floor=
                 break
             history.append(Iteration(th_new.copy(), loss_new, None, None, False, lam, sims,
                                      time.perf_counter() - t_start))
+            if callback:
+                callback(history[-1])
             lam *= 4
         if not improved or rel < tol:
             break
     history.append(Iteration(theta.copy(), loss, None, est.jacobian.copy(), True, lam, sims,
                              time.perf_counter() - t_start))
-    cov, ci, corr, ident = uncertainty(problem, theta, est.jacobian, r, sigma)
+    if callback:
+        callback(history[-1])
+    cov, ci, corr, ident = uncertainty(problems, theta, est.jacobian, r, sigma)
     return FitResult(sp.names, theta, loss, history, cov, ci, corr, ident, sims,
-                     time.perf_counter() - t_start, est.y, problem.filtered_observations())
+                     time.perf_counter() - t_start, est.y, observed(problems))
 
 
-def nelder_mead(problem: Problem, *, members=8, start=None, noise_floor=0.005, max_evals=60,
-                progress=True) -> FitResult:
+def nelder_mead(problems, *, members=8, start=None, noise_floor=0.005, max_evals=60,
+                progress=True, callback=None) -> FitResult:
     """Derivative-free baseline: Nelder-Mead (scipy) on the same ensemble-mean loss."""
     from scipy.optimize import minimize
 
-    sp = problem.space
+    problems = _as_list(problems)
+    sp = problems[0].space
     theta0 = np.asarray(sp.start if start is None else start, float)
-    sigma = _sigma(problem, noise_floor)
+    sigma = _sigma(problems, noise_floor)
     t_start = time.perf_counter()
     history = []
 
     def loss_u(u):
         th = sp.from_unconstrained(np.asarray(u, float))
-        y = np.mean([problem.predict(th, member=m) for m in range(members)], 0)
-        r = residuals(problem, y, sigma)
+        y = np.concatenate([np.mean([pr.predict(th, member=m) for m in range(members)], 0) for pr in problems])
+        r = residuals(problems, y, sigma)
         val = 0.5 * float(r @ r) / r.size
-        history.append(Iteration(th.copy(), val, None, None, True, 0.0, members * (len(history) + 1),
-                                 time.perf_counter() - t_start))
+        history.append(Iteration(th.copy(), val, None, None, True, 0.0,
+                                 members * len(problems) * (len(history) + 1), time.perf_counter() - t_start))
+        if callback:
+            callback(history[-1])
         if progress:
             print(f"evaluation {len(history)}: loss {val:.5g}  theta {np.round(th, 6).tolist()}", file=sys.stderr)
         return val
@@ -192,5 +238,5 @@ def nelder_mead(problem: Problem, *, members=8, start=None, noise_floor=0.005, m
     res = minimize(loss_u, sp.to_unconstrained(theta0), method="Nelder-Mead",
                    options={"maxfev": max_evals, "xatol": 1e-2, "fatol": 1e-6})
     theta = sp.from_unconstrained(np.asarray(res.x, float))
-    return FitResult(sp.names, theta, float(res.fun), history, simulations=members * len(history),
+    return FitResult(sp.names, theta, float(res.fun), history, simulations=members * len(problems) * len(history),
                      wall_time_s=time.perf_counter() - t_start)

@@ -145,10 +145,12 @@ class Problem:
 
         return series
 
-    def _compiled(self, member, n_outputs, kind):
-        key = (member, n_outputs, kind)
+    def _compiled(self, n_outputs, kind):
+        # One compiled function for all members: they differ only in the initial
+        # state (same model, domain, cutoff); jit re-specialises if a buffer size differs.
+        key = (n_outputs, kind)
         if key not in self._jit_cache:
-            s = self.setup(member)
+            s = self.setup(0)
             series = self._series_fn(s, n_outputs)
             if kind == "value":
                 fn = jax.jit(series)
@@ -160,8 +162,7 @@ class Problem:
         return self._jit_cache[key]
 
     def _neighbors(self, member, extra=0):
-        s = self.setup(member)
-        return s.builder.allocate(s.initial.position, extra_capacity=extra)
+        return self.setup(0).builder.allocate(self.setup(member).initial.position, extra_capacity=extra)
 
     def raw_series(self, theta, member: int = 0, tangents=None, n_outputs=None):
         """(depth (T, P), front (T,)) on the output grid, unfiltered; with ``tangents``
@@ -171,12 +172,10 @@ class Problem:
         theta = jnp.asarray(theta, s.dtype)
         for extra in (0, 2, 4, 8, 16):
             nbrs = self._neighbors(member, extra)
-            out = self._compiled(member, n_outputs, "value")(theta, s.initial, nbrs)
+            out = self._compiled(n_outputs, "value")(theta, s.initial, nbrs)
             dep, front, ok, overflow = out
             if not bool(overflow):
                 break
-            self._jit_cache.pop((member, n_outputs, "value"), None)
-            self._jit_cache.pop((member, n_outputs, "jvp"), None)
         else:
             raise FaultError("neighbour buffer still overflowing after re-allocation")
         if not bool(ok):
@@ -184,7 +183,7 @@ class Problem:
                              f"member {member}")
         if tangents is None:
             return np.asarray(dep, float), np.asarray(front, float)
-        fn = self._compiled(member, n_outputs, "jvp")
+        fn = self._compiled(n_outputs, "jvp")
         d_dep, d_front = [], []
         for v in np.atleast_2d(tangents):
             (_, _), (ddep, dfront) = fn(theta, jnp.asarray(v, s.dtype), s.initial, nbrs)

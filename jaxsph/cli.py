@@ -31,6 +31,12 @@ def _parser():
     r.add_argument("--snapshots", action="store_true", help="store particle positions/velocities at outputs")
     r.add_argument("--quiet", action="store_true", help="no progress display")
 
+    c = sub.add_parser("calibrate", help="fit avis, bvis, h/d to observations (a calibration job)")
+    c.add_argument("job", help="job TOML file (see calibration.job)")
+    c.add_argument("--out", required=True, help="fit result (netCDF4), rewritten atomically every iteration")
+    c.add_argument("--resume", action="store_true", help="continue from the last iteration stored in --out")
+    c.add_argument("--quiet", action="store_true")
+
     sub.add_parser("cases", help="list the built-in cases")
     sub.add_parser("schema", help="print the case TOML reference (fields, defaults, accepted ranges)")
     return ap
@@ -79,6 +85,17 @@ def main(argv=None) -> int:
     try:
         if args.command == "run":
             return _run(args)
+        if args.command == "calibrate":
+            from calibration import job as job_mod
+
+            try:
+                job = job_mod.load_job(args.job)
+                result = job_mod.run_job(job, args.out, resume=args.resume, progress=not args.quiet)
+            except (job_mod.JobError, ValueError) as err:
+                print(f"error in job: {err}", file=sys.stderr)
+                return 2
+            print(result.summary(), file=sys.stderr)
+            return 0
         if args.command == "cases":
             from .cases import builtin_cases, load_case
 

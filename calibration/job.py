@@ -1,0 +1,243 @@
+"""Calibration jobs: a TOML file naming cases, observations, parameters, estimator
+and optimiser; results appended atomically to a netCDF file after every iteration,
+so a killed job resumes with ``--resume``.
+
+Job file::
+
+    name = "lobovsky-bvis"
+    [[cases]]
+    case = "lobovsky2014"            # built-in name or TOML path
+    observations = "lobovsky2014"    # built-in dataset (lobovsky2014, martin-moyce) or CSV path
+    d = 0.02                         # optional overrides of the case
+    t_end = 1.0
+    [parameters]
+    bvis = { lower = 1e-5, upper = 0.01, start = 0.002 }
+    [estimator]
+    kind = "ensemble-difference"     # or "forward"
+    members = 8
+    rel_step = 0.05
+    [optimizer]
+    kind = "levenberg-marquardt"     # or "nelder-mead"
+    max_iter = 8
+    tol = 1e-3
+    [observable]
+    tau = 0.05                       # time filter (s)
+    noise_floor = 0.005              # sigma (m) of observations without one
+"""
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+import jaxsph
+from jaxsph import io as io_mod
+
+from . import datasets
+from .estimators import EnsembleDifference, ForwardMode
+from .fit import FitResult, Iteration, levenberg_marquardt, nelder_mead
+from .observations import load_csv
+from .parameters import space_from_dict
+from .rollout import Problem
+
+
+class JobError(ValueError):
+    """A calibration job file is malformed; the message names the field."""
+
+
+_TOP = {"name", "description", "cases", "parameters", "estimator", "optimizer", "observable"}
+_CASE = {"case", "observations", "d", "t_end", "precision"}
+_EST = {"kind": ("forward", "ensemble-difference"), "members": (1, 256), "rel_step": (1e-4, 0.5)}
+_OPT = {"kind": ("levenberg-marquardt", "nelder-mead"), "max_iter": (1, 1000), "tol": (0.0, 1.0),
+        "max_evals": (1, 100000)}
+_OBS = {"tau": (0.0, 10.0), "noise_floor": (1e-6, 10.0), "jitter": (0.0, 0.5)}
+BUILTIN_OBSERVATIONS = {"lobovsky2014": datasets.lobovsky2014_depths, "martin-moyce": datasets.martin_moyce_front}
+
+
+def _check_table(prefix, table, spec):
+    if not isinstance(table, dict):
+        raise JobError(f"[{prefix}] must be a table")
+    for key, value in table.items():
+        if key not in spec:
+            raise JobError(f"unknown key '{prefix}.{key}': accepted keys are {', '.join(sorted(spec))}")
+        allowed = spec[key]
+        if isinstance(allowed[0], str):
+            if value not in allowed:
+                raise JobError(f"{prefix}.{key} = {value!r}: accepted values are {', '.join(allowed)}")
+        else:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not allowed[0] <= value <= allowed[1]:
+                raise JobError(f"{prefix}.{key} = {value!r}: accepted range [{allowed[0]}, {allowed[1]}]")
+    return table
+
+
+@dataclasses.dataclass
+class Job:
+    raw: dict
+    problems: list
+    estimator: object
+    optimizer: dict
+    noise_floor: float
+
+    @property
+    def name(self):
+        return self.raw.get("name", "calibration")
+
+
+def job_from_dict(raw: dict, base_dir: Path | None = None) -> Job:
+    unknown = set(raw) - _TOP
+    if unknown:
+        raise JobError(f"unknown key(s) {sorted(unknown)}: accepted top-level keys are {', '.join(sorted(_TOP))}")
+    for key in ("cases", "parameters"):
+        if key not in raw:
+            raise JobError(f"missing required field '{key}'")
+    try:
+        space = space_from_dict(raw["parameters"])
+    except ValueError as err:
+        raise JobError(str(err)) from None
+    est = _check_table("estimator", raw.get("estimator", {}), _EST)
+    opt = _check_table("optimizer", raw.get("optimizer", {}), _OPT)
+    obs_cfg = _check_table("observable", raw.get("observable", {}), _OBS)
+    if not isinstance(raw["cases"], list) or not raw["cases"]:
+        raise JobError("'cases' must be a non-empty array of tables ([[cases]])")
+    problems = []
+    for k, entry in enumerate(raw["cases"]):
+        if not isinstance(entry, dict):
+            raise JobError(f"cases[{k}] must be a table")
+        bad = set(entry) - _CASE
+        if bad:
+            raise JobError(f"unknown key(s) {sorted(bad)} in cases[{k}]: accepted {', '.join(sorted(_CASE))}")
+        for req in ("case", "observations"):
+            if req not in entry:
+                raise JobError(f"missing required field 'cases[{k}].{req}'")
+        case_ref = entry["case"]
+        if base_dir and str(case_ref).endswith(".toml") and not Path(case_ref).is_absolute():
+            case_ref = base_dir / case_ref
+        try:
+            case = jaxsph.load_case(case_ref).with_overrides(d=entry.get("d"), t_end=entry.get("t_end"))
+            if "precision" in entry:
+                r = case.raw
+                r["time"]["precision"] = entry["precision"]
+                case = jaxsph.cases.case_from_dict(r, path=case.path)
+        except jaxsph.CaseError as err:
+            raise JobError(f"cases[{k}]: {err}") from None
+        ref = entry["observations"]
+        if ref in BUILTIN_OBSERVATIONS:
+            obs = BUILTIN_OBSERVATIONS[ref]()
+        else:
+            path = Path(ref) if Path(ref).is_absolute() or base_dir is None else base_dir / ref
+            obs = load_csv(path)
+        # observations beyond a shortened run are dropped, never extrapolated
+        from .observations import select
+        obs = select(obs, obs.time <= case.time["t_end"] * (1 + 1e-9))
+        if obs.size == 0:
+            raise JobError(f"cases[{k}]: no observation lies inside t_end = {case.time['t_end']} s")
+        problems.append(Problem(case, space, obs, tau=float(obs_cfg.get("tau", 0.05)),
+                                jitter=float(obs_cfg.get("jitter", 0.05))))
+    kind = est.get("kind", "ensemble-difference")
+    members = int(est.get("members", 8 if kind == "ensemble-difference" else 1))
+    estimator = (EnsembleDifference(members=members, rel_step=float(est.get("rel_step", 0.05)))
+                 if kind == "ensemble-difference" else ForwardMode(members=members))
+    return Job(raw, problems, estimator, dict(opt), float(obs_cfg.get("noise_floor", 0.005)))
+
+
+def load_job(path) -> Job:
+    path = Path(path)
+    if not path.exists():
+        raise JobError(f"job file not found: {path}")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise JobError(f"{path}: malformed TOML: {err}") from None
+    try:
+        return job_from_dict(raw, base_dir=path.parent)
+    except JobError as err:
+        raise JobError(f"{path}: {err}") from None
+
+
+# --- results ----------------------------------------------------------------
+def _history_dataset(job: Job, history: list, result: FitResult | None) -> xr.Dataset:
+    sp = job.problems[0].space
+    names = sp.names
+    n = len(history)
+    theta = np.array([it.theta for it in history]).reshape(n, len(names))
+    grad = np.array([it.gradient if it.gradient is not None else np.full(len(names), np.nan) for it in history])
+    ds = xr.Dataset(
+        {"theta": (("iteration", "parameter"), theta, {"units": "1", "long_name": "parameter values"}),
+         "loss": ("iteration", np.array([it.loss for it in history]),
+                  {"units": "1", "long_name": "ensemble-mean weighted least-squares loss"}),
+         "gradient": (("iteration", "parameter"), grad.reshape(n, len(names)),
+                      {"units": "1", "long_name": "loss gradient in unconstrained coordinates"}),
+         "accepted": ("iteration", np.array([int(it.accepted) for it in history], np.int8),
+                      {"long_name": "step accepted", "flag_values": np.array([0, 1], np.int8),
+                       "flag_meanings": "rejected accepted"}),
+         "damping": ("iteration", np.array([it.damping for it in history]), {"units": "1"}),
+         "simulations": ("iteration", np.array([it.simulations for it in history]),
+                         {"units": "1", "long_name": "cumulative forward-run equivalents"}),
+         "wall_time": ("iteration", np.array([it.wall_time_s for it in history]),
+                       {"units": "s", "long_name": "cumulative wall time"})},
+        coords={"parameter": ("parameter", np.asarray(names, dtype=object)),
+                "lower": ("parameter", sp.lower, {"long_name": "lower bound"}),
+                "upper": ("parameter", sp.upper, {"long_name": "upper bound"})},
+        attrs={"title": f"jaxsph calibration: {job.name}", "jaxsph_version": jaxsph.__version__,
+               "job_toml": _dump(job.raw), "estimator": repr(job.estimator),
+               "optimizer": repr(job.optimizer), "noise_floor_m": job.noise_floor,
+               "tau_s": job.problems[0].tau, "Conventions": "CF-1.8",
+               "status": "complete" if result is not None else "running"})
+    if result is not None:
+        ds["theta_fit"] = ("parameter", result.theta, {"long_name": "fitted parameter values"})
+        if result.interval95 is not None:
+            ds["interval95"] = (("parameter", "bound"), result.interval95, {"long_name": "95 % interval"})
+            ds["covariance"] = (("parameter", "parameter_b"), result.covariance, {"long_name": "covariance"})
+            ds["correlation"] = (("parameter", "parameter_b"), result.correlation, {"long_name": "correlation"})
+            ds["identifiable"] = ("parameter", result.identifiable.astype(np.int8),
+                                  {"long_name": "95 % interval narrower than the bounds"})
+        if result.y is not None:
+            t = np.concatenate([p.observations.time for p in job.problems])
+            x = np.concatenate([p.observations.x for p in job.problems])
+            ds["simulated"] = ("obs", result.y, {"units": "m", "long_name": "filtered simulated observable at optimum"})
+            ds["observed"] = ("obs", result.y_obs, {"units": "m", "long_name": "filtered observed value"})
+            ds = ds.assign_coords(obs_time=("obs", t, {"units": "s"}), obs_x=("obs", x, {"units": "m"}))
+    return ds
+
+
+def _dump(raw):
+    from jaxsph.cases import _dump_toml
+
+    return _dump_toml(raw)
+
+
+def _read_history(path) -> list:
+    ds = io_mod.read_netcdf(path)
+    out = []
+    for k in range(ds.sizes["iteration"]):
+        g = ds.gradient.values[k]
+        out.append(Iteration(ds.theta.values[k].copy(), float(ds.loss.values[k]),
+                             None if np.all(np.isnan(g)) else g.copy(), None, bool(ds.accepted.values[k]),
+                             float(ds.damping.values[k]), float(ds.simulations.values[k]),
+                             float(ds.wall_time.values[k])))
+    return out
+
+
+def run_job(job: Job, out, *, resume: bool = False, progress: bool = True) -> FitResult:
+    out = Path(out)
+    history = _read_history(out) if resume and out.exists() else []
+    log = list(history)
+
+    def callback(it):
+        log.append(it)
+        io_mod.write_netcdf(_history_dataset(job, log, None), out)
+
+    opt = job.optimizer
+    if opt.get("kind", "levenberg-marquardt") == "nelder-mead":
+        members = getattr(job.estimator, "members", 8)
+        result = nelder_mead(job.problems, members=members, noise_floor=job.noise_floor,
+                             max_evals=int(opt.get("max_evals", 60)), progress=progress, callback=callback)
+    else:
+        result = levenberg_marquardt(job.problems, job.estimator, noise_floor=job.noise_floor,
+                                     max_iter=int(opt.get("max_iter", 8)), tol=float(opt.get("tol", 1e-3)),
+                                     progress=progress, callback=callback, history=history)
+    io_mod.write_netcdf(_history_dataset(job, result.history, result), out)
+    return result
