@@ -94,6 +94,7 @@ class Problem:
         self.interp = interpolation_matrix(self.t_grid, obs.time)
         self._dim = s0.model.dim
         self._jit_cache = {}
+        self._templates = {}
 
     # --- realisations -------------------------------------------------------
     def member_case(self, member: int):
@@ -162,7 +163,17 @@ class Problem:
         return self._jit_cache[key]
 
     def _neighbors(self, member, extra=0):
-        return self.setup(0).builder.allocate(self.setup(member).initial.position, extra_capacity=extra)
+        # jax-md's allocate creates a new cell-list function (a static field of the
+        # NeighborList) on every call, which would recompile the rollout. So one list
+        # is allocated per buffer size and each member's list is an *update* of it: the
+        # members' lattices differ by < skin/2, so the updated list is valid, and
+        # jax-md rebuilds it whenever a particle moves further.
+        if extra not in self._templates:
+            s0 = self.setup(0)
+            self._templates[extra] = s0.builder.allocate(s0.initial.position, extra_capacity=extra)
+            self._update = jax.jit(s0.builder.update)
+        nbrs = self._update(self.setup(member).initial.position, self._templates[extra])
+        return nbrs
 
     def raw_series(self, theta, member: int = 0, tangents=None, n_outputs=None):
         """(depth (T, P), front (T,)) on the output grid, unfiltered; with ``tangents``
