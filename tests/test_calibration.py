@@ -124,3 +124,36 @@ def test_forward_mode_matches_small_step_differences_inside_the_horizon(short_pr
         # and divided by the step. 1e-3 is two decades above it and two below the 10 %
         # that defines the predictability horizon.
         assert np.linalg.norm(jk - fd) <= 1e-3 * np.linalg.norm(fd), name
+
+
+def _job(**over):
+    raw = {"name": "t", "cases": [{"case": "lobovsky2014", "observations": "lobovsky2014", "d": 0.03,
+                                   "t_end": 0.3}],
+           "parameters": {"bvis": {"lower": 1e-5, "upper": 0.01, "start": 0.002}},
+           "estimator": {"kind": "ensemble-difference", "members": 2}}
+    raw.update(over)
+    return raw
+
+
+def test_job_file_is_validated_with_named_fields(tmp_path):
+    from calibration import job as job_mod
+
+    job = job_mod.job_from_dict(_job())
+    pr = job.problems[0]
+    assert pr.observations.time.max() <= 0.3 and pr.observations.size > 100
+    assert job.estimator.members == 2
+    for raw, field in [(_job(estimator={"kind": "adjoint"}), "estimator.kind"),
+                       (_job(estimator={"members": 0}), "estimator.members"),
+                       (_job(optimiser={}), "optimiser"),
+                       (_job(parameters={"bvis": {"lower": 0.1, "upper": 0.01}}), "bvis"),
+                       (_job(cases=[{"case": "lobovsky2014"}]), "cases[0].observations"),
+                       (_job(cases=[{"case": "lobovsky2014", "observations": "lobovsky2014", "d": -1}]),
+                        "particles.d")]:
+        with pytest.raises(job_mod.JobError, match=field.replace("[", r"\[").replace("]", r"\]")):
+            job_mod.job_from_dict(raw)
+    bad = tmp_path / "job.toml"
+    bad.write_text("name = 'x'\n[[cases]\n")
+    from jaxsph import cli
+
+    assert cli.main(["calibrate", str(bad), "--out", str(tmp_path / "fit.nc")]) == 2
+    assert not (tmp_path / "fit.nc").exists()
