@@ -84,6 +84,7 @@ def _vector(min_len=2, max_len=3, item=None):
         if not isinstance(value, list) or not (min_len <= len(value) <= max_len):
             raise CaseError(f"{field}: expected a list of {min_len}-{max_len} numbers, got {value!r}")
         return [item(f"{field}[{k}]", x) for k, x in enumerate(value)]
+    check.doc = f"list of {min_len}-{max_len} numbers"
     return check
 
 
@@ -102,6 +103,7 @@ def _names(allowed):
             if x not in allowed:
                 raise CaseError(f"{field}[{k}] = {x!r} is not accepted: choose from {', '.join(allowed)}")
         return list(value)
+    check.doc = "list of " + "|".join(allowed)
     return check
 
 

@@ -157,3 +157,24 @@ def test_job_file_is_validated_with_named_fields(tmp_path):
 
     assert cli.main(["calibrate", str(bad), "--out", str(tmp_path / "fit.nc")]) == 2
     assert not (tmp_path / "fit.nc").exists()
+
+
+def test_job_writes_every_iteration_and_resumes(tmp_path):
+    from calibration import job as job_mod
+
+    raw = _job(cases=[{"case": "lobovsky2014", "observations": "lobovsky2014", "d": 0.05, "t_end": 0.1}],
+               parameters={"h_over_d": {"lower": 1.0, "upper": 1.5, "start": 1.4}},
+               estimator={"kind": "forward", "members": 1}, optimizer={"max_iter": 1})
+    out = tmp_path / "fit.nc"
+    first = job_mod.run_job(job_mod.job_from_dict(raw), out, progress=False)
+    ds1 = jaxsph.read_netcdf(out)
+    assert ds1.attrs["status"] == "complete" and "interval95" in ds1
+    n1 = ds1.sizes["iteration"]
+    raw["optimizer"] = {"max_iter": 2}
+    second = job_mod.run_job(job_mod.job_from_dict(raw), out, resume=True, progress=False)
+    ds2 = jaxsph.read_netcdf(out)
+    assert ds2.sizes["iteration"] > n1
+    # the resumed history starts with the stored one, unchanged
+    np.testing.assert_allclose(ds2.theta.values[:n1], ds1.theta.values)
+    assert second.loss <= first.loss
+    assert ds2.simulated.attrs["units"] == "m" and ds2.sizes["obs"] == ds2.observed.size
