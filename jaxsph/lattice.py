@@ -10,10 +10,15 @@ from . import eos
 
 def block_lattice(lower, upper, d: float) -> tuple[np.ndarray, np.ndarray]:
     """Cell-centred lattice in the box [lower, upper] (m); returns positions (n, D)
-    and the block's top z (the lattice's free surface, rounded to whole layers)."""
+    and the block's top z (the lattice's free surface, whole layers).
+
+    Only whole cells that fit are filled (a block that is not a multiple of d is
+    filled from its lower corner and comes out smaller): rounding up would put
+    the last particle closer than d/2 to a wall at the block's upper face.
+    """
     lower = np.asarray(lower, float)
     upper = np.asarray(upper, float)
-    counts = np.maximum(1, np.round((upper - lower) / d).astype(int))
+    counts = np.maximum(1, np.floor((upper - lower) / d + 1e-6).astype(int))
     axes = [lower[a] + (np.arange(counts[a]) + 0.5) * d for a in range(len(lower))]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(lower))
     return grid, lower[-1] + counts[-1] * d

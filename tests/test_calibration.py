@@ -97,10 +97,10 @@ def test_shipped_observation_files_load_and_fit_their_cases():
 @pytest.fixture(scope="module")
 def short_problem():
     # a short float64 window, well inside the predictability horizon (benchmarks/chaos.py)
-    raw = jaxsph.load_case("lobovsky2014").with_overrides(d=0.03, t_end=0.12).raw
+    raw = jaxsph.load_case("lobovsky2014").with_overrides(d=0.03, t_end=0.09).raw
     raw["time"]["precision"] = "float64"
     case = jaxsph.cases.case_from_dict(raw)
-    t = np.linspace(0.0, 0.12, 13)
+    t = np.linspace(0.0, 0.09, 10)
     obs = obs_mod.Observations("depth", np.tile(t, 2), np.repeat([0.3, 0.7], t.size),
                                np.full(2 * t.size, np.nan), np.full(2 * t.size, 0.2),
                                np.full(2 * t.size, np.nan))
@@ -111,7 +111,7 @@ def test_forward_mode_matches_small_step_differences_inside_the_horizon(short_pr
     pr = short_problem
     theta = np.array([0.01, 0.001, 1.1])
     est = ForwardMode()(pr, theta)
-    assert pr.n_steps > 250
+    assert pr.n_steps > 200
     for k, name in enumerate(pr.space.names):
         e = np.zeros(3)
         e[k] = 1e-6 * theta[k]

@@ -91,7 +91,8 @@ def test_stoker_plateau_and_bore_speed(stoker_run):
     # Bore speed as the mean speed x_bore(t)/t since the gate opened, which for the
     # self-similar Stoker solution is s; averaged over t* in [5, 6] because the
     # breaking bore's level crossing jitters by ~1 % between outputs. Measured 1.036 s
-    # (the bore forms late after the non-hydrostatic collapse, then runs slightly ahead).
+    # at H/d = 28, 1.025 at H/d = 17 (the bore forms late after the non-hydrostatic
+    # collapse, then runs slightly ahead).
     tstar = ds.time.values * math.sqrt(G / h_l)
     late = tstar >= 5.0
     ratios = [bore_position(dep) / (t * s) for dep, t in zip(ds.depth.values[late], ds.time.values[late])]

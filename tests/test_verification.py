@@ -59,10 +59,11 @@ def test_linear_momentum_conserved_to_round_off():
 
 
 def test_neighbour_overflow_gives_same_result():
-    case = jaxsph.load_case("dambreak-3d").with_overrides(d=0.015, t_end=0.05)
+    # a 2-D dam break whose splash onto the far wall packs particles (t = 0.5 s at d = 30 mm)
+    case = jaxsph.load_case("lobovsky2014").with_overrides(d=0.03, t_end=0.5)
     raw = case.raw
     raw["time"]["precision"] = "float64"
-    raw["time"]["output_interval"] = 0.01
+    raw["time"]["output_interval"] = 0.05
     big = cases.case_from_dict({**raw, "neighbors": {"capacity_multiplier": 3.0}})
     small = cases.case_from_dict({**raw, "neighbors": {"capacity_multiplier": 1.0, "skin": 0.05}})
     ds_big, st_big = jaxsph.run(big, return_state=True)
@@ -74,7 +75,7 @@ def test_neighbour_overflow_gives_same_result():
 
 
 def test_3d_dam_break_stays_symmetric():
-    case = jaxsph.load_case("dambreak-3d")
+    case = jaxsph.load_case("dambreak-3d").with_overrides(d=0.012, t_end=0.15)  # 10 across; wave at gauges by ~0.1 s
     raw = case.raw
     raw["time"]["precision"] = "float64"
     case = cases.case_from_dict(raw)
