@@ -159,12 +159,13 @@ def test_job_file_is_validated_with_named_fields(tmp_path):
     assert not (tmp_path / "fit.nc").exists()
 
 
+@pytest.mark.filterwarnings("ignore:parameter 'h_over_d' is not identifiable")
 def test_job_writes_every_iteration_and_resumes(tmp_path):
     from calibration import job as job_mod
 
     raw = _job(cases=[{"case": "lobovsky2014", "observations": "lobovsky2014", "d": 0.05, "t_end": 0.1}],
                parameters={"h_over_d": {"lower": 1.0, "upper": 1.5, "start": 1.4}},
-               estimator={"kind": "forward", "members": 1}, optimizer={"max_iter": 1})
+               estimator={"kind": "ensemble-difference", "members": 1}, optimizer={"max_iter": 1})
     out = tmp_path / "fit.nc"
     first = job_mod.run_job(job_mod.job_from_dict(raw), out, progress=False)
     ds1 = jaxsph.read_netcdf(out)
