@@ -66,9 +66,8 @@ class EnsembleDifference:
     """Central differences of the ensemble-mean prediction at a macroscopic step.
 
     members: realisations (lattice-jitter seeds 0..members-1), the same at theta and at
-    theta +- step (common random numbers). rel_step: step as a fraction of each
-    parameter's bound width in the unconstrained-free sense, i.e. of theta itself
-    (default 5 %), clipped to stay inside the bounds.
+    theta +- step (common random numbers). rel_step: step as a fraction of theta
+    itself (default 5 %), clipped to stay inside the bounds.
     """
 
     members: int = 8

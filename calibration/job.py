@@ -39,7 +39,7 @@ from jaxsph import io as io_mod
 from . import datasets
 from .estimators import EnsembleDifference, ForwardMode
 from .fit import FitResult, Iteration, levenberg_marquardt, nelder_mead
-from .observations import load_csv
+from .observations import load_csv, select
 from .parameters import space_from_dict
 from .rollout import Problem
 
@@ -130,7 +130,6 @@ def job_from_dict(raw: dict, base_dir: Path | None = None) -> Job:
             path = Path(ref) if Path(ref).is_absolute() or base_dir is None else base_dir / ref
             obs = load_csv(path)
         # observations beyond a shortened run are dropped, never extrapolated
-        from .observations import select
         obs = select(obs, obs.time <= case.time["t_end"] * (1 + 1e-9))
         if obs.size == 0:
             raise JobError(f"cases[{k}]: no observation lies inside t_end = {case.time['t_end']} s")
