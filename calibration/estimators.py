@@ -18,51 +18,61 @@ Jacobian dy/dtheta (K, P)? They differ in how they pay for it:
 from __future__ import annotations
 
 import dataclasses
-import time
-
 import numpy as np
 
+from .parallel import Run, Runner
 from .rollout import Problem
 
 
 @dataclasses.dataclass
 class Estimate:
-    """y (K,) ensemble-mean filtered prediction; jacobian (K, P); members_y (M, K);
-    jacobian_se (K, P) standard error of the Jacobian entries where the estimator has
-    one (else None); simulations: number of forward-run equivalents; wall_time_s."""
+    """y (K,) ensemble-mean filtered prediction; jacobian (K, P) or None for a
+    value-only estimate; members_y (M, K); jacobian_se (K, P) standard error of the
+    Jacobian entries where the estimator has one (else None)."""
 
     y: np.ndarray
-    jacobian: np.ndarray
+    jacobian: np.ndarray | None
     members_y: np.ndarray
-    jacobian_se: np.ndarray | None
-    simulations: float
-    wall_time_s: float
+    jacobian_se: np.ndarray | None = None
+
+
+class _Estimator:
+    members: int
+
+    def value_runs(self, index: int, problem: Problem, theta) -> list[Run]:
+        return [Run(index, tuple(np.asarray(theta, float)), m) for m in range(self.members)]
+
+    def value(self, theta, results) -> Estimate:
+        ys = np.stack(results)
+        return Estimate(ys.mean(0), None, ys)
+
+    def __call__(self, problem: Problem, theta, runner: Runner | None = None) -> Estimate:
+        """The estimate for one problem (``runner``: where the runs go; default in-process)."""
+        runner = runner or Runner([problem])
+        index = runner.problems.index(problem)
+        return self.combine(problem, theta, runner(self.runs(index, problem, theta)))
 
 
 @dataclasses.dataclass(frozen=True)
-class ForwardMode:
+class ForwardMode(_Estimator):
     """Exact forward-mode Jacobian, averaged over ``members`` realisations.
 
     Use for windows inside the predictability horizon (short runs, tests)."""
 
     members: int = 1
 
-    def __call__(self, problem: Problem, theta) -> Estimate:
-        t0 = time.perf_counter()
-        ys, js = [], []
-        for m in range(self.members):
-            y, j = problem.predict_and_jacobian(np.asarray(theta, float), member=m)
-            ys.append(y)
-            js.append(j)
-        js = np.stack(js)
+    def runs(self, index, problem, theta):
+        return [Run(index, tuple(np.asarray(theta, float)), m, jacobian=True) for m in range(self.members)]
+
+    def combine(self, problem, theta, results) -> Estimate:
+        ys = np.stack([r[0] for r in results])
+        js = np.stack([r[1] for r in results])
         se = js.std(0, ddof=1) / np.sqrt(self.members) if self.members > 1 else None
-        # one jvp costs about 2-3 forward runs; counted as 1 + P tangents
-        return Estimate(np.mean(ys, 0), js.mean(0), np.stack(ys), se,
-                        self.members * (1 + problem.space.size), time.perf_counter() - t0)
+        return Estimate(ys.mean(0), js.mean(0), ys, se)
 
 
 @dataclasses.dataclass(frozen=True)
-class EnsembleDifference:
+class EnsembleDifference(_Estimator):
     """Central differences of the ensemble-mean prediction at a macroscopic step.
 
     members: realisations (lattice-jitter seeds 0..members-1), the same at theta and at
@@ -73,20 +83,33 @@ class EnsembleDifference:
     members: int = 8
     rel_step: float = 0.05
 
-    def __call__(self, problem: Problem, theta) -> Estimate:
-        t0 = time.perf_counter()
+    def steps(self, problem, theta):
         theta = np.asarray(theta, float)
         sp = problem.space
-        steps = self.rel_step * np.abs(theta)
-        steps = np.minimum(steps, 0.49 * np.minimum(theta - sp.lower, sp.upper - theta))
-        ys = np.stack([problem.predict(theta, member=m) for m in range(self.members)])
-        diffs = np.empty((self.members, ys.shape[1], sp.size))
-        for k in range(sp.size):
-            e = np.zeros(sp.size)
-            e[k] = steps[k]
-            for m in range(self.members):
-                diffs[m, :, k] = (problem.predict(theta + e, member=m)
-                                  - problem.predict(theta - e, member=m)) / (2 * steps[k])
-        se = diffs.std(0, ddof=1) / np.sqrt(self.members) if self.members > 1 else None
-        return Estimate(ys.mean(0), diffs.mean(0), ys, se, self.members * (1 + 2 * sp.size),
-                        time.perf_counter() - t0)
+        return np.minimum(self.rel_step * np.abs(theta), 0.49 * np.minimum(theta - sp.lower, sp.upper - theta))
+
+    def _probes(self, problem, theta):
+        theta = np.asarray(theta, float)
+        h = self.steps(problem, theta)
+        for k in range(theta.size):
+            e = np.zeros(theta.size)
+            e[k] = h[k]
+            yield theta + e, theta - e, h[k]
+
+    def runs(self, index, problem, theta):
+        out = self.value_runs(index, problem, theta)
+        for plus, minus, _ in self._probes(problem, theta):
+            out += self.value_runs(index, problem, plus) + self.value_runs(index, problem, minus)
+        return out
+
+    def combine(self, problem, theta, results) -> Estimate:
+        m = self.members
+        ys = np.stack(results[:m])
+        diffs = []
+        for k, (_, _, h) in enumerate(self._probes(problem, theta)):
+            plus = np.stack(results[m * (1 + 2 * k): m * (2 + 2 * k)])
+            minus = np.stack(results[m * (2 + 2 * k): m * (3 + 2 * k)])
+            diffs.append((plus - minus) / (2 * h))
+        diffs = np.stack(diffs, -1)  # (M, K, P)
+        se = diffs.std(0, ddof=1) / np.sqrt(m) if m > 1 else None
+        return Estimate(ys.mean(0), diffs.mean(0), ys, se)

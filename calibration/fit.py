@@ -1,11 +1,20 @@
-"""Fitting: Levenberg-Marquardt with an estimator's Jacobian, a derivative-free
-Nelder-Mead baseline on the same ensemble-mean loss, and the uncertainty of the fit.
+"""Fitting: Levenberg-Marquardt with an estimator's Jacobian, optax's Adam and
+L-BFGS with its gradient, a derivative-free Nelder-Mead baseline on the same
+ensemble-mean loss, multi-start, and the uncertainty of the fit.
 
 The loss is the ensemble-mean weighted least squares of the filtered observables,
 
     L(theta) = 1/(2K) sum_k ((E_m y_k(theta) - y_obs,k) / sigma_k)^2,
 
-optimised in the unconstrained coordinates of :class:`ParameterSpace`.
+optimised in the unconstrained coordinates of :class:`ParameterSpace`; sigma_k
+comes from a noise model (:class:`EnsembleNoise`: the measured realisation spread,
+or :class:`FixedNoise`) evaluated once at the first start and then held fixed, so
+that every iterate and every start is judged by the same loss.
+
+The optimisers are generators that yield the parameter sets they need evaluated
+and receive the estimates; a driver batches the requests of all starts of a
+multi-start fit, so that cases, starts, members and difference probes of one
+iteration all go to the executor (:mod:`calibration.parallel`) at once.
 """
 from __future__ import annotations
 
@@ -18,11 +27,15 @@ import warnings
 import numpy as np
 
 from .estimators import Estimate
-from .rollout import Problem
+from .parallel import Runner
 
 
 @dataclasses.dataclass
 class Iteration:
+    """One evaluated iterate. gradient: of the loss in unconstrained coordinates
+    (None for a trial point); accepted: the optimiser moved there; damping: LM's
+    lambda or the step length; simulations, wall_time_s: cumulative over the fit."""
+
     theta: np.ndarray
     loss: float
     gradient: np.ndarray | None
@@ -31,6 +44,7 @@ class Iteration:
     damping: float
     simulations: float
     wall_time_s: float
+    start: int = 0
 
 
 @dataclasses.dataclass
@@ -47,6 +61,9 @@ class FitResult:
     wall_time_s: float = 0.0
     y: np.ndarray | None = None
     y_obs: np.ndarray | None = None
+    sigma: np.ndarray | None = None
+    members_y: np.ndarray | None = None
+    start: int = 0
 
     def summary(self) -> str:
         lines = [f"loss {self.loss:.4g} after {len(self.history)} iterations, "
@@ -68,16 +85,6 @@ def _as_list(problems):
     return problems
 
 
-def joint_estimate(problems, estimator, theta) -> Estimate:
-    """One estimate over several problems (cases): rows stacked, costs summed."""
-    ests = [estimator(pr, theta) for pr in problems]
-    se = None if any(e.jacobian_se is None for e in ests) else np.concatenate([e.jacobian_se for e in ests])
-    return Estimate(np.concatenate([e.y for e in ests]), np.concatenate([e.jacobian for e in ests]),
-                    np.concatenate([e.members_y for e in ests], axis=1)
-                    if len({e.members_y.shape[0] for e in ests}) == 1 else ests[0].members_y,
-                    se, sum(e.simulations for e in ests), sum(e.wall_time_s for e in ests))
-
-
 def observed(problems) -> np.ndarray:
     return np.concatenate([pr.filtered_observations() for pr in problems])
 
@@ -87,10 +94,10 @@ def residuals(problems, y, sigma):
 
 
 def effective_samples(problem) -> float:
-    if isinstance(problem, (list, tuple)):
-        return sum(effective_samples(p) for p in problem)
     """Independent observations: a time-filtered dense record decorrelates over
     about sqrt(2 pi) tau, so K samples spanning T carry ~T / (sqrt(2 pi) tau)."""
+    if isinstance(problem, (list, tuple)):
+        return sum(effective_samples(p) for p in problem)
     obs = problem.observations
     if problem.tau <= 0:
         return float(obs.size)
@@ -132,111 +139,339 @@ def uncertainty(problems, theta, jac, r, sigma):
     return cov, ci, corr, identifiable
 
 
-def _sigma(problems, noise_floor):
-    s = np.concatenate([pr.observations.sigma for pr in problems])
-    return np.where(np.isfinite(s), s, noise_floor)
+# --- noise models ----------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class FixedNoise:
+    """sigma_k = the observation's own sigma_m, else ``sigma`` (m)."""
+
+    sigma: float = 0.005
+
+    def __call__(self, problems, members_y) -> np.ndarray:
+        s = np.concatenate([pr.observations.sigma for pr in problems])
+        return np.where(np.isfinite(s), s, self.sigma)
 
 
-def levenberg_marquardt(problems, estimator, *, start=None, noise_floor=0.005, max_iter=10,
-                        tol=1e-3, damping=1e-2, progress=True, callback=None, history=None) -> FitResult:
-    """Levenberg-Marquardt on the unconstrained coordinates with ``estimator``'s Jacobian.
+@dataclasses.dataclass(frozen=True)
+class EnsembleNoise:
+    """sigma_k^2 = sigma_obs,k^2 + floor^2 + (1 + 1/M) s_k^2, s_k the spread of the
+    M members' filtered predictions at the first start.
 
-    noise_floor: sigma (m) for observations without one (measure it: benchmarks/chaos.py).
-    tol: stop when the relative loss decrease of an accepted step is below tol.
-    callback(iteration) is called after every iteration (e.g. to append to a file).
-    problems: one :class:`Problem` or several sharing the parameters (a joint fit).
-    history: iterations of an interrupted fit to resume from (its last accepted
-    iterate and damping are the starting point).
+    Why: the observation is one realisation of the flow, the prediction the mean of
+    M realisations, so their difference at the right parameters scatters with the
+    single-realisation spread s_k plus the mean's own s_k / sqrt(M). The spread is
+    small before a wave reaches a gauge and large after an impact
+    (benchmarks/RESULTS.md), so this weights each part of a record by what the model
+    can predict there. ``floor`` (m) keeps sigma > 0 where all members agree.
     """
-    problems = _as_list(problems)
-    sp = problems[0].space
-    history = list(history or [])
-    accepted = [it for it in history if it.accepted]
-    if accepted:
-        start, damping = accepted[-1].theta, accepted[-1].damping
-    theta = np.asarray(sp.start if start is None else start, float)
-    u = sp.to_unconstrained(theta)
-    sigma = _sigma(problems, noise_floor)
-    t_start = time.perf_counter() - (history[-1].wall_time_s if history else 0.0)
-    sims = history[-1].simulations if history else 0.0
 
-    def evaluate(th):
-        est: Estimate = joint_estimate(problems, estimator, th)
-        r = residuals(problems, est.y, sigma)
-        return est, r, 0.5 * float(r @ r) / r.size
+    floor: float = 0.001
 
-    est, r, loss = evaluate(theta)
-    sims += est.simulations
-    lam = damping
-    rel = np.inf
-    n_done = sum(1 for it in history if it.gradient is not None)
-    for it in range(n_done, max_iter):
-        ju = (est.jacobian / sigma[:, None]) * sp.dtheta_du(theta)[None, :]
-        g = ju.T @ r / r.size
-        a = ju.T @ ju / r.size
-        history.append(Iteration(theta.copy(), loss, g.copy(), est.jacobian.copy(), True, lam, sims,
-                                 time.perf_counter() - t_start))
+    def __call__(self, problems, members_y) -> np.ndarray:
+        m = members_y.shape[0]
+        if m < 2:
+            raise ValueError("EnsembleNoise needs at least 2 ensemble members to measure the spread; "
+                             "use more members or FixedNoise")
+        s_obs = np.concatenate([pr.observations.sigma for pr in problems])
+        s_obs = np.where(np.isfinite(s_obs), s_obs, 0.0)
+        spread = members_y.std(0, ddof=1)
+        return np.sqrt(s_obs ** 2 + self.floor ** 2 + (1.0 + 1.0 / m) * spread ** 2)
+
+
+def as_noise_model(noise):
+    """A noise model from a model, or a float (a FixedNoise sigma, m)."""
+    if isinstance(noise, (int, float)):
+        return FixedNoise(float(noise))
+    return noise
+
+
+# --- evaluation of requests --------------------------------------------------------
+class _Context:
+    """Problems, estimator, runner and the fixed sigma of one fit."""
+
+    def __init__(self, problems, estimator, runner: Runner | None):
+        self.problems = _as_list(problems)
+        self.space = self.problems[0].space
+        self.estimator = estimator
+        self.runner = runner or Runner(self.problems)
+        self.y_obs = observed(self.problems)
+        self.sigma = None
+        self.t0 = time.perf_counter()
+        self.offset_s = 0.0
+        self.offset_sims = 0.0
+
+    @property
+    def simulations(self):
+        return self.offset_sims + self.runner.simulations
+
+    @property
+    def wall_time_s(self):
+        return self.offset_s + time.perf_counter() - self.t0
+
+    def evaluate(self, requests):
+        """requests: [(theta, want_jacobian)] -> [Estimate] (rows of all problems stacked)."""
+        plan, runs = [], []
+        for theta, jac in requests:
+            parts = []
+            for i, pr in enumerate(self.problems):
+                rs = (self.estimator.runs(i, pr, theta) if jac else self.estimator.value_runs(i, pr, theta))
+                parts.append((pr, slice(len(runs), len(runs) + len(rs)), jac))
+                runs += rs
+            plan.append((theta, parts))
+        results = self.runner(runs)
+        out = []
+        for theta, parts in plan:
+            ests = [(self.estimator.combine(pr, theta, results[sl]) if jac else self.estimator.value(theta, results[sl]))
+                    for pr, sl, jac in parts]
+            jac_ok = all(e.jacobian is not None for e in ests)
+            se_ok = all(e.jacobian_se is not None for e in ests)
+            out.append(Estimate(np.concatenate([e.y for e in ests]),
+                                np.concatenate([e.jacobian for e in ests]) if jac_ok else None,
+                                np.concatenate([e.members_y for e in ests], axis=1),
+                                np.concatenate([e.jacobian_se for e in ests]) if jac_ok and se_ok else None))
+        return out
+
+    def loss(self, y):
+        r = (y - self.y_obs) / self.sigma
+        return r, 0.5 * float(r @ r) / r.size
+
+    def gradient(self, theta, est, r):
+        """Loss gradient (P,) and the weighted Jacobian (K, P), both in unconstrained coordinates."""
+        ju = (est.jacobian / self.sigma[:, None]) * self.space.dtheta_du(theta)[None, :]
+        return ju.T @ r / r.size, ju
+
+    def record(self, history, callback, theta, loss, gradient, jacobian, accepted, damping, start):
+        it = Iteration(np.array(theta, float), loss, None if gradient is None else np.array(gradient),
+                       None if jacobian is None else np.array(jacobian), accepted, damping,
+                       self.simulations, self.wall_time_s, start)
+        history.append(it)
         if callback:
-            callback(history[-1])
-        if progress:
-            print(f"iteration {it}: loss {loss:.5g}  theta {dict(zip(sp.names, np.round(theta, 6).tolist()))}  "
-                  f"{sims:.0f} simulations", file=sys.stderr)
+            callback(it)
+        return it
+
+
+def _progress(on, start, it, loss, theta, ctx):
+    if on:
+        names = ctx.space.names
+        print(f"[start {start}] iteration {it}: loss {loss:.5g}  "
+              f"{', '.join(f'{n}={v:.5g}' for n, v in zip(names, theta))}  "
+              f"({ctx.simulations:.0f} simulations, {ctx.wall_time_s:.0f} s)", file=sys.stderr, flush=True)
+
+
+# --- optimisers as generators ---------------------------------------------------------
+def _levenberg_marquardt(ctx, theta, *, start_index, max_iter, tol, damping, history, n_done, callback,
+                         progress):
+    sp = ctx.space
+    u = sp.to_unconstrained(theta)
+    lam = damping
+    [est] = yield [(theta, True)]
+    r, loss = ctx.loss(est.y)
+    rel = np.inf
+    for it in range(n_done, max_iter):
+        g, ju = ctx.gradient(theta, est, r)
+        a = ju.T @ ju / r.size
+        ctx.record(history, callback, theta, loss, g, est.jacobian, True, lam, start_index)
+        _progress(progress, start_index, it, loss, theta, ctx)
         improved = False
         for _ in range(6):
             step = -np.linalg.solve(a + lam * np.diag(np.diag(a) + 1e-12), g)
             step = np.clip(step, -2.0, 2.0)  # at most a factor ~e^2 in the sigmoid's odds per step
             th_new = sp.from_unconstrained(u + step)
-            est_new, r_new, loss_new = evaluate(th_new)
-            sims += est_new.simulations
+            [trial] = yield [(th_new, False)]  # members only; the probes follow on acceptance
+            r_new, loss_new = ctx.loss(trial.y)
             if loss_new < loss:
                 improved = True
                 rel = (loss - loss_new) / loss
-                u, theta, est, r, loss = u + step, th_new, est_new, r_new, loss_new
+                [est] = yield [(th_new, True)]
+                u, theta, r, loss = u + step, th_new, r_new, loss_new
                 lam = max(lam / 3, 1e-6)
                 break
-            history.append(Iteration(th_new.copy(), loss_new, None, None, False, lam, sims,
-                                     time.perf_counter() - t_start))
-            if callback:
-                callback(history[-1])
+            ctx.record(history, callback, th_new, loss_new, None, None, False, lam, start_index)
             lam *= 4
         if not improved or rel < tol:
             break
-    history.append(Iteration(theta.copy(), loss, None, est.jacobian.copy(), True, lam, sims,
-                             time.perf_counter() - t_start))
-    if callback:
-        callback(history[-1])
-    cov, ci, corr, ident = uncertainty(problems, theta, est.jacobian, r, sigma)
-    return FitResult(sp.names, theta, loss, history, cov, ci, corr, ident, sims,
-                     time.perf_counter() - t_start, est.y, observed(problems))
+    return theta, loss, est, r
 
 
-def nelder_mead(problems, *, members=8, start=None, noise_floor=0.005, max_evals=60,
-                progress=True, callback=None) -> FitResult:
-    """Derivative-free baseline: Nelder-Mead (scipy) on the same ensemble-mean loss."""
+def _first_order(ctx, theta, transform, *, start_index, max_iter, tol, history, n_done, callback, progress,
+                 line_search):
+    """optax transforms on the unconstrained coordinates. With ``line_search`` the
+    transform's output is a direction (L-BFGS) and the step length is backtracked
+    on the loss; without, its update is taken as it is (Adam)."""
+    import jax.numpy as jnp
+
+    sp = ctx.space
+    u = jnp.asarray(sp.to_unconstrained(theta))
+    state = transform.init(u)
+    [est] = yield [(theta, True)]
+    r, loss = ctx.loss(est.y)
+    best = (theta, loss, est, r)
+    for it in range(n_done, max_iter):
+        g, _ = ctx.gradient(theta, est, r)
+        ctx.record(history, callback, theta, loss, g, est.jacobian, True, 1.0, start_index)
+        _progress(progress, start_index, it, loss, theta, ctx)
+        updates, state = transform.update(jnp.asarray(g), state, u)
+        step = np.clip(np.asarray(updates, float), -2.0, 2.0)
+        if line_search:
+            step = -step
+            alpha = 1.0
+            for _ in range(5):
+                th_new = sp.from_unconstrained(np.asarray(u) + alpha * step)
+                [trial] = yield [(th_new, False)]
+                r_new, loss_new = ctx.loss(trial.y)
+                if loss_new <= loss + 1e-4 * alpha * float(g @ step):
+                    break
+                ctx.record(history, callback, th_new, loss_new, None, None, False, alpha, start_index)
+                alpha *= 0.5
+            else:
+                break
+            step = alpha * step
+        prev = loss
+        u = jnp.asarray(np.asarray(u) + step)
+        theta = sp.from_unconstrained(np.asarray(u))
+        [est] = yield [(theta, True)]
+        r, loss = ctx.loss(est.y)
+        if loss < best[1]:
+            best = (theta, loss, est, r)
+        if line_search and abs(prev - loss) < tol * prev:
+            break
+    if not history or not np.allclose(history[-1].theta, theta):
+        g, _ = ctx.gradient(theta, est, r)
+        ctx.record(history, callback, theta, loss, g, est.jacobian, True, 1.0, start_index)
+    return best
+
+
+def multistart_points(space, n: int, start=None, seed: int = 0) -> np.ndarray:
+    """(n, P) starting points: ``start`` (or the space's), then a scrambled Halton
+    sample of the middle of the box in unconstrained coordinates (u in [-2, 2], i.e.
+    12-88 % of each parameter's range), reproducible through ``seed``."""
+    first = np.asarray(space.start if start is None else start, float)
+    if n <= 1:
+        return first[None]
+    from scipy.stats import qmc
+
+    s = qmc.Halton(space.size, scramble=True, seed=seed).random(n - 1)
+    return np.concatenate([first[None], space.from_unconstrained(-2.0 + 4.0 * s)])
+
+
+def _drive(ctx, gens):
+    """Run optimiser generators in lock-step, batching their requests."""
+    requests = {}
+    results = {}
+    for k, g in gens.items():
+        requests[k] = next(g)
+    while requests:
+        flat = [(k, q) for k, qs in requests.items() for q in qs]
+        ests = ctx.evaluate([q for _, q in flat])
+        new = {}
+        for k in requests:
+            mine = [e for (j, _), e in zip(flat, ests) if j == k]
+            try:
+                new[k] = gens[k].send(mine)
+            except StopIteration as stop:
+                results[k] = stop.value
+        requests = new
+    return results
+
+
+def _fit(problems, estimator, optimiser, *, starts, start, noise, runner, callback, progress, history, seed,
+         **kw) -> FitResult:
+    ctx = _Context(problems, estimator, runner)
+    history = list(history or [])
+    if history:
+        ctx.offset_s, ctx.offset_sims = history[-1].wall_time_s, history[-1].simulations
+    points = multistart_points(ctx.space, starts, start, seed)
+    # the noise model is evaluated once, at the first start, and then fixed
+    [first] = ctx.evaluate([(points[0], False)])
+    ctx.sigma = as_noise_model(noise)(ctx.problems, first.members_y)
+    gens = {}
+    for k, p in enumerate(points):
+        mine = [it for it in history if it.start == k]
+        accepted = [it for it in mine if it.accepted]
+        theta = accepted[-1].theta if accepted else p
+        n_done = sum(1 for it in mine if it.gradient is not None)
+        extra = {"damping": accepted[-1].damping} if (accepted and "damping" in kw) else {}
+        gens[k] = optimiser(ctx, theta, start_index=k, history=history, n_done=n_done, callback=callback,
+                            progress=progress, **{**kw, **extra})
+    finals = _drive(ctx, gens)
+    best_k = min(finals, key=lambda k: finals[k][1])
+    theta, loss, est, r = finals[best_k]
+    # a final Jacobian at the optimum for the uncertainty (cached if already there)
+    [est] = ctx.evaluate([(theta, True)])
+    r, loss = ctx.loss(est.y)
+    cov, ci, corr, ident = uncertainty(ctx.problems, theta, est.jacobian, r, ctx.sigma)
+    return FitResult(ctx.space.names, theta, loss, history, cov, ci, corr, ident, ctx.simulations,
+                     ctx.wall_time_s, est.y, ctx.y_obs, ctx.sigma, est.members_y, best_k)
+
+
+def levenberg_marquardt(problems, estimator, *, start=None, starts=1, noise=0.005, max_iter=10, tol=1e-3,
+                        damping=1e-2, runner=None, progress=True, callback=None, history=None,
+                        seed=0) -> FitResult:
+    """Levenberg-Marquardt on the unconstrained coordinates with ``estimator``'s Jacobian.
+
+    problems: one :class:`Problem` or several sharing the parameters (a joint fit).
+    noise: a noise model (:class:`EnsembleNoise`, :class:`FixedNoise`) or a fixed sigma (m).
+    starts: number of starting points (:func:`multistart_points`); the best fit wins.
+    tol: stop when the relative loss decrease of an accepted step is below tol.
+    runner: :class:`calibration.parallel.Runner` (where the simulations run).
+    callback(iteration) is called after every evaluated iterate (e.g. to append to a file).
+    history: iterations of an interrupted fit to resume from (per start, its last
+    accepted iterate and damping are the starting point).
+    """
+    return _fit(problems, estimator, _levenberg_marquardt, starts=starts, start=start, noise=noise,
+                runner=runner, callback=callback, progress=progress, history=history, seed=seed,
+                max_iter=max_iter, tol=tol, damping=damping)
+
+
+def adam(problems, estimator, *, learning_rate=0.3, start=None, starts=1, noise=0.005, max_iter=20, runner=None,
+         progress=True, callback=None, history=None, seed=0) -> FitResult:
+    """optax Adam on the unconstrained coordinates (robust to noisy gradients; the
+    best iterate wins). learning_rate is in unconstrained units (0.3 ~ 7 % of a
+    parameter's range near the middle of the box)."""
+    import optax
+
+    return _fit(problems, estimator, _first_order, starts=starts, start=start, noise=noise, runner=runner,
+                callback=callback, progress=progress, history=history, seed=seed,
+                transform=optax.adam(learning_rate), max_iter=max_iter, tol=0.0, line_search=False)
+
+
+def lbfgs(problems, estimator, *, start=None, starts=1, noise=0.005, max_iter=20, tol=1e-4, runner=None,
+          progress=True, callback=None, history=None, seed=0) -> FitResult:
+    """optax L-BFGS directions with a backtracking (Armijo) line search on the loss.
+    Best with a smooth loss: forward mode on short windows, or many members."""
+    import optax
+
+    return _fit(problems, estimator, _first_order, starts=starts, start=start, noise=noise, runner=runner,
+                callback=callback, progress=progress, history=history, seed=seed,
+                transform=optax.scale_by_lbfgs(), max_iter=max_iter, tol=tol, line_search=True)
+
+
+def nelder_mead(problems, *, members=8, start=None, noise=0.005, max_evals=60, runner=None, progress=True,
+                callback=None) -> FitResult:
+    """Derivative-free baseline: Nelder-Mead (scipy) on the same ensemble-mean loss
+    (same members, same noise model), so the benefit of gradients is measured."""
     from scipy.optimize import minimize
 
-    problems = _as_list(problems)
-    sp = problems[0].space
+    from .estimators import EnsembleDifference
+
+    ctx = _Context(problems, EnsembleDifference(members=members), runner)
+    sp = ctx.space
     theta0 = np.asarray(sp.start if start is None else start, float)
-    sigma = _sigma(problems, noise_floor)
-    t_start = time.perf_counter()
     history = []
+    [first] = ctx.evaluate([(theta0, False)])
+    ctx.sigma = as_noise_model(noise)(ctx.problems, first.members_y)
 
     def loss_u(u):
         th = sp.from_unconstrained(np.asarray(u, float))
-        y = np.concatenate([np.mean([pr.predict(th, member=m) for m in range(members)], 0) for pr in problems])
-        r = residuals(problems, y, sigma)
-        val = 0.5 * float(r @ r) / r.size
-        history.append(Iteration(th.copy(), val, None, None, True, 0.0,
-                                 members * len(problems) * (len(history) + 1), time.perf_counter() - t_start))
-        if callback:
-            callback(history[-1])
-        if progress:
-            print(f"evaluation {len(history)}: loss {val:.5g}  theta {np.round(th, 6).tolist()}", file=sys.stderr)
+        [est] = ctx.evaluate([(th, False)])
+        _, val = ctx.loss(est.y)
+        ctx.record(history, callback, th, val, None, None, True, 0.0, 0)
+        _progress(progress, 0, len(history), val, th, ctx)
         return val
 
     res = minimize(loss_u, sp.to_unconstrained(theta0), method="Nelder-Mead",
                    options={"maxfev": max_evals, "xatol": 1e-2, "fatol": 1e-6})
     theta = sp.from_unconstrained(np.asarray(res.x, float))
-    return FitResult(sp.names, theta, float(res.fun), history, simulations=members * len(problems) * len(history),
-                     wall_time_s=time.perf_counter() - t_start)
+    [est] = ctx.evaluate([(theta, False)])
+    return FitResult(sp.names, theta, float(res.fun), history, simulations=ctx.simulations,
+                     wall_time_s=ctx.wall_time_s, y=est.y, y_obs=ctx.y_obs, sigma=ctx.sigma,
+                     members_y=est.members_y)

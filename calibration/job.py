@@ -17,16 +17,22 @@ Job file::
     members = 8
     rel_step = 0.05
     [optimizer]
-    kind = "levenberg-marquardt"     # or "nelder-mead"
+    kind = "levenberg-marquardt"     # or "adam", "lbfgs", "nelder-mead"
     max_iter = 8
     tol = 1e-3
+    starts = 1                       # multi-start: the best of this many fits
     [observable]
     tau = 0.05                       # time filter (s)
-    noise_floor = 0.005              # sigma (m) of observations without one
+    noise = "ensemble"               # sigma from the members' spread (or "fixed")
+    noise_floor = 0.001              # sigma (m) added to (ensemble) / used for (fixed) rows without one
+    [parallel]
+    workers = 2                      # local worker processes (default: one per core; 1 = in-process)
+    scheduler = "tcp://host:8786"    # or the address of a dask.distributed scheduler
 """
 from __future__ import annotations
 
 import dataclasses
+import os
 import tomllib
 from pathlib import Path
 
@@ -38,7 +44,9 @@ from jaxsph import io as io_mod
 
 from . import datasets
 from .estimators import EnsembleDifference, ForwardMode
-from .fit import FitResult, Iteration, levenberg_marquardt, nelder_mead
+from .fit import (EnsembleNoise, FitResult, FixedNoise, Iteration, adam, lbfgs, levenberg_marquardt,
+                  nelder_mead)
+from .parallel import Dask, InProcess, LocalProcesses, Runner
 from .observations import load_csv, select
 from .parameters import space_from_dict
 from .rollout import Problem
@@ -48,12 +56,14 @@ class JobError(ValueError):
     """A calibration job file is malformed; the message names the field."""
 
 
-_TOP = {"name", "description", "cases", "parameters", "estimator", "optimizer", "observable"}
+_TOP = {"name", "description", "cases", "parameters", "estimator", "optimizer", "observable", "parallel"}
 _CASE = {"case", "observations", "d", "t_end", "precision"}
 _EST = {"kind": ("forward", "ensemble-difference"), "members": (1, 256), "rel_step": (1e-4, 0.5)}
-_OPT = {"kind": ("levenberg-marquardt", "nelder-mead"), "max_iter": (1, 1000), "tol": (0.0, 1.0),
-        "max_evals": (1, 100000)}
-_OBS = {"tau": (0.0, 10.0), "noise_floor": (1e-6, 10.0), "jitter": (0.0, 0.5)}
+_OPT = {"kind": ("levenberg-marquardt", "adam", "lbfgs", "nelder-mead"), "max_iter": (1, 1000),
+        "tol": (0.0, 1.0), "max_evals": (1, 100000), "starts": (1, 64), "learning_rate": (1e-4, 10.0),
+        "seed": (0, 2 ** 31)}
+_OBS = {"tau": (0.0, 10.0), "noise": ("ensemble", "fixed"), "noise_floor": (1e-6, 10.0), "jitter": (0.0, 0.5)}
+_PAR = {"workers": (1, 1024), "scheduler": None}
 BUILTIN_OBSERVATIONS = {"lobovsky2014": datasets.lobovsky2014_depths, "martin-moyce": datasets.martin_moyce_front}
 
 
@@ -64,7 +74,10 @@ def _check_table(prefix, table, spec):
         if key not in spec:
             raise JobError(f"unknown key '{prefix}.{key}': accepted keys are {', '.join(sorted(spec))}")
         allowed = spec[key]
-        if isinstance(allowed[0], str):
+        if allowed is None:
+            if not isinstance(value, str) or not value:
+                raise JobError(f"{prefix}.{key} = {value!r}: expected an address string")
+        elif isinstance(allowed[0], str):
             if value not in allowed:
                 raise JobError(f"{prefix}.{key} = {value!r}: accepted values are {', '.join(allowed)}")
         else:
@@ -79,7 +92,8 @@ class Job:
     problems: list
     estimator: object
     optimizer: dict
-    noise_floor: float
+    noise: object
+    parallel: dict
 
     @property
     def name(self):
@@ -100,6 +114,7 @@ def job_from_dict(raw: dict, base_dir: Path | None = None) -> Job:
     est = _check_table("estimator", raw.get("estimator", {}), _EST)
     opt = _check_table("optimizer", raw.get("optimizer", {}), _OPT)
     obs_cfg = _check_table("observable", raw.get("observable", {}), _OBS)
+    par = _check_table("parallel", raw.get("parallel", {}), _PAR)
     if not isinstance(raw["cases"], list) or not raw["cases"]:
         raise JobError("'cases' must be a non-empty array of tables ([[cases]])")
     problems = []
@@ -139,7 +154,24 @@ def job_from_dict(raw: dict, base_dir: Path | None = None) -> Job:
     members = int(est.get("members", 8 if kind == "ensemble-difference" else 1))
     estimator = (EnsembleDifference(members=members, rel_step=float(est.get("rel_step", 0.05)))
                  if kind == "ensemble-difference" else ForwardMode(members=members))
-    return Job(raw, problems, estimator, dict(opt), float(obs_cfg.get("noise_floor", 0.005)))
+    if obs_cfg.get("noise", "ensemble") == "ensemble":
+        if members < 2:
+            raise JobError("observable.noise = 'ensemble' measures the members' spread: estimator.members must "
+                           "be >= 2 (or set observable.noise = 'fixed')")
+        noise = EnsembleNoise(float(obs_cfg.get("noise_floor", 0.001)))
+    else:
+        noise = FixedNoise(float(obs_cfg.get("noise_floor", 0.005)))
+    return Job(raw, problems, estimator, dict(opt), noise, dict(par))
+
+
+def executor_for(job: Job):
+    """The job's executor: dask at [parallel].scheduler, else local processes
+    ([parallel].workers, default one per core; 1 runs in this process)."""
+    par = job.parallel
+    if "scheduler" in par:
+        return Dask(par["scheduler"])
+    workers = int(par.get("workers", os.cpu_count() or 1))
+    return InProcess() if workers == 1 else LocalProcesses(workers)
 
 
 def load_job(path) -> Job:
@@ -176,13 +208,15 @@ def _history_dataset(job: Job, history: list, result: FitResult | None) -> xr.Da
          "simulations": ("iteration", np.array([it.simulations for it in history]),
                          {"units": "1", "long_name": "cumulative forward-run equivalents"}),
          "wall_time": ("iteration", np.array([it.wall_time_s for it in history]),
-                       {"units": "s", "long_name": "cumulative wall time"})},
+                       {"units": "s", "long_name": "cumulative wall time"}),
+         "start": ("iteration", np.array([it.start for it in history], np.int32),
+                   {"long_name": "multi-start index of the iterate"})},
         coords={"parameter": ("parameter", np.asarray(names, dtype=object)),
                 "lower": ("parameter", sp.lower, {"long_name": "lower bound"}),
                 "upper": ("parameter", sp.upper, {"long_name": "upper bound"})},
         attrs={"title": f"jaxsph calibration: {job.name}", "jaxsph_version": jaxsph.__version__,
                "job_toml": _dump(job.raw), "estimator": repr(job.estimator),
-               "optimizer": repr(job.optimizer), "noise_floor_m": job.noise_floor,
+               "optimizer": repr(job.optimizer), "noise_model": repr(job.noise),
                "tau_s": job.problems[0].tau, "Conventions": "CF-1.8",
                "status": "complete" if result is not None else "running"})
     if result is not None:
@@ -198,6 +232,11 @@ def _history_dataset(job: Job, history: list, result: FitResult | None) -> xr.Da
             x = np.concatenate([p.observations.x for p in job.problems])
             ds["simulated"] = ("obs", result.y, {"units": "m", "long_name": "filtered simulated observable at optimum"})
             ds["observed"] = ("obs", result.y_obs, {"units": "m", "long_name": "filtered observed value"})
+            ds["sigma"] = ("obs", result.sigma, {"units": "m", "long_name": "observation weight sigma (noise model)"})
+            if result.members_y is not None and result.members_y.shape[0] > 1:
+                ds["member_spread"] = ("obs", result.members_y.std(0, ddof=1),
+                                       {"units": "m", "long_name": "spread of the members' predictions at optimum"})
+            ds.attrs["best_start"] = int(result.start)
             ds = ds.assign_coords(obs_time=("obs", t, {"units": "s"}), obs_x=("obs", x, {"units": "m"}))
     return ds
 
@@ -216,7 +255,7 @@ def _read_history(path) -> list:
         out.append(Iteration(ds.theta.values[k].copy(), float(ds.loss.values[k]),
                              None if np.all(np.isnan(g)) else g.copy(), None, bool(ds.accepted.values[k]),
                              float(ds.damping.values[k]), float(ds.simulations.values[k]),
-                             float(ds.wall_time.values[k])))
+                             float(ds.wall_time.values[k]), int(ds.start.values[k]) if "start" in ds else 0))
     return out
 
 
@@ -230,13 +269,25 @@ def run_job(job: Job, out, *, resume: bool = False, progress: bool = True) -> Fi
         io_mod.write_netcdf(_history_dataset(job, log, None), out)
 
     opt = job.optimizer
-    if opt.get("kind", "levenberg-marquardt") == "nelder-mead":
-        members = getattr(job.estimator, "members", 8)
-        result = nelder_mead(job.problems, members=members, noise_floor=job.noise_floor,
-                             max_evals=int(opt.get("max_evals", 60)), progress=progress, callback=callback)
-    else:
-        result = levenberg_marquardt(job.problems, job.estimator, noise_floor=job.noise_floor,
-                                     max_iter=int(opt.get("max_iter", 8)), tol=float(opt.get("tol", 1e-3)),
-                                     progress=progress, callback=callback, history=history)
+    kind = opt.get("kind", "levenberg-marquardt")
+    runner = Runner(job.problems, executor_for(job))
+    common = dict(noise=job.noise, runner=runner, progress=progress, callback=callback)
+    try:
+        if kind == "nelder-mead":
+            members = getattr(job.estimator, "members", 8)
+            result = nelder_mead(job.problems, members=members, max_evals=int(opt.get("max_evals", 60)), **common)
+        else:
+            multi = dict(starts=int(opt.get("starts", 1)), seed=int(opt.get("seed", 0)), history=history)
+            if kind == "levenberg-marquardt":
+                result = levenberg_marquardt(job.problems, job.estimator, max_iter=int(opt.get("max_iter", 8)),
+                                             tol=float(opt.get("tol", 1e-3)), **multi, **common)
+            elif kind == "adam":
+                result = adam(job.problems, job.estimator, max_iter=int(opt.get("max_iter", 20)),
+                              learning_rate=float(opt.get("learning_rate", 0.3)), **multi, **common)
+            else:
+                result = lbfgs(job.problems, job.estimator, max_iter=int(opt.get("max_iter", 20)),
+                               tol=float(opt.get("tol", 1e-4)), **multi, **common)
+    finally:
+        runner.executor.close()
     io_mod.write_netcdf(_history_dataset(job, result.history, result), out)
     return result

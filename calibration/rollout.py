@@ -13,7 +13,8 @@ ensemble samples the particle-scale chaos at fixed parameters.
 from __future__ import annotations
 
 import dataclasses
-import functools
+import uuid
+import weakref
 
 import jax
 import jax.numpy as jnp
@@ -70,8 +71,11 @@ class Problem:
     output_interval: float | None = None
     jitter: float = 0.05
     base: Params | None = None
+    token: str | None = None
 
     def __post_init__(self):
+        self.token = self.token or uuid.uuid4().hex
+        _REBUILT.setdefault(self.token, self)
         self.observations.validate_for(self.case)
         self.base = self.base or simulate.params_from_case(self.case)
         corners = self.space.bound_corners(self.base)
@@ -95,6 +99,12 @@ class Problem:
         self._dim = s0.model.dim
         self._jit_cache = {}
         self._templates = {}
+
+    def __reduce__(self):
+        # Pickled as its arguments (compiled functions do not travel); a worker that
+        # unpickles the same token again gets back its first copy, compiled rollouts included.
+        return _rebuild, (self.token, (self.case, self.space, self.observations, self.tau,
+                                       self.output_interval, self.jitter, self.base))
 
     # --- realisations -------------------------------------------------------
     def member_case(self, member: int):
@@ -238,3 +248,19 @@ class Problem:
                 continue
             out[rows[order]] = gaussian_filter_matrix(t[order], self.tau) @ obs.value[rows[order]]
         return out
+
+
+# token -> Problem: unpickling in a process that already holds the problem (the
+# one that made it, a worker that has seen it) returns that copy, compiled rollouts included
+_REBUILT = weakref.WeakValueDictionary()
+
+
+def _rebuild(token, args):
+    problem = _REBUILT.get(token)
+    if problem is None:
+        problem = Problem(*args, token=token)
+        _rebuilt_strong.append(problem)  # a worker keeps what it has compiled
+    return problem
+
+
+_rebuilt_strong: list = []

@@ -145,6 +145,9 @@ def test_job_file_is_validated_with_named_fields(tmp_path):
     for raw, field in [(_job(estimator={"kind": "adjoint"}), "estimator.kind"),
                        (_job(estimator={"members": 0}), "estimator.members"),
                        (_job(optimiser={}), "optimiser"),
+                       (_job(estimator={"members": 1}), "estimator.members must be >= 2"),
+                       (_job(parallel={"workers": 0}), "parallel.workers"),
+                       (_job(optimizer={"kind": "sgd"}), "optimizer.kind"),
                        (_job(parameters={"bvis": {"lower": 0.1, "upper": 0.01}}), "bvis"),
                        (_job(cases=[{"case": "lobovsky2014"}]), "cases[0].observations"),
                        (_job(cases=[{"case": "lobovsky2014", "observations": "lobovsky2014", "d": -1}]),
@@ -165,7 +168,8 @@ def test_job_writes_every_iteration_and_resumes(tmp_path):
 
     raw = _job(cases=[{"case": "lobovsky2014", "observations": "lobovsky2014", "d": 0.05, "t_end": 0.1}],
                parameters={"h_over_d": {"lower": 1.0, "upper": 1.5, "start": 1.4}},
-               estimator={"kind": "ensemble-difference", "members": 1}, optimizer={"max_iter": 1})
+               estimator={"kind": "ensemble-difference", "members": 1}, optimizer={"max_iter": 1},
+               observable={"noise": "fixed", "noise_floor": 0.005}, parallel={"workers": 1})
     out = tmp_path / "fit.nc"
     first = job_mod.run_job(job_mod.job_from_dict(raw), out, progress=False)
     ds1 = jaxsph.read_netcdf(out)
@@ -179,3 +183,117 @@ def test_job_writes_every_iteration_and_resumes(tmp_path):
     np.testing.assert_allclose(ds2.theta.values[:n1], ds1.theta.values)
     assert second.loss <= first.loss
     assert ds2.simulated.attrs["units"] == "m" and ds2.sizes["obs"] == ds2.observed.size
+
+
+# --- noise model, multi-start, executors ------------------------------------------
+def test_ensemble_noise_adds_the_single_realisation_spread():
+    from calibration.fit import EnsembleNoise, FixedNoise
+
+    obs = obs_mod.Observations("front", np.arange(3.0), *(np.full(3, np.nan),) * 2, np.zeros(3),
+                               np.array([np.nan, 0.003, np.nan]))
+
+    class P:
+        observations = obs
+
+    members = np.array([[0.0, 1.0, 2.0], [0.0, 1.02, 2.04], [0.0, 0.98, 1.96], [0.0, 1.0, 2.0]])
+    s = EnsembleNoise(0.001)([P], members)
+    spread = members.std(0, ddof=1)
+    np.testing.assert_allclose(s, np.sqrt(np.array([0, 0.003, 0]) ** 2 + 1e-6 + 1.25 * spread ** 2), rtol=1e-12)
+    assert s[0] == pytest.approx(0.001)  # all members agree: the floor only
+    np.testing.assert_allclose(FixedNoise(0.005)([P], members), [0.005, 0.003, 0.005])
+    with pytest.raises(ValueError, match="at least 2"):
+        EnsembleNoise()([P], members[:1])
+
+
+def test_multistart_points_fill_the_box_reproducibly():
+    from calibration.fit import multistart_points
+
+    sp = _space()
+    pts = multistart_points(sp, 8, seed=3)
+    np.testing.assert_allclose(pts[0], sp.start)
+    frac = (pts[1:] - sp.lower) / (sp.upper - sp.lower)
+    assert np.all((frac > 0.11) & (frac < 0.89))  # u in [-2, 2]: 12-88 % of the range
+    np.testing.assert_array_equal(pts, multistart_points(sp, 8, seed=3))
+    assert len({tuple(p) for p in np.round(pts, 12)}) == 8
+
+
+def _tiny_front_problem(t_end=0.3, d=0.00714, truth=None, seed=1000, tau=0.02):
+    """Martin-Moyce column at a/d = 8 (128 particles); observations of the front
+    every 0.01 s, either dummy values or a twin run at ``truth`` with lattice seed
+    ``seed`` (a realisation that no fitting member uses)."""
+    case = jaxsph.load_case("martin-moyce").with_overrides(d=d, t_end=t_end)
+    sp = space_from_dict({"bvis": {"lower": 1e-4, "upper": 0.005, "start": 0.0005}})
+    t_obs = np.arange(0.02, t_end + 1e-9, 0.01)
+    nan = np.full(t_obs.size, np.nan)
+    obs = obs_mod.Observations("front", t_obs, nan, nan, np.full(t_obs.size, 0.1), nan)
+    pr = Problem(case, sp, obs, tau=tau)
+    if truth is None:
+        return pr
+    _, front = pr.raw_series(np.array([truth]), member=seed)
+    twin = obs_mod.Observations("front", t_obs, nan, nan, np.interp(t_obs, pr.t_grid, front), nan,
+                                source=f"twin: bvis = {truth}, lattice seed {seed}")
+    return Problem(case, sp, twin, tau=tau)
+
+
+def test_runner_memoises_and_a_jacobian_run_answers_its_value_run():
+    from calibration.parallel import InProcess, Run, Runner
+
+    calls = []
+
+    class Counting(InProcess):
+        def map(self, problems, runs):
+            calls.extend(runs)
+            return [(np.full(2, r.member), np.ones((2, 1))) if r.jacobian else np.full(2, r.member) for r in runs]
+
+    class P:
+        class space:
+            size = 1
+
+    runner = Runner([P], Counting())
+    jac = Run(0, (0.5,), 1, jacobian=True)
+    out = runner([Run(0, (0.5,), 0), Run(0, (0.5,), 1), jac])
+    assert len(calls) == 2 and jac in calls  # the value run of member 1 rides on its Jacobian run
+    np.testing.assert_array_equal(out[1], [1, 1])
+    runner([Run(0, (0.5,), 1), jac, Run(0, (0.5,), 0)])
+    assert len(calls) == 2 and runner.simulations == 1 + 2
+
+
+def test_local_processes_and_dask_give_the_in_process_results():
+    from calibration.parallel import Dask, InProcess, LocalProcesses, Run, Runner
+
+    pr = _tiny_front_problem(t_end=0.05)
+    runs = [Run(0, (0.001,), m) for m in range(3)]
+    here = Runner([pr], InProcess())(runs)
+    pool = LocalProcesses(2)  # each worker imports jax and compiles the rollout itself (~40 s)
+    try:
+        there = Runner([pr], pool)(runs)
+    finally:
+        pool.close()
+    distributed = pytest.importorskip("distributed")
+    with distributed.Client(processes=False, n_workers=1, threads_per_worker=2, dashboard_address=None) as client:
+        on_dask = Runner([pr], Dask(client))(runs)
+    for a, b, c in zip(here, there, on_dask):
+        # the same compiled program on the same CPU: identical
+        np.testing.assert_array_equal(b, a)
+        np.testing.assert_array_equal(c, a)
+
+
+def test_twin_fit_recovers_bvis_from_50_percent_off():
+    """An honest twin: observations from lattice seed 1000 at bvis = 0.001, fitted
+    by members 0-3 from bvis = 0.0005, weights from the measured member spread.
+
+    Measured: bvis = 0.00104 in 5 iterations (84 simulations, ~50 s), 95 % interval
+    [0.00050, 0.00157]; Nelder-Mead on the same loss: 0.00103 after 108 simulations.
+    """
+    from calibration.estimators import EnsembleDifference
+    from calibration.fit import EnsembleNoise, levenberg_marquardt
+
+    pr = _tiny_front_problem(truth=0.001)
+    res = levenberg_marquardt(pr, EnsembleDifference(members=4), noise=EnsembleNoise(0.001), progress=False)
+    lo, hi = res.interval95[0]
+    assert lo <= 0.001 <= hi
+    if hi - lo < 2 * 0.05 * res.theta[0]:
+        assert res.theta[0] == pytest.approx(0.001, rel=0.05)
+    # the fit moved decisively from the start: the loss fell by more than half
+    assert res.loss < 0.5 * res.history[0].loss
+    assert res.identifiable[0]

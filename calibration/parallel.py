@@ -1,0 +1,166 @@
+"""Where the independent simulations of an iteration run.
+
+An iteration of a fit needs many independent rollouts: every case, every start
+of a multi-start fit, every ensemble member, every difference probe. They are
+described as :class:`Run` records and handed to an executor in one batch:
+
+* :class:`InProcess` -- one after the other in this process (tests, notebooks).
+* :class:`LocalProcesses` -- a pool of local worker processes (the default of a
+  calibration job: one per CPU core).
+* :class:`Dask` -- the workers of a ``dask.distributed`` scheduler, so that a fit
+  that outgrows one machine moves to a cluster by naming its address.
+
+A :class:`Problem` travels to a worker as its construction arguments plus a
+token; each worker keeps the problems it has seen (and their compiled rollouts)
+under that token, so a worker compiles a problem once, not once per run.
+
+:class:`Runner` memoises results per (problem, theta, member, kind): the centre
+runs of a difference Jacobian, of a rejected trial step and of the noise
+estimate are never computed twice.
+"""
+from __future__ import annotations
+
+import concurrent.futures as cf
+import dataclasses
+import multiprocessing
+import os
+import time
+
+import numpy as np
+
+from .rollout import Problem
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """One rollout: problem index, parameters, member (lattice seed), and whether
+    the exact forward-mode Jacobian is wanted too."""
+
+    problem: int
+    theta: tuple
+    member: int
+    jacobian: bool = False
+
+
+def _execute(problem: Problem, run: Run):
+    theta = np.asarray(run.theta, float)
+    if run.jacobian:
+        return problem.predict_and_jacobian(theta, member=run.member)
+    return problem.predict(theta, member=run.member)
+
+
+def _execute_remote(problem: Problem, run: Run):
+    # unpickling ``problem`` returned this worker's own copy (see Problem.__reduce__)
+    return _execute(problem, run)
+
+
+@dataclasses.dataclass(frozen=True)
+class InProcess:
+    """Run everything in this process, in order."""
+
+    def map(self, problems, runs):
+        return [_execute(problems[r.problem], r) for r in runs]
+
+    def close(self):
+        pass
+
+
+@dataclasses.dataclass
+class LocalProcesses:
+    """A pool of ``workers`` local processes (default: one per CPU core).
+
+    Processes are started with 'spawn' (JAX is not fork-safe) on first use; each
+    compiles the rollouts it is given once (seconds) and keeps them.
+    """
+
+    workers: int | None = None
+
+    def __post_init__(self):
+        if self.workers is not None and self.workers < 1:
+            raise ValueError(f"workers = {self.workers}: accepted range >= 1")
+        self._pool = None
+
+    def map(self, problems, runs):
+        if self._pool is None:
+            n = self.workers or os.cpu_count() or 1
+            self._pool = cf.ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"))
+        futures = [self._pool.submit(_execute_remote, problems[r.problem], r) for r in runs]
+        return [f.result() for f in futures]
+
+    def close(self):
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None
+
+
+@dataclasses.dataclass
+class Dask:
+    """The workers of a running dask.distributed scheduler at ``address``
+    (e.g. "tcp://10.0.0.5:8786"), or an existing ``distributed.Client``."""
+
+    address: object
+
+    def __post_init__(self):
+        try:
+            import distributed
+        except ImportError as err:  # optional dependency
+            raise ImportError("a dask scheduler was named but dask.distributed is not installed: "
+                              "pip install 'jaxsph[cluster]'") from err
+        self._client = (self.address if isinstance(self.address, distributed.Client)
+                        else distributed.Client(self.address))
+
+    def map(self, problems, runs):
+        futures = [self._client.submit(_execute_remote, problems[r.problem], r, pure=False) for r in runs]
+        return self._client.gather(futures)
+
+    def close(self):
+        if not isinstance(self.address, str):
+            return
+        self._client.close()
+
+
+class Runner:
+    """Runs batches of :class:`Run` on an executor, memoising the results."""
+
+    def __init__(self, problems, executor=None):
+        self.problems = list(problems)
+        self.executor = executor or InProcess()
+        self._cache = {}
+        self.simulations = 0.0  # forward-run equivalents actually computed
+        self.wall_time_s = 0.0
+
+    @staticmethod
+    def _key(r: Run):
+        return (r.problem, tuple(np.round(np.asarray(r.theta, float), 15).tolist()), r.member, r.jacobian)
+
+    def cost(self, r: Run) -> float:
+        # one jvp with P tangents costs about 1 + P forward runs
+        return 1.0 + (self.problems[r.problem].space.size if r.jacobian else 0)
+
+    def _have(self, k):
+        return k in self._cache or (not k[3] and k[:3] + (True,) in self._cache)
+
+    def __call__(self, runs):
+        """Results of ``runs`` in order: y (K,) for a value run, (y, jacobian (K, P)) otherwise."""
+        t0 = time.perf_counter()
+        pending = {}
+        for r in runs:
+            k = self._key(r)
+            if self._have(k):
+                continue
+            if r.jacobian or k[:3] not in pending:  # a Jacobian run also answers its value run
+                pending[k[:3]] = r
+        todo = list(pending.values())
+        if todo:
+            for r, res in zip(todo, self.executor.map(self.problems, todo)):
+                self._cache[self._key(r)] = res
+                self.simulations += self.cost(r)
+        self.wall_time_s += time.perf_counter() - t0
+        return [self._lookup(r) for r in runs]
+
+    def _lookup(self, r: Run):
+        k = self._key(r)
+        if k in self._cache:
+            return self._cache[k]
+        res = self._cache[k[:3] + (True,)]
+        return res[0] if not r.jacobian else res
