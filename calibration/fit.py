@@ -64,10 +64,20 @@ class FitResult:
     sigma: np.ndarray | None = None
     members_y: np.ndarray | None = None
     start: int = 0
+    y_start: np.ndarray | None = None  # ensemble-mean prediction at the first start
+
+    def rmse(self, y=None) -> float:
+        """Root-mean-square difference (m) of a prediction (default: at the optimum)
+        from the filtered observations."""
+        y = self.y if y is None else y
+        return float(np.sqrt(np.mean((y - self.y_obs) ** 2)))
 
     def summary(self) -> str:
         lines = [f"loss {self.loss:.4g} after {len(self.history)} iterations, "
                  f"{self.simulations:.0f} simulations, {self.wall_time_s:.0f} s"]
+        if self.y is not None and self.y_start is not None:
+            lines.append(f"  RMSE vs filtered observations: {self.rmse(self.y_start):.4g} m at the start, "
+                         f"{self.rmse():.4g} m at the fit")
         for k, n in enumerate(self.names):
             ci = "" if self.interval95 is None else f"  95 %: [{self.interval95[k, 0]:.4g}, {self.interval95[k, 1]:.4g}]"
             flag = "" if self.identifiable is None or self.identifiable[k] else "  NOT IDENTIFIABLE"
@@ -289,7 +299,17 @@ def _levenberg_marquardt(ctx, theta, *, start_index, max_iter, tol, damping, his
             lam *= 4
         if not improved or rel < tol:
             break
+    _record_final(ctx, history, callback, theta, loss, est, r, lam, start_index)
     return theta, loss, est, r
+
+
+def _record_final(ctx, history, callback, theta, loss, est, r, damping, start_index):
+    """Record the final iterate of a start unless it is already the last one recorded.
+    It carries no gradient: iterations are counted by their gradients, so a resumed
+    fit continues from here with the iterations it has left."""
+    mine = [it for it in history if it.start == start_index and it.accepted]
+    if not mine or not np.allclose(mine[-1].theta, theta, rtol=0, atol=0):
+        ctx.record(history, callback, theta, loss, None, est.jacobian, True, damping, start_index)
 
 
 def _first_order(ctx, theta, transform, *, start_index, max_iter, tol, history, n_done, callback, progress,
@@ -334,9 +354,7 @@ def _first_order(ctx, theta, transform, *, start_index, max_iter, tol, history, 
             best = (theta, loss, est, r)
         if line_search and abs(prev - loss) < tol * prev:
             break
-    if not history or not np.allclose(history[-1].theta, theta):
-        g, _ = ctx.gradient(theta, est, r)
-        ctx.record(history, callback, theta, loss, g, est.jacobian, True, 1.0, start_index)
+    _record_final(ctx, history, callback, theta, loss, est, r, 1.0, start_index)
     return best
 
 
@@ -400,7 +418,7 @@ def _fit(problems, estimator, optimiser, *, starts, start, noise, runner, callba
     r, loss = ctx.loss(est.y)
     cov, ci, corr, ident = uncertainty(ctx.problems, theta, est.jacobian, r, ctx.sigma)
     return FitResult(ctx.space.names, theta, loss, history, cov, ci, corr, ident, ctx.simulations,
-                     ctx.wall_time_s, est.y, ctx.y_obs, ctx.sigma, est.members_y, best_k)
+                     ctx.wall_time_s, est.y, ctx.y_obs, ctx.sigma, est.members_y, best_k, first.y)
 
 
 def levenberg_marquardt(problems, estimator, *, start=None, starts=1, noise=0.005, max_iter=10, tol=1e-3,
@@ -474,4 +492,4 @@ def nelder_mead(problems, *, members=8, start=None, noise=0.005, max_evals=60, r
     [est] = ctx.evaluate([(theta, False)])
     return FitResult(sp.names, theta, float(res.fun), history, simulations=ctx.simulations,
                      wall_time_s=ctx.wall_time_s, y=est.y, y_obs=ctx.y_obs, sigma=ctx.sigma,
-                     members_y=est.members_y)
+                     members_y=est.members_y, y_start=first.y)

@@ -232,6 +232,11 @@ def _history_dataset(job: Job, history: list, result: FitResult | None) -> xr.Da
             x = np.concatenate([p.observations.x for p in job.problems])
             ds["simulated"] = ("obs", result.y, {"units": "m", "long_name": "filtered simulated observable at optimum"})
             ds["observed"] = ("obs", result.y_obs, {"units": "m", "long_name": "filtered observed value"})
+            if result.y_start is not None:
+                ds["simulated_start"] = ("obs", result.y_start, {"units": "m", "long_name":
+                                                                 "filtered simulated observable at the start"})
+                ds.attrs["rmse_start_m"] = result.rmse(result.y_start)
+            ds.attrs["rmse_fit_m"] = result.rmse()
             ds["sigma"] = ("obs", result.sigma, {"units": "m", "long_name": "observation weight sigma (noise model)"})
             if result.members_y is not None and result.members_y.shape[0] > 1:
                 ds["member_spread"] = ("obs", result.members_y.std(0, ddof=1),

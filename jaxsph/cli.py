@@ -1,4 +1,4 @@
-"""Command line: ``jaxsph run CASE --out result.nc``, ``jaxsph cases``, ``jaxsph schema``."""
+"""Command line: ``jaxsph run CASE --out result.nc``, ``calibrate``, ``gradient-report``, ``cases``, ``schema``."""
 from __future__ import annotations
 
 import argparse
@@ -36,6 +36,16 @@ def _parser():
     c.add_argument("--out", required=True, help="fit result (netCDF4), rewritten atomically every iteration")
     c.add_argument("--resume", action="store_true", help="continue from the last iteration stored in --out")
     c.add_argument("--quiet", action="store_true")
+
+    g = sub.add_parser("gradient-report", help="gradient estimators vs macroscopic differences over window lengths")
+    g.add_argument("job", help="job TOML file: its first case, observations, parameters and start values")
+    g.add_argument("--windows", type=_positive, nargs="+", required=True, metavar="SECONDS",
+                   help="window lengths (s) from the start of the event")
+    g.add_argument("--members", type=int, default=4, help="ensemble members (default 4)")
+    g.add_argument("--ref-step", type=_positive, default=0.1,
+                   help="relative step of the reference central difference (default 0.1)")
+    g.add_argument("--out", help="report Dataset (netCDF4)")
+    g.add_argument("--quiet", action="store_true")
 
     sub.add_parser("cases", help="list the built-in cases")
     sub.add_parser("schema", help="print the case TOML reference (fields, defaults, accepted ranges)")
@@ -78,6 +88,38 @@ def _run(args) -> int:
     return 0
 
 
+def _gradient_report(args) -> int:
+    from calibration import job as job_mod, report
+
+    try:
+        job = job_mod.load_job(args.job)
+        if args.members < 2:
+            raise job_mod.JobError(f"--members = {args.members}: accepted range >= 2 (the noise model needs a spread)")
+        t_end = job.problems[0].case.time["t_end"]
+        bad = [w for w in args.windows if w > t_end * (1 + 1e-9)]
+        if bad:
+            raise job_mod.JobError(f"--windows {bad}: accepted range (0, {t_end}] s (the job's t_end)")
+    except job_mod.JobError as err:
+        print(f"error in job: {err}", file=sys.stderr)
+        return 2
+    executor = job_mod.executor_for(job)
+    try:
+        results = report.gradient_quality(job.problems[0], args.windows, members=args.members,
+                                          ref_step=args.ref_step, executor=executor, progress=not args.quiet)
+    finally:
+        executor.close()
+    names = job.problems[0].space.names
+    print("\n".join(report.format_window(r, names) for r in results))
+    if args.out:
+        from . import io
+
+        ds = report.to_dataset(results, names, {"job": str(args.job), "members": args.members,
+                                                "ref_step": args.ref_step,
+                                                "command": "jaxsph gradient-report " + " ".join(sys.argv[2:])})
+        io.write_netcdf(ds, args.out)
+    return 0
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     from .cases import CaseError
@@ -96,6 +138,8 @@ def main(argv=None) -> int:
                 return 2
             print(result.summary(), file=sys.stderr)
             return 0
+        if args.command == "gradient-report":
+            return _gradient_report(args)
         if args.command == "cases":
             from .cases import builtin_cases, load_case
 

@@ -1,4 +1,6 @@
 """Calibration building blocks: parameters, observation files, the exact forward-mode Jacobian."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -297,3 +299,95 @@ def test_twin_fit_recovers_bvis_from_50_percent_off():
     # the fit moved decisively from the start: the loss fell by more than half
     assert res.loss < 0.5 * res.history[0].loss
     assert res.identifiable[0]
+
+
+def test_gradient_report_command_compares_estimators_with_macroscopic_differences(tmp_path):
+    """Inside the predictability horizon (0.1 s = 600 steps of the 128-particle column)
+    both estimators must give the slope of the ensemble-mean loss that a 10 % central
+    difference measures on the same members. Measured: forward 6e-5, ensemble difference
+    (5 % step) 5e-3 relative error; the difference of the two steps' O(h^2) curvature
+    terms is ~1 %, so 5 % is the bound."""
+    from jaxsph import cli
+
+    out = tmp_path / "report.nc"
+    job = Path(__file__).parents[1] / "examples" / "jobs" / "martin_moyce_bvis.toml"
+    assert cli.main(["gradient-report", str(job), "--windows", "0.1", "--members", "2", "--out", str(out),
+                     "--quiet"]) == 0
+    ds = jaxsph.read_netcdf(out)
+    assert set(ds.estimator.values) == {"forward", "ensemble-difference"}
+    assert ds.steps.values[0] >= 500
+    ref = ds.reference_gradient.values[0, 0]
+    assert ref < 0  # the coarse column at bvis = 0.0005 runs ahead of the measured front: raise bvis
+    np.testing.assert_array_less(ds.relative_error.values, 0.05)
+    assert cli.main(["gradient-report", str(job), "--windows", "5.0"]) == 2  # beyond the job's t_end
+
+
+class _CurveProblem:
+    """A stand-in for Problem with an analytic 'rollout': y(t) = 10 a exp(-k t) with
+    theta = (a, k) (named avis, h_over_d to reuse their admissible ranges), plus a
+    member-dependent wiggle of amplitude 0.01 that plays the lattice realisation;
+    observations from a member (99) that no fit uses."""
+
+    tau = 0.0
+    point_index = None
+
+    def __init__(self, truth=(0.2, 1.5)):
+        self.space = ParameterSpace((Parameter("avis", 0.05, 0.4, 0.1), Parameter("h_over_d", 1.0, 2.0, 1.9)))
+        self.t = np.linspace(0.0, 2.0, 41)
+        y = self._curve(np.array(truth), 99)
+        nan = np.full(self.t.size, np.nan)
+        self.observations = obs_mod.Observations("front", self.t, nan, nan, y, nan)
+        self.point_index = np.zeros(self.t.size, int)
+
+    def _curve(self, theta, member):
+        wiggle = 0.01 * np.sin(7.0 * self.t + 1.3 * member)
+        return 10 * theta[0] * np.exp(-theta[1] * self.t) + wiggle
+
+    def predict(self, theta, member=0):
+        return self._curve(np.asarray(theta, float), member)
+
+    def predict_and_jacobian(self, theta, member=0):
+        a, k = theta
+        e = np.exp(-k * self.t)
+        return self.predict(theta, member), np.stack([10 * e, -10 * a * self.t * e], -1)
+
+    def filtered_observations(self):
+        return self.observations.value.copy()
+
+
+@pytest.mark.parametrize("method", ["lm", "adam", "lbfgs", "nm"])
+def test_every_optimiser_recovers_a_known_curve(method):
+    from calibration.estimators import EnsembleDifference, ForwardMode
+    from calibration.fit import EnsembleNoise, adam, lbfgs, levenberg_marquardt, nelder_mead
+
+    pr = _CurveProblem()
+    noise = EnsembleNoise(0.001)
+    kw = dict(noise=noise, progress=False)
+    if method == "lm":
+        res = levenberg_marquardt(pr, EnsembleDifference(members=4, rel_step=0.01), max_iter=30, tol=1e-6, **kw)
+    elif method == "adam":
+        res = adam(pr, ForwardMode(members=4), learning_rate=0.1, max_iter=300, **kw)
+    elif method == "lbfgs":
+        res = lbfgs(pr, ForwardMode(members=4), max_iter=60, tol=1e-9, **kw)
+    else:
+        res = nelder_mead(pr, members=4, max_evals=300, **kw)
+    # the wiggle (0.01 against an amplitude of 2) averages out over members only in
+    # part: the fit lands within a few wiggle amplitudes of the truth, far from the start
+    np.testing.assert_allclose(res.theta, [0.2, 1.5], rtol=0.03)
+    assert res.loss < 1e-2 * res.history[0].loss
+    if method != "nm":
+        assert np.all((res.interval95[:, 0] <= [0.2, 1.5]) & ([0.2, 1.5] <= res.interval95[:, 1]))
+
+
+def test_multistart_keeps_the_best_start_and_records_each():
+    from calibration.estimators import ForwardMode
+    from calibration.fit import FixedNoise, levenberg_marquardt
+
+    pr = _CurveProblem()
+    res = levenberg_marquardt(pr, ForwardMode(members=2), starts=3, noise=FixedNoise(0.01), max_iter=20,
+                              progress=False)
+    starts = {it.start for it in res.history}
+    assert starts == {0, 1, 2}
+    finals = {k: min(it.loss for it in res.history if it.start == k and it.accepted) for k in starts}
+    assert res.loss == pytest.approx(min(finals.values()), rel=1e-9)
+    np.testing.assert_allclose(res.theta, [0.2, 1.5], rtol=0.03)

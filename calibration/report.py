@@ -1,0 +1,143 @@
+"""Gradient-quality report: each estimator's loss gradient against the slope of the
+ensemble-averaged smoothed loss measured by central differences at a macroscopic
+step, over several window lengths of one job's first case.
+
+For a window T the job's case is cut at t_end = T (observations after T dropped),
+the parameters are the job's start values, sigma comes from the reference
+ensemble's spread (EnsembleNoise) and
+
+    g_ref,k = (L(theta + h_k e_k) - L(theta - h_k e_k)) / (2 h_k),  h_k = ref_step * theta_k,
+
+with L the loss of the M-member mean (common random numbers at theta +- h). Its
+standard error is a jackknife over the members. Estimators are judged in
+log-parameter units (theta_k dL/dtheta_k), so that the cosine is not dominated by
+the parameter with the smallest units: cosine and relative error |g - g_ref| / |g_ref|.
+
+    jaxsph gradient-report JOB.toml --windows 0.3 0.8 1.964 --members 4 --out report.nc
+"""
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+
+import numpy as np
+import xarray as xr
+
+import jaxsph
+
+from .estimators import EnsembleDifference, ForwardMode
+from .fit import EnsembleNoise
+from .observations import select
+from .parallel import Runner
+from .rollout import Problem
+
+
+@dataclasses.dataclass
+class WindowResult:
+    window_s: float
+    steps: int
+    reference: np.ndarray  # (P,) theta-scaled loss gradient
+    reference_se: np.ndarray
+    gradients: dict  # estimator name -> (P,)
+    simulations: dict
+    wall_time_s: dict
+
+
+def _loss(y_members, y_obs, sigma):
+    r = (y_members.mean(0) - y_obs) / sigma
+    return 0.5 * float(r @ r) / r.size
+
+
+def _window_problem(problem: Problem, window: float) -> Problem:
+    case = problem.case.with_overrides(t_end=window)
+    obs = select(problem.observations, problem.observations.time <= window * (1 + 1e-9))
+    return Problem(case, problem.space, obs, tau=problem.tau, jitter=problem.jitter)
+
+
+def gradient_quality(problem: Problem, windows, *, members=4, ref_step=0.1, executor=None, estimators=None,
+                     theta=None, progress=True) -> list[WindowResult]:
+    theta = np.asarray(problem.space.start if theta is None else theta, float)
+    estimators = estimators or {"forward": ForwardMode(members=members),
+                                "ensemble-difference": EnsembleDifference(members=members, rel_step=0.05)}
+    out = []
+    for w in windows:
+        pr = _window_problem(problem, float(w))
+        runner = Runner([pr], executor)
+        y_obs = pr.filtered_observations()
+        t0 = time.perf_counter()
+        ref = EnsembleDifference(members=members, rel_step=ref_step)
+        centre = np.stack(runner(ref.value_runs(0, pr, theta)))
+        sigma = EnsembleNoise()([pr], centre)
+        g_ref, g_se = np.zeros(theta.size), np.zeros(theta.size)
+        for k, (plus, minus, h) in enumerate(ref._probes(pr, theta)):
+            yp = np.stack(runner(ref.value_runs(0, pr, plus)))
+            ym = np.stack(runner(ref.value_runs(0, pr, minus)))
+            g_ref[k] = theta[k] * (_loss(yp, y_obs, sigma) - _loss(ym, y_obs, sigma)) / (2 * h)
+            jack = [theta[k] * (_loss(np.delete(yp, m, 0), y_obs, sigma) - _loss(np.delete(ym, m, 0), y_obs, sigma))
+                    / (2 * h) for m in range(members)]
+            g_se[k] = np.sqrt((members - 1) / members * np.sum((np.array(jack) - np.mean(jack)) ** 2))
+        sims = {"reference": runner.simulations}
+        wall = {"reference": time.perf_counter() - t0}
+        grads = {}
+        for name, est in estimators.items():
+            r0 = Runner([pr], executor)
+            t1 = time.perf_counter()
+            e = est(pr, theta, r0)
+            r = (e.y - y_obs) / sigma
+            grads[name] = theta * ((e.jacobian / sigma[:, None]).T @ r / r.size)
+            sims[name], wall[name] = r0.simulations, time.perf_counter() - t1
+        res = WindowResult(float(w), pr.n_steps, g_ref, g_se, grads, sims, wall)
+        out.append(res)
+        if progress:
+            print(format_window(res, problem.space.names), file=sys.stderr, flush=True)
+    return out
+
+
+def _cosine(a, b):
+    na, nb = np.linalg.norm(a), np.linalg.norm(b)
+    if not (np.isfinite(na) and na > 0 and nb > 0):
+        return np.nan
+    return float(a @ b / (na * nb))
+
+
+def _relerr(a, b):
+    return float(np.linalg.norm(a - b) / np.linalg.norm(b)) if np.linalg.norm(b) > 0 else np.nan
+
+
+def format_window(res: WindowResult, names) -> str:
+    lines = [f"window {res.window_s:.3f} s ({res.steps} steps): reference theta*dL/dtheta "
+             + ", ".join(f"{n} {g:+.3g} +- {s:.2g}" for n, g, s in zip(names, res.reference, res.reference_se))
+             + f"  [{res.simulations['reference']:.0f} sims, {res.wall_time_s['reference']:.0f} s]"]
+    for name, g in res.gradients.items():
+        lines.append(f"  {name:20s} cos {_cosine(g, res.reference):+.3f}  rel.err {_relerr(g, res.reference):.3g}  "
+                     + ", ".join(f"{n} {v:+.3g}" for n, v in zip(names, g))
+                     + f"  [{res.simulations[name]:.0f} sims, {res.wall_time_s[name]:.0f} s]")
+    return "\n".join(lines)
+
+
+def to_dataset(results, names, attrs=None) -> xr.Dataset:
+    est = list(results[0].gradients)
+    g = np.array([[r.gradients[e] for e in est] for r in results])
+    ref = np.array([r.reference for r in results])
+    ds = xr.Dataset(
+        {"gradient": (("window", "estimator", "parameter"), g,
+                      {"units": "1", "long_name": "theta * dL/dtheta from the estimator"}),
+         "reference_gradient": (("window", "parameter"), ref,
+                                {"units": "1", "long_name": "theta * dL/dtheta, macroscopic central difference"}),
+         "reference_se": (("window", "parameter"), np.array([r.reference_se for r in results]),
+                          {"units": "1", "long_name": "jackknife standard error of the reference"}),
+         "cosine": (("window", "estimator"), np.array([[_cosine(r.gradients[e], r.reference) for e in est]
+                                                       for r in results]), {"units": "1"}),
+         "relative_error": (("window", "estimator"), np.array([[_relerr(r.gradients[e], r.reference) for e in est]
+                                                               for r in results]), {"units": "1"}),
+         "simulations": (("window", "estimator"), np.array([[r.simulations[e] for e in est] for r in results]),
+                         {"units": "1", "long_name": "forward-run equivalents"}),
+         "wall_time": (("window", "estimator"), np.array([[r.wall_time_s[e] for e in est] for r in results]),
+                       {"units": "s"}),
+         "steps": ("window", np.array([r.steps for r in results]), {"units": "1"})},
+        coords={"window": ("window", np.array([r.window_s for r in results]), {"units": "s"}),
+                "estimator": np.asarray(est, dtype=object), "parameter": np.asarray(names, dtype=object)},
+        attrs={"title": "jaxsph gradient-quality report", "jaxsph_version": jaxsph.__version__,
+               "Conventions": "CF-1.8", **(attrs or {})})
+    return ds
