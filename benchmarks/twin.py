@@ -28,8 +28,9 @@ from calibration.fit import EnsembleNoise, levenberg_marquardt, nelder_mead
 from calibration.observations import Observations, select
 from calibration.parallel import InProcess, LocalProcesses, Runner
 
-TRUTH = {"avis": 0.01, "bvis": 0.001, "h_over_d": 1.2}
-BOUNDS = {"avis": (0.002, 0.05), "bvis": (2e-4, 0.005), "h_over_d": (1.0, 1.9)}
+TRUTH = {"avis": 0.01, "bvis": 0.001, "h_over_d": 1.1}
+# the upper h/d sets the neighbour cutoff of every run, so it is kept just above the start
+BOUNDS = {"avis": (0.002, 0.05), "bvis": (2e-4, 0.005), "h_over_d": (1.0, 1.7)}
 
 
 def twin_problem(d, t_end, every, tau, names, seed=1000):
@@ -51,6 +52,27 @@ def twin_problem(d, t_end, every, tau, names, seed=1000):
     obs = Observations("depth", real.time, real.x, real.y, value, np.full(real.size, np.nan),
                        source=f"twin: {dict(zip(names, truth))}, lattice seed {seed}, d = {d} m")
     return Problem(case, space, obs, tau=tau), truth
+
+
+def _write(path, h, names, truth, res, argv, status):
+    import xarray as xr
+
+    from jaxsph import io as io_mod
+
+    ds = xr.Dataset({"theta": (("iteration", "parameter"), np.array([it.theta for it in h])),
+                     "loss": ("iteration", np.array([it.loss for it in h])),
+                     "accepted": ("iteration", np.array([int(it.accepted) for it in h], np.int8)),
+                     "simulations": ("iteration", np.array([it.simulations for it in h])),
+                     "wall_time": ("iteration", np.array([it.wall_time_s for it in h]), {"units": "s"}),
+                     "truth": ("parameter", truth)},
+                    coords={"parameter": np.asarray(names, dtype=object)},
+                    attrs={"command": " ".join(["python", "benchmarks/twin.py"] + (argv or sys.argv[1:])),
+                           "jaxsph_version": jaxsph.__version__, "status": status})
+    if res is not None:
+        ds["theta_fit"] = ("parameter", res.theta)
+        if res.interval95 is not None:
+            ds["interval95"] = (("parameter", "bound"), res.interval95)
+    io_mod.write_netcdf(ds, path)
 
 
 def main(argv=None):
@@ -76,13 +98,20 @@ def main(argv=None):
           flush=True)
     runner = Runner([pr], InProcess() if a.workers == 1 else LocalProcesses(a.workers))
     noise = EnsembleNoise(0.001)
+    history = []
+
+    def callback(it):  # the history so far, rewritten atomically after every evaluation
+        history.append(it)
+        if a.out:
+            _write(a.out, history, names, truth, None, argv, "running")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         if a.optimizer == "lm":
             res = levenberg_marquardt(pr, EnsembleDifference(members=a.members), noise=noise, runner=runner,
-                                      max_iter=a.max_iter)
+                                      max_iter=a.max_iter, callback=callback)
         else:
-            res = nelder_mead(pr, members=a.members, noise=noise, runner=runner, max_evals=a.max_evals)
+            res = nelder_mead(pr, members=a.members, noise=noise, runner=runner, max_evals=a.max_evals,
+                              callback=callback)
     runner.executor.close()
     print(res.summary())
     for w in caught:
@@ -97,23 +126,7 @@ def main(argv=None):
     print(f"simulations {res.simulations:.0f}, wall time {res.wall_time_s:.0f} s "
           f"(total with set-up {time.perf_counter() - t0:.0f} s)")
     if a.out:
-        import xarray as xr
-
-        from jaxsph import io as io_mod
-
-        h = res.history
-        ds = xr.Dataset({"theta": (("iteration", "parameter"), np.array([it.theta for it in h])),
-                         "loss": ("iteration", np.array([it.loss for it in h])),
-                         "accepted": ("iteration", np.array([int(it.accepted) for it in h], np.int8)),
-                         "simulations": ("iteration", np.array([it.simulations for it in h])),
-                         "wall_time": ("iteration", np.array([it.wall_time_s for it in h]), {"units": "s"}),
-                         "truth": ("parameter", truth), "theta_fit": ("parameter", res.theta)},
-                        coords={"parameter": np.asarray(names, dtype=object)},
-                        attrs={"command": " ".join(["python", "benchmarks/twin.py"] + (argv or sys.argv[1:])),
-                               "jaxsph_version": jaxsph.__version__})
-        if res.interval95 is not None:
-            ds["interval95"] = (("parameter", "bound"), res.interval95)
-        io_mod.write_netcdf(ds, a.out)
+        _write(a.out, res.history, names, truth, res, argv, "complete")
     return 0
 
 

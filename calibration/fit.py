@@ -28,6 +28,7 @@ import numpy as np
 
 from .estimators import Estimate
 from .parallel import Runner
+from .rollout import FaultError
 
 
 @dataclasses.dataclass
@@ -230,19 +231,42 @@ class _Context:
         results = self.runner(runs)
         out = []
         for theta, parts in plan:
-            ests = [(self.estimator.combine(pr, theta, results[sl]) if jac else self.estimator.value(theta, results[sl]))
-                    for pr, sl, jac in parts]
+            ests = []
+            for pr, sl, jac in parts:
+                faults = [x for x in results[sl] if isinstance(x, FaultError)]
+                if faults:
+                    # a blown-up run makes this point inadmissible (loss nan: rejected), not the fit
+                    print(f"warning: {len(faults)} run(s) failed at "
+                          f"{dict(zip(self.space.names, np.round(theta, 6).tolist()))}: {faults[0]}",
+                          file=sys.stderr)
+                    k = pr.observations.size
+                    ests.append(Estimate(np.full(k, np.nan), None, np.full((1, k), np.nan)))
+                else:
+                    ests.append(self.estimator.combine(pr, theta, results[sl]) if jac
+                                else self.estimator.value(theta, results[sl]))
             jac_ok = all(e.jacobian is not None for e in ests)
             se_ok = all(e.jacobian_se is not None for e in ests)
+            same_m = len({e.members_y.shape[0] for e in ests}) == 1
             out.append(Estimate(np.concatenate([e.y for e in ests]),
                                 np.concatenate([e.jacobian for e in ests]) if jac_ok else None,
-                                np.concatenate([e.members_y for e in ests], axis=1),
+                                np.concatenate([e.members_y for e in ests], axis=1) if same_m
+                                else np.concatenate([e.y for e in ests])[None],
                                 np.concatenate([e.jacobian_se for e in ests]) if jac_ok and se_ok else None))
         return out
 
     def loss(self, y):
+        """Weighted residuals (K,) and the loss; nan for a point whose runs blew up."""
         r = (y - self.y_obs) / self.sigma
         return r, 0.5 * float(r @ r) / r.size
+
+    def first(self, theta, noise):
+        """Evaluate the first start and fix sigma from it."""
+        [first] = self.evaluate([(theta, False)])
+        if not np.all(np.isfinite(first.y)):
+            raise FaultError(f"the runs at the start values {dict(zip(self.space.names, np.asarray(theta).tolist()))} "
+                             f"blew up: choose other start values or bounds")
+        self.sigma = as_noise_model(noise)(self.problems, first.members_y)
+        return first
 
     def gradient(self, theta, est, r):
         """Loss gradient (P,) and the weighted Jacobian (K, P), both in unconstrained coordinates."""
@@ -350,6 +374,10 @@ def _first_order(ctx, theta, transform, *, start_index, max_iter, tol, history, 
         theta = sp.from_unconstrained(np.asarray(u))
         [est] = yield [(theta, True)]
         r, loss = ctx.loss(est.y)
+        if not np.isfinite(loss):  # the step went where the runs blow up: keep the best point
+            ctx.record(history, callback, theta, loss, None, None, False, 1.0, start_index)
+            theta, loss, est, r = best
+            break
         if loss < best[1]:
             best = (theta, loss, est, r)
         if line_search and abs(prev - loss) < tol * prev:
@@ -399,8 +427,7 @@ def _fit(problems, estimator, optimiser, *, starts, start, noise, runner, callba
         ctx.offset_s, ctx.offset_sims = history[-1].wall_time_s, history[-1].simulations
     points = multistart_points(ctx.space, starts, start, seed)
     # the noise model is evaluated once, at the first start, and then fixed
-    [first] = ctx.evaluate([(points[0], False)])
-    ctx.sigma = as_noise_model(noise)(ctx.problems, first.members_y)
+    first = ctx.first(points[0], noise)
     gens = {}
     for k, p in enumerate(points):
         mine = [it for it in history if it.start == k]
@@ -475,13 +502,13 @@ def nelder_mead(problems, *, members=8, start=None, noise=0.005, max_evals=60, r
     sp = ctx.space
     theta0 = np.asarray(sp.start if start is None else start, float)
     history = []
-    [first] = ctx.evaluate([(theta0, False)])
-    ctx.sigma = as_noise_model(noise)(ctx.problems, first.members_y)
+    first = ctx.first(theta0, noise)
 
     def loss_u(u):
         th = sp.from_unconstrained(np.asarray(u, float))
         [est] = ctx.evaluate([(th, False)])
         _, val = ctx.loss(est.y)
+        val = val if np.isfinite(val) else np.inf  # a blown-up point is the worst vertex
         ctx.record(history, callback, th, val, None, None, True, 0.0, 0)
         _progress(progress, 0, len(history), val, th, ctx)
         return val

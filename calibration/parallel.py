@@ -28,7 +28,7 @@ import time
 
 import numpy as np
 
-from .rollout import Problem
+from .rollout import FaultError, Problem
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,15 +43,28 @@ class Run:
 
 
 def _execute(problem: Problem, run: Run):
+    """The run's result, or the FaultError of a run that blew up (returned, not
+    raised: one failed probe must not lose the rest of the batch)."""
     theta = np.asarray(run.theta, float)
-    if run.jacobian:
-        return problem.predict_and_jacobian(theta, member=run.member)
-    return problem.predict(theta, member=run.member)
+    try:
+        if run.jacobian:
+            return problem.predict_and_jacobian(theta, member=run.member)
+        return problem.predict(theta, member=run.member)
+    except FaultError as err:
+        return err
 
 
 def _execute_remote(problem: Problem, run: Run):
     # unpickling ``problem`` returned this worker's own copy (see Problem.__reduce__)
     return _execute(problem, run)
+
+
+def _init_worker(enable_x64: bool):
+    # the parent's precision mode, so that a worker compiles (and finds in a shared
+    # compilation cache) exactly the parent's programs
+    import jax
+
+    jax.config.update("jax_enable_x64", enable_x64)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,7 +96,11 @@ class LocalProcesses:
     def map(self, problems, runs):
         if self._pool is None:
             n = self.workers or os.cpu_count() or 1
-            self._pool = cf.ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"))
+            import jax
+
+            self._pool = cf.ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"),
+                                                initializer=_init_worker,
+                                                initargs=(bool(jax.config.jax_enable_x64),))
         futures = [self._pool.submit(_execute_remote, problems[r.problem], r) for r in runs]
         return [f.result() for f in futures]
 

@@ -1,6 +1,12 @@
 import os
+import tempfile
 
-import jax
+# One persistent XLA compilation cache per test session, shared with the worker
+# processes that the parallel tests spawn (they inherit the environment): a worker
+# then loads the rollout its parent compiled instead of compiling it again.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="jaxsph-test-xla-"))
+
+import jax  # noqa: E402
 
 # float64 is needed by the round-off tests; float32 cases still run in float32
 # because every array is created with the case's dtype.

@@ -343,7 +343,13 @@ class _CurveProblem:
         wiggle = 0.01 * np.sin(7.0 * self.t + 1.3 * member)
         return 10 * theta[0] * np.exp(-theta[1] * self.t) + wiggle
 
+    fault_above = np.inf  # avis beyond which a "run" blows up
+
     def predict(self, theta, member=0):
+        from calibration import FaultError
+
+        if theta[0] > self.fault_above:
+            raise FaultError(f"blew up at {theta}")
         return self._curve(np.asarray(theta, float), member)
 
     def predict_and_jacobian(self, theta, member=0):
@@ -390,4 +396,20 @@ def test_multistart_keeps_the_best_start_and_records_each():
     assert starts == {0, 1, 2}
     finals = {k: min(it.loss for it in res.history if it.start == k and it.accepted) for k in starts}
     assert res.loss == pytest.approx(min(finals.values()), rel=1e-9)
+    np.testing.assert_allclose(res.theta, [0.2, 1.5], rtol=0.03)
+
+
+def test_a_run_that_blows_up_rejects_its_point_not_the_fit():
+    from calibration import FaultError, ForwardMode
+    from calibration.fit import FixedNoise, _Context, levenberg_marquardt
+
+    pr = _CurveProblem()
+    pr.fault_above = 0.3
+    ctx = _Context([pr], ForwardMode(members=2), None)
+    [est] = ctx.evaluate([(np.array([0.35, 1.5]), False)])
+    assert np.all(np.isnan(est.y))
+    with pytest.raises(FaultError, match="start values"):
+        ctx.first(np.array([0.35, 1.5]), FixedNoise(0.01))
+    res = levenberg_marquardt(pr, ForwardMode(members=2), start=np.array([0.29, 1.9]), noise=FixedNoise(0.01),
+                              max_iter=20, progress=False)
     np.testing.assert_allclose(res.theta, [0.2, 1.5], rtol=0.03)
