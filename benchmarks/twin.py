@@ -72,6 +72,11 @@ def _write(path, h, names, truth, res, argv, status):
         ds["theta_fit"] = ("parameter", res.theta)
         if res.interval95 is not None:
             ds["interval95"] = (("parameter", "bound"), res.interval95)
+        if res.jacobian is not None:
+            ds["jacobian"] = (("obs", "parameter"), res.jacobian)
+            ds["sigma"] = ("obs", res.sigma)
+            if res.jacobian_se is not None:
+                ds["jacobian_se"] = (("obs", "parameter"), res.jacobian_se)
     io_mod.write_netcdf(ds, path)
 
 

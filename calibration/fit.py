@@ -66,6 +66,8 @@ class FitResult:
     members_y: np.ndarray | None = None
     start: int = 0
     y_start: np.ndarray | None = None  # ensemble-mean prediction at the first start
+    jacobian: np.ndarray | None = None  # (K, P) at the optimum
+    jacobian_se: np.ndarray | None = None
 
     def rmse(self, y=None) -> float:
         """Root-mean-square difference (m) of a prediction (default: at the optimum)
@@ -121,10 +123,16 @@ def effective_samples(problem) -> float:
     return total
 
 
-def uncertainty(problems, theta, jac, r, sigma):
+def uncertainty(problems, theta, jac, r, sigma, jac_se=None):
     """Covariance (P, P) of theta from the Jacobian (K, P) of the predictions and
     the weighted residuals r (K,): (J^T W J)^-1 s^2, inflated by K / K_eff for
-    the time correlation of filtered records, s^2 the reduced chi-square (at least 1)."""
+    the time correlation of filtered records, s^2 the reduced chi-square (at least 1).
+
+    jac_se (K, P): standard error of the estimated Jacobian. A noisy Jacobian
+    *adds* to J^T W J (E|J_est|^2 = |J|^2 + sum se^2), which would make a parameter
+    that the data do not constrain look well determined; the expected noise term is
+    subtracted from the diagonal, and a parameter whose column is not above its own
+    noise gets an infinite variance (not identifiable)."""
     k, p = jac.shape
     jw = jac / sigma[:, None]
     problems = _as_list(problems)
@@ -132,19 +140,28 @@ def uncertainty(problems, theta, jac, r, sigma):
     k_eff = effective_samples(problems)
     dof = max(k_eff - p, 1.0)
     s2 = max(float(r @ r) * (k_eff / k) / dof, 1.0)
-    info = jw.T @ jw * (k_eff / k)
-    try:
-        cov = np.linalg.inv(info) * s2
-    except np.linalg.LinAlgError:
-        cov = np.full((p, p), np.inf)
+    info = jw.T @ jw
+    if jac_se is not None:
+        noise = np.sum((jac_se / sigma[:, None]) ** 2, 0)
+        info = info - np.diag(noise)
+    info = info * (k_eff / k)
+    cov = np.full((p, p), np.inf)
+    ok = np.diag(info) > 0
+    if ok.any():
+        sub = info[np.ix_(ok, ok)]
+        if np.all(np.linalg.eigvalsh(sub) > 0):
+            cov_sub = np.linalg.inv(sub) * s2
+            cov[np.ix_(ok, ok)] = cov_sub
+        else:  # the debiased block is not positive definite: nothing is determined jointly
+            ok[:] = False
     sd = np.sqrt(np.clip(np.diag(cov), 0, np.inf))
     ci = np.stack([theta - 1.96 * sd, theta + 1.96 * sd], -1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        corr = cov / np.outer(sd, sd)
+        corr = np.where(np.outer(ok, ok), cov / np.outer(sd, sd), np.nan)
     width = space.upper - space.lower
     identifiable = np.isfinite(sd) & (2 * 1.96 * sd < width)
-    for name, ok in zip(space.names, identifiable):
-        if not ok:
+    for name, good in zip(space.names, identifiable):
+        if not good:
             warnings.warn(f"parameter '{name}' is not identifiable from these observations: its 95 % interval "
                           f"is wider than its bounds", stacklevel=2)
     return cov, ci, corr, identifiable
@@ -443,9 +460,10 @@ def _fit(problems, estimator, optimiser, *, starts, start, noise, runner, callba
     # a final Jacobian at the optimum for the uncertainty (cached if already there)
     [est] = ctx.evaluate([(theta, True)])
     r, loss = ctx.loss(est.y)
-    cov, ci, corr, ident = uncertainty(ctx.problems, theta, est.jacobian, r, ctx.sigma)
+    cov, ci, corr, ident = uncertainty(ctx.problems, theta, est.jacobian, r, ctx.sigma, est.jacobian_se)
     return FitResult(ctx.space.names, theta, loss, history, cov, ci, corr, ident, ctx.simulations,
-                     ctx.wall_time_s, est.y, ctx.y_obs, ctx.sigma, est.members_y, best_k, first.y)
+                     ctx.wall_time_s, est.y, ctx.y_obs, ctx.sigma, est.members_y, best_k, first.y,
+                     est.jacobian, est.jacobian_se)
 
 
 def levenberg_marquardt(problems, estimator, *, start=None, starts=1, noise=0.005, max_iter=10, tol=1e-3,

@@ -237,6 +237,12 @@ def _history_dataset(job: Job, history: list, result: FitResult | None) -> xr.Da
                                                                  "filtered simulated observable at the start"})
                 ds.attrs["rmse_start_m"] = result.rmse(result.y_start)
             ds.attrs["rmse_fit_m"] = result.rmse()
+            if result.jacobian is not None:
+                ds["jacobian"] = (("obs", "parameter"), result.jacobian,
+                                  {"units": "m", "long_name": "d(filtered prediction)/d(parameter) at the fit"})
+            if result.jacobian_se is not None:
+                ds["jacobian_se"] = (("obs", "parameter"), result.jacobian_se,
+                                     {"units": "m", "long_name": "standard error of the estimated Jacobian"})
             ds["sigma"] = ("obs", result.sigma, {"units": "m", "long_name": "observation weight sigma (noise model)"})
             if result.members_y is not None and result.members_y.shape[0] > 1:
                 ds["member_spread"] = ("obs", result.members_y.std(0, ddof=1),

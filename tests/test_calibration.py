@@ -413,3 +413,29 @@ def test_a_run_that_blows_up_rejects_its_point_not_the_fit():
     res = levenberg_marquardt(pr, ForwardMode(members=2), start=np.array([0.29, 1.9]), noise=FixedNoise(0.01),
                               max_iter=20, progress=False)
     np.testing.assert_allclose(res.theta, [0.2, 1.5], rtol=0.03)
+
+
+def test_a_jacobian_column_at_its_noise_level_is_not_identifiable():
+    from calibration.fit import uncertainty
+
+    pr = _CurveProblem()
+    k = pr.t.size
+    sigma = np.full(k, 0.01)
+    r = np.zeros(k)
+    signs = np.where(np.arange(k) % 2 == 0, 1.0, -1.0)
+    signs[-1] = 0.0  # orthogonal to the first column: the two parameters decouple
+    jac = np.stack([np.ones(k), 0.05 * signs], -1)
+    theta = np.array([0.2, 1.5])
+    # without the Jacobian's error both look sharply determined
+    _, ci, _, ident = uncertainty(pr, theta, jac, r, sigma)
+    assert ident.all()
+    # column 2 is exactly as large as its standard error: it carries no information
+    se = np.stack([np.zeros(k), 0.05 * np.abs(signs)], -1)
+    with pytest.warns(UserWarning, match="'h_over_d' is not identifiable"):
+        _, ci, corr, ident = uncertainty(pr, theta, jac, r, sigma, se)
+    assert ident.tolist() == [True, False] and np.isinf(ci[1]).all()
+    # at 3x its error the column is information again, less of it: 1 - 1/9 of the raw
+    _, ci3, _, ident3 = uncertainty(pr, theta, np.stack([np.ones(k), 0.15 * signs], -1), r, sigma, se)
+    _, ci_raw, _, _ = uncertainty(pr, theta, np.stack([np.ones(k), 0.15 * signs], -1), r, sigma)
+    assert ident3.all()
+    np.testing.assert_allclose(np.diff(ci3[1]) / np.diff(ci_raw[1]), 1 / np.sqrt(1 - 1 / 9), rtol=1e-9)
