@@ -105,6 +105,9 @@ def short_run():
 def test_netcdf_round_trip_keeps_values_and_attributes(short_run, tmp_path):
     ds = short_run
     path = io.write_netcdf(ds, tmp_path / "r.nc")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask  # not mkstemp's private 0600
     back = io.read_netcdf(path)
     for name in ds.data_vars:
         np.testing.assert_array_equal(back[name].values, ds[name].values)
