@@ -125,14 +125,22 @@ def effective_samples(problem) -> float:
 
 def uncertainty(problems, theta, jac, r, sigma, jac_se=None):
     """Covariance (P, P) of theta from the Jacobian (K, P) of the predictions and
-    the weighted residuals r (K,): (J^T W J)^-1 s^2, inflated by K / K_eff for
-    the time correlation of filtered records, s^2 the reduced chi-square (at least 1).
+    the weighted residuals r (K,).
 
-    jac_se (K, P): standard error of the estimated Jacobian. A noisy Jacobian
-    *adds* to J^T W J (E|J_est|^2 = |J|^2 + sum se^2), which would make a parameter
-    that the data do not constrain look well determined; the expected noise term is
-    subtracted from the diagonal, and a parameter whose column is not above its own
-    noise gets an infinite variance (not identifiable)."""
+    The data's information is J_w^T J_w (J_w = J / sigma), scaled by K_eff / K for the
+    time correlation of filtered records and divided by s^2, the reduced chi-square
+    (at least 1). Two corrections keep the intervals honest:
+
+    * jac_se (K, P), the standard error of an estimated Jacobian: a noisy Jacobian
+      *adds* to J_w^T J_w (E|J_est|^2 = |J|^2 + sum se^2), which would make a
+      parameter that the data do not constrain look well determined. The expected
+      noise term is subtracted and the result projected onto the positive
+      semi-definite matrices.
+    * the bounds act as a weak prior of variance width^2 / 12 (uniform over the box):
+      a parameter the data do not determine keeps an interval as wide as its box,
+      and -- what matters -- the others' intervals are *marginal* over it, not
+      conditional on its (arbitrary) fitted value.
+    """
     k, p = jac.shape
     jw = jac / sigma[:, None]
     problems = _as_list(problems)
@@ -142,24 +150,16 @@ def uncertainty(problems, theta, jac, r, sigma, jac_se=None):
     s2 = max(float(r @ r) * (k_eff / k) / dof, 1.0)
     info = jw.T @ jw
     if jac_se is not None:
-        noise = np.sum((jac_se / sigma[:, None]) ** 2, 0)
-        info = info - np.diag(noise)
-    info = info * (k_eff / k)
-    cov = np.full((p, p), np.inf)
-    ok = np.diag(info) > 0
-    if ok.any():
-        sub = info[np.ix_(ok, ok)]
-        if np.all(np.linalg.eigvalsh(sub) > 0):
-            cov_sub = np.linalg.inv(sub) * s2
-            cov[np.ix_(ok, ok)] = cov_sub
-        else:  # the debiased block is not positive definite: nothing is determined jointly
-            ok[:] = False
-    sd = np.sqrt(np.clip(np.diag(cov), 0, np.inf))
-    ci = np.stack([theta - 1.96 * sd, theta + 1.96 * sd], -1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        corr = np.where(np.outer(ok, ok), cov / np.outer(sd, sd), np.nan)
+        info = info - np.diag(np.sum((jac_se / sigma[:, None]) ** 2, 0))
+        w, v = np.linalg.eigh(0.5 * (info + info.T))
+        info = (v * np.clip(w, 0.0, None)) @ v.T
     width = space.upper - space.lower
-    identifiable = np.isfinite(sd) & (2 * 1.96 * sd < width)
+    precision = info * (k_eff / k) / s2 + np.diag(12.0 / width ** 2)
+    cov = np.linalg.inv(precision)
+    sd = np.sqrt(np.diag(cov))
+    ci = np.stack([theta - 1.96 * sd, theta + 1.96 * sd], -1)
+    corr = cov / np.outer(sd, sd)
+    identifiable = 2 * 1.96 * sd < width
     for name, good in zip(space.names, identifiable):
         if not good:
             warnings.warn(f"parameter '{name}' is not identifiable from these observations: its 95 % interval "

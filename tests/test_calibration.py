@@ -416,26 +416,49 @@ def test_a_run_that_blows_up_rejects_its_point_not_the_fit():
 
 
 def test_a_jacobian_column_at_its_noise_level_is_not_identifiable():
+    from calibration.fit import effective_samples, uncertainty
+
+    pr = _CurveProblem()
+    k = pr.t.size
+    sigma = np.full(k, 0.01)
+    r = np.zeros(k)  # s^2 = 1
+    signs = np.where(np.arange(k) % 2 == 0, 1.0, -1.0)
+    signs[-1] = 0.0  # orthogonal to the first column: the two parameters decouple
+    jac = np.stack([np.ones(k), 0.05 * signs], -1)
+    theta = np.array([0.2, 1.5])
+    width = pr.space.upper - pr.space.lower
+    scale = effective_samples(pr) / k
+    # without the Jacobian's error both look sharply determined
+    _, ci, _, ident = uncertainty(pr, theta, jac, r, sigma)
+    assert ident.all()
+    # column 2 is exactly as large as its standard error: it carries no information,
+    # and its interval is the bounds' prior alone, +-1.96 width / sqrt(12) (wider than the box)
+    se = np.stack([np.zeros(k), 0.05 * np.abs(signs)], -1)
+    with pytest.warns(UserWarning, match="'h_over_d' is not identifiable"):
+        _, ci, corr, ident = uncertainty(pr, theta, jac, r, sigma, se)
+    assert ident.tolist() == [True, False]
+    np.testing.assert_allclose(np.diff(ci[1]) / 2, 1.96 * width[1] / np.sqrt(12), rtol=1e-9)
+    # at 3x its error the column is information again: 1 - 1/9 of the raw
+    jac3 = np.stack([np.ones(k), 0.15 * signs], -1)
+    _, ci3, _, ident3 = uncertainty(pr, theta, jac3, r, sigma, se)
+    info3 = (1 - 1 / 9) * np.sum((jac3[:, 1] / sigma) ** 2) * scale
+    assert ident3.all()
+    np.testing.assert_allclose(np.diff(ci3[1]) / 2, 1.96 / np.sqrt(info3 + 12 / width[1] ** 2), rtol=1e-9)
+
+
+def test_intervals_are_marginal_over_a_parameter_the_data_do_not_fix():
+    """Two parameters that act almost alike on the data: the second's column is noise,
+    but its correlation with the first must widen the first's interval."""
     from calibration.fit import uncertainty
 
     pr = _CurveProblem()
     k = pr.t.size
     sigma = np.full(k, 0.01)
-    r = np.zeros(k)
-    signs = np.where(np.arange(k) % 2 == 0, 1.0, -1.0)
-    signs[-1] = 0.0  # orthogonal to the first column: the two parameters decouple
-    jac = np.stack([np.ones(k), 0.05 * signs], -1)
+    base = np.exp(-pr.t)
+    jac = np.stack([base, base + 0.001 * np.cos(5 * pr.t)], -1)  # nearly collinear
     theta = np.array([0.2, 1.5])
-    # without the Jacobian's error both look sharply determined
-    _, ci, _, ident = uncertainty(pr, theta, jac, r, sigma)
-    assert ident.all()
-    # column 2 is exactly as large as its standard error: it carries no information
-    se = np.stack([np.zeros(k), 0.05 * np.abs(signs)], -1)
-    with pytest.warns(UserWarning, match="'h_over_d' is not identifiable"):
-        _, ci, corr, ident = uncertainty(pr, theta, jac, r, sigma, se)
-    assert ident.tolist() == [True, False] and np.isinf(ci[1]).all()
-    # at 3x its error the column is information again, less of it: 1 - 1/9 of the raw
-    _, ci3, _, ident3 = uncertainty(pr, theta, np.stack([np.ones(k), 0.15 * signs], -1), r, sigma, se)
-    _, ci_raw, _, _ = uncertainty(pr, theta, np.stack([np.ones(k), 0.15 * signs], -1), r, sigma)
-    assert ident3.all()
-    np.testing.assert_allclose(np.diff(ci3[1]) / np.diff(ci_raw[1]), 1 / np.sqrt(1 - 1 / 9), rtol=1e-9)
+    # the first parameter's interval if the second did not act on the data at all
+    _, ci_alone, _, _ = uncertainty(pr, theta, np.stack([base, np.zeros(k)], -1), np.zeros(k), sigma)
+    _, ci, corr, _ = uncertainty(pr, theta, jac, np.zeros(k), sigma)
+    assert abs(corr[0, 1]) > 0.9
+    assert np.diff(ci[0]) > 3 * np.diff(ci_alone[0])
