@@ -136,6 +136,10 @@ def uncertainty(problems, theta, jac, r, sigma, jac_se=None):
       parameter that the data do not constrain look well determined. The expected
       noise term is subtracted and the result projected onto the positive
       semi-definite matrices.
+    * a parameter whose Jacobian column is less than twice its standard error
+      (|J_w,k| < 2 |se_w,k|) is reported as not identifiable whatever its interval:
+      with M members the standard error is itself uncertain by ~1/sqrt(2(M-1)), so
+      that is not a detected sensitivity.
     * the bounds act as a weak prior of variance width^2 / 12 (uniform over the box):
       a parameter the data do not determine keeps an interval as wide as its box,
       and -- what matters -- the others' intervals are *marginal* over it, not
@@ -149,8 +153,11 @@ def uncertainty(problems, theta, jac, r, sigma, jac_se=None):
     dof = max(k_eff - p, 1.0)
     s2 = max(float(r @ r) * (k_eff / k) / dof, 1.0)
     info = jw.T @ jw
+    detected = np.ones(p, bool)
     if jac_se is not None:
-        info = info - np.diag(np.sum((jac_se / sigma[:, None]) ** 2, 0))
+        noise = np.sum((jac_se / sigma[:, None]) ** 2, 0)
+        detected = np.diag(info) >= 4.0 * noise
+        info = info - np.diag(noise)
         w, v = np.linalg.eigh(0.5 * (info + info.T))
         info = (v * np.clip(w, 0.0, None)) @ v.T
     width = space.upper - space.lower
@@ -159,11 +166,12 @@ def uncertainty(problems, theta, jac, r, sigma, jac_se=None):
     sd = np.sqrt(np.diag(cov))
     ci = np.stack([theta - 1.96 * sd, theta + 1.96 * sd], -1)
     corr = cov / np.outer(sd, sd)
-    identifiable = 2 * 1.96 * sd < width
+    identifiable = (2 * 1.96 * sd < width) & detected
     for name, good in zip(space.names, identifiable):
         if not good:
             warnings.warn(f"parameter '{name}' is not identifiable from these observations: its 95 % interval "
-                          f"is wider than its bounds", stacklevel=2)
+                          f"is wider than its bounds, or its estimated sensitivity is below twice its noise",
+                          stacklevel=2)
     return cov, ci, corr, identifiable
 
 
