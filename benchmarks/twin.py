@@ -20,13 +20,16 @@ import time
 import warnings
 
 import numpy as np
+import xarray as xr
 
 import jaxsph
+from jaxsph import io as io_mod
 from calibration import Problem, datasets, space_from_dict
 from calibration.estimators import EnsembleDifference
-from calibration.fit import EnsembleNoise, levenberg_marquardt, nelder_mead
+from calibration.fit import EnsembleNoise, assess, levenberg_marquardt, nelder_mead
 from calibration.observations import Observations, select
 from calibration.parallel import InProcess, LocalProcesses, Runner
+from calibration.results import fit_dataset
 
 TRUTH = {"avis": 0.01, "bvis": 0.001, "h_over_d": 1.1}
 # the upper h/d sets the neighbour cutoff of every run, so it is kept just above the start
@@ -54,30 +57,29 @@ def twin_problem(d, t_end, every, tau, names, seed=1000):
     return Problem(case, space, obs, tau=tau), truth
 
 
-def _write(path, h, names, truth, res, argv, status):
-    import xarray as xr
-
-    from jaxsph import io as io_mod
-
-    ds = xr.Dataset({"theta": (("iteration", "parameter"), np.array([it.theta for it in h])),
-                     "loss": ("iteration", np.array([it.loss for it in h])),
-                     "accepted": ("iteration", np.array([int(it.accepted) for it in h], np.int8)),
-                     "simulations": ("iteration", np.array([it.simulations for it in h])),
-                     "wall_time": ("iteration", np.array([it.wall_time_s for it in h]), {"units": "s"}),
-                     "truth": ("parameter", truth)},
-                    coords={"parameter": np.asarray(names, dtype=object)},
-                    attrs={"command": " ".join(["python", "benchmarks/twin.py"] + (argv or sys.argv[1:])),
-                           "jaxsph_version": jaxsph.__version__, "status": status})
-    if res is not None:
-        ds["theta_fit"] = ("parameter", res.theta)
-        if res.interval95 is not None:
-            ds["interval95"] = (("parameter", "bound"), res.interval95)
-        if res.jacobian is not None:
-            ds["jacobian"] = (("obs", "parameter"), res.jacobian)
-            ds["sigma"] = ("obs", res.sigma)
-            if res.jacobian_se is not None:
-                ds["jacobian_se"] = (("obs", "parameter"), res.jacobian_se)
+def _write(path, pr, h, truth, res, argv, status):
+    ds = fit_dataset([pr], h, res, title="jaxsph twin experiment (Lobovsky 2014, 2-D)",
+                     attrs={"command": " ".join(["python", "benchmarks/twin.py"] + (argv or sys.argv[1:]))})
+    ds["truth"] = ("parameter", truth, {"long_name": "parameters of the run that made the observations"})
+    ds.attrs["status"] = status
     io_mod.write_netcdf(ds, path)
+
+
+def _assess(path, pr, truth, members, noise, runner, argv):
+    """Intervals at a finished fit's optimum (theta_fit of ``path``), sigma measured at
+    the fit's start as the fit measured it; the file gains the result variables."""
+    old = io_mod.read_netcdf(path)
+    res = assess(pr, EnsembleDifference(members=members), old.theta_fit.values, start=pr.space.start,
+                 noise=noise, runner=runner)
+    new = fit_dataset([pr], [], res)
+    keep = old.drop_vars([v for v in old.data_vars if "iteration" not in old[v].dims and v != "truth"])
+    ds = xr.merge([keep, new.drop_dims("iteration")], compat="override", combine_attrs="override")
+    ds.attrs["assessed"] = (f"interval95, covariance, correlation, identifiable, jacobian, jacobian_se: by "
+                            f"calibration.fit.assess at theta_fit, {members} members, jaxsph {jaxsph.__version__} "
+                            f"({' '.join(['python', 'benchmarks/twin.py'] + (argv or sys.argv[1:]))}); "
+                            f"{res.simulations:.0f} simulations, {res.wall_time_s:.0f} s")
+    io_mod.write_netcdf(ds, path)
+    return res
 
 
 def main(argv=None):
@@ -93,6 +95,8 @@ def main(argv=None):
     ap.add_argument("--max-evals", type=int, default=60)
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--assess", metavar="FIT.nc", default=None,
+                    help="no fit: compute the intervals at the optimum stored in FIT.nc and add them to it")
     a = ap.parse_args(argv)
     names = a.params.split(",")
     t0 = time.perf_counter()
@@ -108,10 +112,12 @@ def main(argv=None):
     def callback(it):  # the history so far, rewritten atomically after every evaluation
         history.append(it)
         if a.out:
-            _write(a.out, history, names, truth, None, argv, "running")
+            _write(a.out, pr, history, truth, None, argv, "running")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        if a.optimizer == "lm":
+        if a.assess:
+            res = _assess(a.assess, pr, truth, a.members, noise, runner, argv)
+        elif a.optimizer == "lm":
             res = levenberg_marquardt(pr, EnsembleDifference(members=a.members), noise=noise, runner=runner,
                                       max_iter=a.max_iter, callback=callback)
         else:
@@ -130,8 +136,8 @@ def main(argv=None):
         print(line)
     print(f"simulations {res.simulations:.0f}, wall time {res.wall_time_s:.0f} s "
           f"(total with set-up {time.perf_counter() - t0:.0f} s)")
-    if a.out:
-        _write(a.out, res.history, names, truth, res, argv, "complete")
+    if a.out and not a.assess:
+        _write(a.out, pr, res.history, truth, res, argv, "complete")
     return 0
 
 

@@ -140,10 +140,15 @@ def uncertainty(problems, theta, jac, r, sigma, jac_se=None):
       (|J_w,k| < 2 |se_w,k|) is reported as not identifiable whatever its interval:
       with M members the standard error is itself uncertain by ~1/sqrt(2(M-1)), so
       that is not a detected sensitivity.
-    * the bounds act as a weak prior of variance width^2 / 12 (uniform over the box):
-      a parameter the data do not determine keeps an interval as wide as its box,
-      and -- what matters -- the others' intervals are *marginal* over it, not
-      conditional on its (arbitrary) fitted value.
+    * the bounds act as a weak Gaussian prior centred on the box, of variance
+      width^2 / 12 (that of a uniform over the box): a parameter the data do not
+      determine keeps an interval as wide as its box, centred on the box rather
+      than on its (arbitrary) fitted value, and -- what matters -- the others'
+      intervals are *marginal* over it, not conditional on that value.
+
+    The interval is the linearised posterior's: centre theta + C P (m - theta)
+    (C the covariance, P the prior precision, m the box centre; for a parameter
+    the data fix, the shift is negligible), +-1.96 sd, intersected with the bounds.
     """
     k, p = jac.shape
     jw = jac / sigma[:, None]
@@ -161,10 +166,14 @@ def uncertainty(problems, theta, jac, r, sigma, jac_se=None):
         w, v = np.linalg.eigh(0.5 * (info + info.T))
         info = (v * np.clip(w, 0.0, None)) @ v.T
     width = space.upper - space.lower
-    precision = info * (k_eff / k) / s2 + np.diag(12.0 / width ** 2)
+    prior = np.diag(12.0 / width ** 2)
+    precision = info * (k_eff / k) / s2 + prior
     cov = np.linalg.inv(precision)
     sd = np.sqrt(np.diag(cov))
-    ci = np.stack([theta - 1.96 * sd, theta + 1.96 * sd], -1)
+    theta = np.asarray(theta, float)
+    centre = theta + cov @ (prior @ (0.5 * (space.lower + space.upper) - theta))
+    ci = np.clip(np.stack([centre - 1.96 * sd, centre + 1.96 * sd], -1),
+                 space.lower[:, None], space.upper[:, None])
     corr = cov / np.outer(sd, sd)
     identifiable = (2 * 1.96 * sd < width) & detected
     for name, good in zip(space.names, identifiable):
@@ -464,14 +473,32 @@ def _fit(problems, estimator, optimiser, *, starts, start, noise, runner, callba
                             progress=progress, **{**kw, **extra})
     finals = _drive(ctx, gens)
     best_k = min(finals, key=lambda k: finals[k][1])
-    theta, loss, est, r = finals[best_k]
-    # a final Jacobian at the optimum for the uncertainty (cached if already there)
+    theta = finals[best_k][0]
+    return _assessed(ctx, theta, history, best_k, first)
+
+
+def _assessed(ctx, theta, history, start_index, first) -> FitResult:
+    # a Jacobian at the optimum for the uncertainty (cached if the optimiser made it)
     [est] = ctx.evaluate([(theta, True)])
     r, loss = ctx.loss(est.y)
     cov, ci, corr, ident = uncertainty(ctx.problems, theta, est.jacobian, r, ctx.sigma, est.jacobian_se)
-    return FitResult(ctx.space.names, theta, loss, history, cov, ci, corr, ident, ctx.simulations,
-                     ctx.wall_time_s, est.y, ctx.y_obs, ctx.sigma, est.members_y, best_k, first.y,
-                     est.jacobian, est.jacobian_se)
+    return FitResult(ctx.space.names, np.asarray(theta, float), loss, history, cov, ci, corr, ident,
+                     ctx.simulations, ctx.wall_time_s, est.y, ctx.y_obs, ctx.sigma, est.members_y, start_index,
+                     first.y, est.jacobian, est.jacobian_se)
+
+
+def assess(problems, estimator, theta, *, start=None, noise=0.005, runner=None, history=None) -> FitResult:
+    """Intervals, correlations and identifiability at ``theta`` -- a point found
+    earlier, by hand, or by :func:`nelder_mead` (which has no Jacobian of its own).
+
+    The weights are measured as a fit measures them, at ``start`` (default: theta),
+    so that assessing a fit's optimum with the fit's start reproduces its sigma.
+    Costs the estimator's runs at theta (plus the members at start).
+    """
+    ctx = _Context(problems, estimator, runner)
+    theta = np.asarray(theta, float)
+    first = ctx.first(theta if start is None else np.asarray(start, float), noise)
+    return _assessed(ctx, theta, list(history or []), 0, first)
 
 
 def levenberg_marquardt(problems, estimator, *, start=None, starts=1, noise=0.005, max_iter=10, tol=1e-3,

@@ -49,6 +49,7 @@ from .fit import (EnsembleNoise, FitResult, FixedNoise, Iteration, adam, lbfgs, 
 from .parallel import Dask, InProcess, LocalProcesses, Runner
 from .observations import load_csv, select
 from .parameters import space_from_dict
+from .results import fit_dataset
 from .rollout import Problem
 
 
@@ -190,66 +191,9 @@ def load_job(path) -> Job:
 
 # --- results ----------------------------------------------------------------
 def _history_dataset(job: Job, history: list, result: FitResult | None) -> xr.Dataset:
-    sp = job.problems[0].space
-    names = sp.names
-    n = len(history)
-    theta = np.array([it.theta for it in history]).reshape(n, len(names))
-    grad = np.array([it.gradient if it.gradient is not None else np.full(len(names), np.nan) for it in history])
-    ds = xr.Dataset(
-        {"theta": (("iteration", "parameter"), theta, {"units": "1", "long_name": "parameter values"}),
-         "loss": ("iteration", np.array([it.loss for it in history]),
-                  {"units": "1", "long_name": "ensemble-mean weighted least-squares loss"}),
-         "gradient": (("iteration", "parameter"), grad.reshape(n, len(names)),
-                      {"units": "1", "long_name": "loss gradient in unconstrained coordinates"}),
-         "accepted": ("iteration", np.array([int(it.accepted) for it in history], np.int8),
-                      {"long_name": "step accepted", "flag_values": np.array([0, 1], np.int8),
-                       "flag_meanings": "rejected accepted"}),
-         "damping": ("iteration", np.array([it.damping for it in history]), {"units": "1"}),
-         "simulations": ("iteration", np.array([it.simulations for it in history]),
-                         {"units": "1", "long_name": "cumulative forward-run equivalents"}),
-         "wall_time": ("iteration", np.array([it.wall_time_s for it in history]),
-                       {"units": "s", "long_name": "cumulative wall time"}),
-         "start": ("iteration", np.array([it.start for it in history], np.int32),
-                   {"long_name": "multi-start index of the iterate"})},
-        coords={"parameter": ("parameter", np.asarray(names, dtype=object)),
-                "lower": ("parameter", sp.lower, {"long_name": "lower bound"}),
-                "upper": ("parameter", sp.upper, {"long_name": "upper bound"})},
-        attrs={"title": f"jaxsph calibration: {job.name}", "jaxsph_version": jaxsph.__version__,
-               "job_toml": _dump(job.raw), "estimator": repr(job.estimator),
-               "optimizer": repr(job.optimizer), "noise_model": repr(job.noise),
-               "tau_s": job.problems[0].tau, "Conventions": "CF-1.8",
-               "status": "complete" if result is not None else "running"})
-    if result is not None:
-        ds["theta_fit"] = ("parameter", result.theta, {"long_name": "fitted parameter values"})
-        if result.interval95 is not None:
-            ds["interval95"] = (("parameter", "bound"), result.interval95, {"long_name": "95 % interval"})
-            ds["covariance"] = (("parameter", "parameter_b"), result.covariance, {"long_name": "covariance"})
-            ds["correlation"] = (("parameter", "parameter_b"), result.correlation, {"long_name": "correlation"})
-            ds["identifiable"] = ("parameter", result.identifiable.astype(np.int8),
-                                  {"long_name": "95 % interval narrower than the bounds"})
-        if result.y is not None:
-            t = np.concatenate([p.observations.time for p in job.problems])
-            x = np.concatenate([p.observations.x for p in job.problems])
-            ds["simulated"] = ("obs", result.y, {"units": "m", "long_name": "filtered simulated observable at optimum"})
-            ds["observed"] = ("obs", result.y_obs, {"units": "m", "long_name": "filtered observed value"})
-            if result.y_start is not None:
-                ds["simulated_start"] = ("obs", result.y_start, {"units": "m", "long_name":
-                                                                 "filtered simulated observable at the start"})
-                ds.attrs["rmse_start_m"] = result.rmse(result.y_start)
-            ds.attrs["rmse_fit_m"] = result.rmse()
-            if result.jacobian is not None:
-                ds["jacobian"] = (("obs", "parameter"), result.jacobian,
-                                  {"units": "m", "long_name": "d(filtered prediction)/d(parameter) at the fit"})
-            if result.jacobian_se is not None:
-                ds["jacobian_se"] = (("obs", "parameter"), result.jacobian_se,
-                                     {"units": "m", "long_name": "standard error of the estimated Jacobian"})
-            ds["sigma"] = ("obs", result.sigma, {"units": "m", "long_name": "observation weight sigma (noise model)"})
-            if result.members_y is not None and result.members_y.shape[0] > 1:
-                ds["member_spread"] = ("obs", result.members_y.std(0, ddof=1),
-                                       {"units": "m", "long_name": "spread of the members' predictions at optimum"})
-            ds.attrs["best_start"] = int(result.start)
-            ds = ds.assign_coords(obs_time=("obs", t, {"units": "s"}), obs_x=("obs", x, {"units": "m"}))
-    return ds
+    return fit_dataset(job.problems, history, result, title=f"jaxsph calibration: {job.name}",
+                       attrs={"job_toml": _dump(job.raw), "estimator": repr(job.estimator),
+                              "optimizer": repr(job.optimizer), "noise_model": repr(job.noise)})
 
 
 def _dump(raw):

@@ -385,6 +385,30 @@ def test_every_optimiser_recovers_a_known_curve(method):
         assert np.all((res.interval95[:, 0] <= [0.2, 1.5]) & ([0.2, 1.5] <= res.interval95[:, 1]))
 
 
+def test_a_stored_or_derivative_free_optimum_is_assessed_like_a_fit():
+    """assess() at a fit's optimum (sigma measured at the same start) and reassess()
+    of its result file give the fit's own intervals; a Nelder-Mead optimum gets
+    intervals that hold the truth."""
+    from calibration.estimators import EnsembleDifference
+    from calibration.fit import EnsembleNoise, assess, levenberg_marquardt, nelder_mead
+    from calibration.results import fit_dataset, reassess
+
+    pr = _CurveProblem()
+    est, noise = EnsembleDifference(members=4, rel_step=0.01), EnsembleNoise(0.001)
+    res = levenberg_marquardt(pr, est, max_iter=30, tol=1e-6, noise=noise, progress=False)
+    again = assess(pr, est, res.theta, start=pr.space.start, noise=noise)
+    np.testing.assert_allclose(again.interval95, res.interval95, rtol=1e-12)
+    np.testing.assert_allclose(again.sigma, res.sigma, rtol=1e-12)
+    stored = fit_dataset([pr], res.history, res)
+    np.testing.assert_allclose(reassess(stored, [pr]).interval95.values, res.interval95, rtol=1e-12)
+    with pytest.raises(ValueError, match="lacks jacobian"):
+        reassess(stored.drop_vars("jacobian"), [pr])
+    nm = nelder_mead(pr, members=4, max_evals=300, noise=noise, progress=False)
+    assert nm.interval95 is None
+    nm_assessed = assess(pr, est, nm.theta, start=pr.space.start, noise=noise)
+    assert np.all((nm_assessed.interval95[:, 0] <= [0.2, 1.5]) & ([0.2, 1.5] <= nm_assessed.interval95[:, 1]))
+
+
 def test_multistart_keeps_the_best_start_and_records_each():
     from calibration.estimators import ForwardMode
     from calibration.fit import FixedNoise, levenberg_marquardt
@@ -432,12 +456,15 @@ def test_a_jacobian_column_at_its_noise_level_is_not_identifiable():
     _, ci, _, ident = uncertainty(pr, theta, jac, r, sigma)
     assert ident.all()
     # column 2 is exactly as large as its standard error: it carries no information,
-    # and its interval is the bounds' prior alone, +-1.96 width / sqrt(12) (wider than the box)
+    # and its interval is the bounds' prior alone, the box's centre +-1.96 width / sqrt(12),
+    # wider than the box and so the whole box -- wherever the fit happened to stop
     se = np.stack([np.zeros(k), 0.05 * np.abs(signs)], -1)
-    with pytest.warns(UserWarning, match="'h_over_d' is not identifiable"):
-        _, ci, corr, ident = uncertainty(pr, theta, jac, r, sigma, se)
-    assert ident.tolist() == [True, False]
-    np.testing.assert_allclose(np.diff(ci[1]) / 2, 1.96 * width[1] / np.sqrt(12), rtol=1e-9)
+    for stopped in (1.5, 1.9):
+        with pytest.warns(UserWarning, match="'h_over_d' is not identifiable"):
+            cov, ci, corr, ident = uncertainty(pr, np.array([0.2, stopped]), jac, r, sigma, se)
+        assert ident.tolist() == [True, False]
+        np.testing.assert_allclose(np.sqrt(cov[1, 1]), width[1] / np.sqrt(12), rtol=1e-9)
+        np.testing.assert_allclose(ci[1], [pr.space.lower[1], pr.space.upper[1]], rtol=1e-12)
     # at 3x its error the column is information again: 1 - 1/9 of the raw
     jac3 = np.stack([np.ones(k), 0.15 * signs], -1)
     _, ci3, _, ident3 = uncertainty(pr, theta, jac3, r, sigma, se)
