@@ -140,15 +140,18 @@ def uncertainty(problems, theta, jac, r, sigma, jac_se=None):
       (|J_w,k| < 2 |se_w,k|) is reported as not identifiable whatever its interval:
       with M members the standard error is itself uncertain by ~1/sqrt(2(M-1)), so
       that is not a detected sensitivity.
-    * the bounds act as a weak Gaussian prior centred on the box, of variance
-      width^2 / 12 (that of a uniform over the box): a parameter the data do not
-      determine keeps an interval as wide as its box, centred on the box rather
-      than on its (arbitrary) fitted value, and -- what matters -- the others'
-      intervals are *marginal* over it, not conditional on that value.
+    * the bounds act as a weak prior of variance width^2 / 12 (that of a uniform
+      over the box), so the intervals of the others are *marginal* over a
+      parameter the data do not determine, not conditional on its (arbitrary)
+      fitted value.
 
-    The interval is the linearised posterior's: centre theta + C P (m - theta)
-    (C the covariance, P the prior precision, m the box centre; for a parameter
-    the data fix, the shift is negligible), +-1.96 sd, intersected with the bounds.
+    Intervals are theta +-1.96 sd intersected with the bounds; a parameter that is
+    not identifiable gets its whole box: the data say nothing about it beyond the
+    bounds, wherever the optimiser stopped. (Re-centring every interval on the
+    linearised posterior mean instead was tried on the twin: it shifts the
+    identified parameters along their correlation with the undetermined ones,
+    extrapolating the linear model across the box, and moved bvis' interval off
+    the truth.)
     """
     k, p = jac.shape
     jw = jac / sigma[:, None]
@@ -166,16 +169,15 @@ def uncertainty(problems, theta, jac, r, sigma, jac_se=None):
         w, v = np.linalg.eigh(0.5 * (info + info.T))
         info = (v * np.clip(w, 0.0, None)) @ v.T
     width = space.upper - space.lower
-    prior = np.diag(12.0 / width ** 2)
-    precision = info * (k_eff / k) / s2 + prior
+    precision = info * (k_eff / k) / s2 + np.diag(12.0 / width ** 2)
     cov = np.linalg.inv(precision)
     sd = np.sqrt(np.diag(cov))
     theta = np.asarray(theta, float)
-    centre = theta + cov @ (prior @ (0.5 * (space.lower + space.upper) - theta))
-    ci = np.clip(np.stack([centre - 1.96 * sd, centre + 1.96 * sd], -1),
-                 space.lower[:, None], space.upper[:, None])
     corr = cov / np.outer(sd, sd)
     identifiable = (2 * 1.96 * sd < width) & detected
+    box = np.stack([space.lower, space.upper], -1)
+    ci = np.where(identifiable[:, None], np.clip(np.stack([theta - 1.96 * sd, theta + 1.96 * sd], -1),
+                                                 box[:, :1], box[:, 1:]), box)
     for name, good in zip(space.names, identifiable):
         if not good:
             warnings.warn(f"parameter '{name}' is not identifiable from these observations: its 95 % interval "

@@ -163,6 +163,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "neighbors": {
         "skin": (_number(0.0, 2.0), 0.3),
         "capacity_multiplier": (_number(1.0, 10.0), 1.25),
+        "builder": (_choice("cells", "jax-md"), "cells"),
     },
 }
 LIST_SCHEMA = {

@@ -132,7 +132,8 @@ def setup(case: cases_mod.Case, params: Params | None = None, *, h_over_d_max: f
         raise ValueError(f"dt = {dt} s: accepted range (0, {dt_cfl:.6g}] s (the stability limit for these parameters)")
     output_every = max(1, int(round(case.time["output_interval"] / dt)))
     n_outputs = max(1, int(np.ceil(case.time["t_end"] / (output_every * dt) - 1e-9)))
-    factory = builder_factory or (lambda dom, cutoff, skin: nb_mod.JaxMDNeighbors(
+    builder_cls = {"cells": nb_mod.CellListNeighbors, "jax-md": nb_mod.JaxMDNeighbors}[case.neighbors["builder"]]
+    factory = builder_factory or (lambda dom, cutoff, skin: builder_cls(
         dom, cutoff, skin, case.neighbors["capacity_multiplier"]))
     builder = factory(domain, model.cutoff, case.neighbors["skin"] * hd_max * d)
 

@@ -456,8 +456,8 @@ def test_a_jacobian_column_at_its_noise_level_is_not_identifiable():
     _, ci, _, ident = uncertainty(pr, theta, jac, r, sigma)
     assert ident.all()
     # column 2 is exactly as large as its standard error: it carries no information,
-    # and its interval is the bounds' prior alone, the box's centre +-1.96 width / sqrt(12),
-    # wider than the box and so the whole box -- wherever the fit happened to stop
+    # and its variance is the bounds' prior alone, width^2 / 12; not identifiable, its interval is
+    # the whole box -- wherever the fit happened to stop
     se = np.stack([np.zeros(k), 0.05 * np.abs(signs)], -1)
     for stopped in (1.5, 1.9):
         with pytest.warns(UserWarning, match="'h_over_d' is not identifiable"):
