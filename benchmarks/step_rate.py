@@ -44,8 +44,8 @@ def measure(case_name, d, steps, precision, builder="cells", h_over_d=None):
     state0 = s.initial
     nbrs = s.builder.allocate(state0.position)
 
-    rates = jax.jit(lambda st, nb: forces.rates(st, nb.idx, s.params, s.model,
-                                                simulate.nb_mod.displacement_fn(s.domain), s.dt))
+    box = simulate.nb_mod.periodic_box(s.domain)
+    rates = jax.jit(lambda st, nb: forces.rates(st, nb.idx, s.params, s.model, s.dt, periodic_box=box))
     t_force = _best(lambda: rates(state0, nbrs))
 
     # a forced rebuild: jax-md's trigger fires when every particle moved 0.6 skin; ours

@@ -29,7 +29,6 @@ is added to i and subtracted from j, so linear momentum is conserved to round-of
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -80,8 +79,16 @@ class Model:
         return kernels.SUPPORT * self.h_over_d_max * self.d
 
 
-def rates(state: ParticleState, pairs, params: Params, model: Model,
-          displacement: Callable, density_step=0.0):
+def _min_image(dr_a, axis: int, periodic_box):
+    """One component of r_i - r_j with the minimum image along a periodic axis."""
+    if periodic_box is None or periodic_box[axis] is None:
+        return dr_a
+    size = periodic_box[axis]
+    return dr_a - size * jnp.round(dr_a / size)
+
+
+def rates(state: ParticleState, pairs, params: Params, model: Model, density_step=0.0, *,
+          periodic_box: tuple | None = None):
     """Density rate, updated density and acceleration, sharing one pass of pair geometry.
 
     Continuity is evaluated first with ``state.density``; the density used by the
@@ -90,7 +97,14 @@ def rates(state: ParticleState, pairs, params: Params, model: Model,
     keeps the kick-drift-kick scheme stable; 0 for a plain evaluation).
 
     pairs: (2, M) int array of (i, j) pairs, each once; entries equal to N are empty
-    slots (jax-md's convention). Returns (accel (N, D), drho (N,), rho_new (N,)).
+    slots (jax-md's convention). periodic_box: per axis the period (m) or None,
+    e.g. :func:`jaxsph.neighbors.periodic_box` (default: no periodic axis).
+    Returns (accel (N, D), drho (N,), rho_new (N,)).
+
+    Layout: every per-pair quantity is a 1-D array of length M, one per vector
+    component. On XLA:CPU a gather of scalars fuses into the arithmetic, while a
+    gather of (M, D) rows runs ~10x slower per pair (benchmarks/RESULTS.md), and the
+    pair loop is all gathers.
     """
     dim, n = model.dim, state.capacity
     dtype = state.position.dtype
@@ -104,26 +118,31 @@ def rates(state: ParticleState, pairs, params: Params, model: Model,
     i = jnp.where(valid, i, 0)
     j = jnp.where(valid, j, 0)
     valid = valid & act[i] & act[j]
-    dr = jax.vmap(displacement)(x[i], x[j])
-    r2 = jnp.sum(dr * dr, -1)
+    xc = [x[:, a] for a in range(dim)]
+    vc = [v[:, a] for a in range(dim)]
+    dr = [_min_image(xc[a][i] - xc[a][j], a, periodic_box) for a in range(dim)]
+    r2 = sum(c * c for c in dr)
     r = kernels.safe_distance(r2)
-    e = dr / jnp.where(r > 0, r, 1.0)[:, None]
+    inv_r = 1.0 / jnp.where(r > 0, r, 1.0)
+    e = [c * inv_r for c in dr]
     dw = kernels.dkernel(r, h, dim)
     f = kernels.dkernel_over_r(r, h, dim)  # W'/r, finite at r = 0
-    grad_w = dw[:, None] * e
-    vij = v[i] - v[j]
+    grad_w = [dw * c for c in e]
+    vij = [vc[a][i] - vc[a][j] for a in range(dim)]
     eta2 = (0.1 * h) ** 2
+    m_i, m_j = m[i], m[j]
 
     # Continuity, Eq. (5), and optional delta-SPH diffusion (Molteni & Colagrossi 2009).
     rho = rho0_state
-    div = jnp.sum(vij * grad_w, -1)
+    rho_i, rho_j = rho[i], rho[j]
+    div = sum(vij[a] * grad_w[a] for a in range(dim))
     # Hydrostatic part of rho_j - rho_i removed (Fourtakas et al. 2019), else the
     # diffusion drains the hydrostatic density gradient of a resting column.
     g = jnp.asarray(model.gravity, dtype)
-    rho_h = -model.rho0 * (dr @ g) / model.c_s**2
-    diff = params.delta * h * model.c_s * 2.0 * (rho[j] - rho[i] - rho_h) * (-f * r2) / (r2 + eta2)
-    to_i = jnp.where(valid, m[j] * div + diff * m[j] / rho[j], 0.0)
-    to_j = jnp.where(valid, m[i] * div - diff * m[i] / rho[i], 0.0)
+    rho_h = -model.rho0 * sum(dr[a] * model.gravity[a] for a in range(dim)) / model.c_s**2
+    diff = params.delta * h * model.c_s * 2.0 * (rho_j - rho_i - rho_h) * (-f * r2) / (r2 + eta2)
+    to_i = jnp.where(valid, m_j * div + diff * m_j / rho_j, 0.0)
+    to_j = jnp.where(valid, m_i * div - diff * m_i / rho_i, 0.0)
     drho = jax.ops.segment_sum(to_i, i, n) + jax.ops.segment_sum(to_j, j, n)
     wgeom = walls_mod.wall_geometry(x, model.walls, h, dim)
     drho = jnp.where(act, drho + walls_mod.wall_density_rate(wgeom, v, rho, model.walls), 0.0)
@@ -131,23 +150,27 @@ def rates(state: ParticleState, pairs, params: Params, model: Model,
     p = eos.pressure(rho, model.rho0, model.c_s, model.gamma)
 
     # Momentum, Eq. (4): pressure and viscous parts of one antisymmetric pair vector.
-    press = -(p[i] / rho[i] ** 2 + p[j] / rho[j] ** 2)
-    speed = walls_mod.safe_norm(vij, model.velocity_eps)
+    p_over = p / rho**2
+    rho_i, rho_j = rho[i], rho[j]
+    press = -(p_over[i] + p_over[j])
+    speed = jnp.sqrt(sum(c * c for c in vij) + model.velocity_eps**2)  # walls.safe_norm, per component
     l_a = jnp.sqrt(r2 + eta2)
     nu = params.nu_laminar + params.avis * model.d**2 * speed / l_a  # Eq. (8)
-    rho_bar = 0.5 * (rho[i] + rho[j])
-    vis = (kappa * nu / rho_bar * f)[:, None] * (vij + jnp.sum(vij * e, -1, keepdims=True) * e / 3.0)
-    mm = jnp.where(valid, m[i] * m[j], 0.0)[:, None]
-    parts = [mm * press[:, None] * grad_w, mm * vis]
+    rho_bar = 0.5 * (rho_i + rho_j)
+    ve3 = sum(vij[a] * e[a] for a in range(dim)) / 3.0
+    vis_scale = kappa * nu / rho_bar * f
+    mm = jnp.where(valid, m_i * m_j, 0.0)
+    cols = [mm * press * grad_w[a] for a in range(dim)]
+    cols += [mm * vis_scale * (vij[a] + ve3 * e[a]) for a in range(dim)]
     if model.walls.count:
-        parts.append(mm * grad_w)  # sum_j m_j grad W: the kernel truncation at walls
-    pair_force = jnp.concatenate(parts, -1)
+        cols += [mm * grad_w[a] for a in range(dim)]  # sum_j m_j grad W: the kernel truncation at walls
+    pair_force = jnp.stack(cols, -1)
     force = (jax.ops.segment_sum(pair_force, i, n) - jax.ops.segment_sum(pair_force, j, n)) / m[:, None]
     accel_p = force[:, :dim]
     if model.walls.count:
         # Only the pressure-difference part is restored along walls; the truncation
         # part -2 p_i/rho_i^2 sum_j m_j grad W is what the walls' normal terms balance.
-        trunc = -2.0 * (p / rho**2)[:, None] * force[:, 2 * dim:]
+        trunc = -2.0 * p_over[:, None] * force[:, 2 * dim:]
         accel_p = trunc + walls_mod.tangential_wall_support(accel_p - trunc, wgeom, model.walls)
     accel = accel_p + force[:, dim:2 * dim]
 

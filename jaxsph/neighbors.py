@@ -59,6 +59,12 @@ def _periodic_box(domain: Domain) -> np.ndarray:
     return np.where(np.asarray(domain.periodic), size, 2.0 * size)
 
 
+def periodic_box(domain: Domain):
+    """Per axis the period (m) of a periodic axis, None for a bounded one (for
+    :func:`jaxsph.forces.rates`)."""
+    return tuple(float(sz) if per else None for sz, per in zip(domain.size, domain.periodic))
+
+
 def wrap(position, domain: Domain):
     """Map positions back into the box along periodic axes."""
     if not domain.any_periodic:

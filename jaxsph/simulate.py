@@ -155,10 +155,10 @@ def setup(case: cases_mod.Case, params: Params | None = None, *, h_over_d_max: f
 
 def make_step(model: forces.Model, domain: nb_mod.Domain, builder, dt: float):
     """Pure ``init_fn(state, nbrs, params)`` and ``step_fn(state, nbrs, params)``."""
-    disp = nb_mod.displacement_fn(domain)
+    box = nb_mod.periodic_box(domain)
 
     def fns(params):
-        rates_fn = lambda s, nbrs, ds: forces.rates(s, nb_mod.pairs(nbrs), params, model, disp, ds)
+        rates_fn = lambda s, nbrs, ds: forces.rates(s, nb_mod.pairs(nbrs), params, model, ds, periodic_box=box)
         return integrator.kick_drift_kick(rates_fn, builder.update, lambda x: nb_mod.wrap(x, domain), dt)
 
     def init_fn(state, nbrs, params):

@@ -201,8 +201,10 @@ def wall_integrals(l, h, dim: int) -> WallIntegrals:
     h10 = t3 - 2 * t2 + t
     h01 = -2 * t3 + 3 * t2
     h11 = t3 - t2
-    f = (h00 * vals[:, i] + h01 * vals[:, i + 1]
-         + step * (h10 * ders[:, i] + h11 * ders[:, i + 1]))
+    # one 1-D gather per table row: on XLA:CPU scalar gathers fuse into the
+    # arithmetic, gathers of (4, 1) column slices do not (~10x slower)
+    f = [h00 * vals[k][i] + h01 * vals[k][i + 1] + step * (h10 * ders[k][i] + h11 * ders[k][i + 1])
+         for k in range(4)]
     return WallIntegrals(f[0], f[1] / h, f[2] / h, f[3] / h)
 
 
@@ -230,10 +232,7 @@ def wall_geometry(position, walls: Walls, h, dim: int) -> WallGeometry:
     l = wall_distances(position, walls)
     grad = jnp.zeros_like(position)
     for a, b in corner_pairs(walls):
-        one = jnp.ones_like(l[:, a])
-        vol = lambda x, y: corner_volume(x, y, h, dim)
-        _, dq_a = jax.jvp(vol, (l[:, a], l[:, b]), (one, jnp.zeros_like(one)))
-        _, dq_b = jax.jvp(vol, (l[:, a], l[:, b]), (jnp.zeros_like(one), one))
+        dq_a, dq_b = corner_volume_gradient(l[:, a], l[:, b], h, dim)
         grad = grad + dq_a[:, None] * walls.normals[a] + dq_b[:, None] * walls.normals[b]
     return WallGeometry(l, wall_integrals(l, h, dim), grad)
 
@@ -378,10 +377,42 @@ def _hermite_basis(t):
     return (2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2)
 
 
+def _hermite_basis_dt(t):
+    t2 = t * t
+    return (6 * t2 - 6 * t, 3 * t2 - 4 * t + 1, -6 * t2 + 6 * t, 3 * t2 - 2 * t)
+
+
+def corner_volume_gradient(l1, l2, h, dim: int):
+    """(dQ/dl1, dQ/dl2) of :func:`corner_volume` (1/m), the exact derivatives of its
+    bicubic interpolant in one pass (what the walls need; two jvps of Q cost 4x).
+    Zero where a distance is outside (0, 2h), as the clamped Q is flat there."""
+    q, d1, d2, c = (jnp.asarray(a, jnp.result_type(l1)).reshape(-1) for a in corner_table(dim))
+    step = 2.0 / (N_CORNER - 1)
+    raw = [l / h for l in (l1, l2)]
+    lam = [jnp.clip(x, 0.0, 2.0) for x in raw]
+    idx = [jnp.clip(jnp.floor(x / step).astype(jnp.int32), 0, N_CORNER - 2) for x in lam]
+    t = [x / step - i for x, i in zip(lam, idx)]
+    b1, b2 = _hermite_basis(t[0]), _hermite_basis(t[1])
+    e1, e2 = _hermite_basis_dt(t[0]), _hermite_basis_dt(t[1])
+    i, j = idx
+    g1 = g2 = 0.0
+    for oi, (v1, s1, dv1, ds1) in ((0, (b1[0], b1[1], e1[0], e1[1])), (1, (b1[2], b1[3], e1[2], e1[3]))):
+        for oj, (v2, s2, dv2, ds2) in ((0, (b2[0], b2[1], e2[0], e2[1])), (1, (b2[2], b2[3], e2[2], e2[3]))):
+            k = (i + oi) * N_CORNER + (j + oj)
+            qk, ak, bk, ck = q[k], d1[k], d2[k], c[k]
+            g1 = g1 + (dv1 * v2 * qk + step * ds1 * v2 * ak + step * dv1 * s2 * bk + step * step * ds1 * s2 * ck)
+            g2 = g2 + (v1 * dv2 * qk + step * s1 * dv2 * ak + step * v1 * ds2 * bk + step * step * s1 * ds2 * ck)
+    # d/dl = (1 / (h step)) d/dt inside the table range
+    in1 = ((raw[0] > 0.0) & (raw[0] < 2.0)).astype(g1.dtype)
+    in2 = ((raw[1] > 0.0) & (raw[1] < 2.0)).astype(g2.dtype)
+    return g1 * in1 / (h * step), g2 * in2 / (h * step)
+
+
 def corner_volume(l1, l2, h, dim: int):
     """Q(l1, l2): kernel volume behind both walls of a right-angle corner (-),
     bicubic Hermite interpolation of :func:`corner_table`; zero beyond 2h."""
-    q, d1, d2, c = (jnp.asarray(a, jnp.result_type(l1)) for a in corner_table(dim))
+    # flat tables and 1-D gathers (see wall_integrals)
+    q, d1, d2, c = (jnp.asarray(a, jnp.result_type(l1)).reshape(-1) for a in corner_table(dim))
     step = 2.0 / (N_CORNER - 1)
     lam = [jnp.clip(l / h, 0.0, 2.0) for l in (l1, l2)]
     idx = [jnp.clip(jnp.floor(x / step).astype(jnp.int32), 0, N_CORNER - 2) for x in lam]
@@ -394,7 +425,7 @@ def corner_volume(l1, l2, h, dim: int):
     nodes2 = ((0, b2[0], b2[1]), (1, b2[2], b2[3]))
     for oi, v1, s1 in nodes:
         for oj, v2, s2 in nodes2:
-            ii, jj = i + oi, j + oj
-            total = total + (v1 * v2 * q[ii, jj] + step * s1 * v2 * d1[ii, jj]
-                             + step * v1 * s2 * d2[ii, jj] + step * step * s1 * s2 * c[ii, jj])
+            k = (i + oi) * N_CORNER + (j + oj)
+            total = total + (v1 * v2 * q[k] + step * s1 * v2 * d1[k]
+                             + step * v1 * s2 * d2[k] + step * step * s1 * s2 * c[k])
     return total

@@ -115,13 +115,12 @@ def test_derivatives_finite_at_zero_velocity_and_coincident_particles(coincident
                          body_force=(0.0, 0.0),
                          walls=walls.make_walls([walls.plane_wall([0, 0], [0, 1])], 2, jnp.float64),
                          side_walls=True)
-    disp = neighbors.displacement_fn(neighbors.Domain((-1.0, 0.0), (1.0, 1.0), (False, False)))
     pairs = jnp.array([[0, 0, 1], [1, 2, 2]])
     state = _pair_state(0.0, coincident)
 
     def loss(avis, bvis, hd, vel):
         p = Params(avis=avis, bvis=bvis, h_over_d=hd)
-        a, dr, _ = forces.rates(state.replace(velocity=vel), pairs, p, model, disp, 1e-4)
+        a, dr, _ = forces.rates(state.replace(velocity=vel), pairs, p, model, 1e-4)
         return jnp.sum(a**2) + jnp.sum(dr**2)
 
     grads = jax.grad(loss, argnums=(0, 1, 2, 3))(0.01, 0.001, 1.2, state.velocity)

@@ -88,6 +88,27 @@ def test_corner_volume_matches_brute_force(dim):
     assert float(walls.corner_volume(jnp.asarray(0.0), jnp.asarray(0.0), 1.0, dim)) == pytest.approx(0.25, abs=1e-8)
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+def test_corner_gradient_is_the_derivative_of_the_corner_volume(dim):
+    """The one-pass analytic gradient against autodiff of Q (float64), also in h
+    (h/d is calibrated), including distances behind a wall and beyond 2h."""
+    assert jax.config.jax_enable_x64  # conftest: the comparison needs float64
+    h = 0.013
+    rng = np.random.default_rng(0)
+    l1, l2 = (jnp.asarray(rng.uniform(-0.2 * h, 2.3 * h, 500)) for _ in range(2))
+    one = jnp.ones_like(l1)
+    vol = lambda x, y, hh=h: walls.corner_volume(x, y, hh, dim)
+    _, a = jax.jvp(vol, (l1, l2), (one, 0 * one))
+    _, b = jax.jvp(vol, (l1, l2), (0 * one, one))
+    g1, g2 = walls.corner_volume_gradient(l1, l2, h, dim)
+    scale = float(jnp.max(jnp.abs(a)))  # ~26 / h: interpolation round-off is ~1e-14 of it
+    np.testing.assert_allclose(g1, a, atol=1e-12 * scale)
+    np.testing.assert_allclose(g2, b, atol=1e-12 * scale)
+    dh = jax.grad(lambda hh: jnp.sum(walls.corner_volume_gradient(l1, l2, hh, dim)[0]))(h)
+    dh_ref = jax.grad(lambda hh: jnp.sum(jax.jvp(lambda x, y: vol(x, y, hh), (l1, l2), (one, 0 * one))[1]))(h)
+    assert float(dh) == pytest.approx(float(dh_ref), rel=1e-10)
+
+
 def test_plane_wall_rejects_zero_normal():
     with pytest.raises(ValueError, match="non-zero"):
         walls.plane_wall([0, 0], [0, 0])

@@ -1,0 +1,93 @@
+"""Time JAX-SPH's 2-D dam break (run with the peer environment's python, see setup_jax_sph.sh).
+
+    benchmarks/.venv-jax-sph/bin/python benchmarks/peer/run_jax_sph.py --steps 200 --precision float32
+
+Builds the solver the way JAX-SPH's own simulate() does (WCSPH, its jax-md-derived neighbour list,
+semi-implicit Euler, one jitted step per call) and times the steps after the first (compilation),
+re-allocating the list on overflow as its loop does. Prints one JSON line.
+"""
+import argparse
+import json
+import os
+import sys
+import time
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--precision", choices=["float32", "float64"], default="float32")
+    ap.add_argument("--backend", default="jaxmd_vmap", choices=["jaxmd_vmap", "jaxmd_scan", "matscipy"])
+    ap.add_argument("--dx", type=float, default=0.02)
+    a = ap.parse_args()
+    import jax
+    jax.config.update("jax_enable_x64", a.precision == "float64")
+    import numpy as np
+    from omegaconf import OmegaConf
+
+    from jax_sph import partition
+    from jax_sph.case_setup import load_case
+    from jax_sph.defaults import check_cfg, set_defaults
+    from jax_sph.integrator import si_euler
+    from jax_sph.jax_md.partition import Sparse
+    from jax_sph.solver import WCSPH
+    from jax_sph.utils import Tag
+
+    here = os.path.dirname(os.path.abspath(__file__))
+    cfg = set_defaults()
+    cfg = OmegaConf.merge(cfg, OmegaConf.create({  # JAX-SPH's cases/db.yaml values
+        "config": os.path.join(here, "jax_sph_db.yaml"), "dtype": a.precision,
+        "case": {"source": "jax_sph_db.py", "dim": 2, "dx": a.dx, "g_ext_magnitude": 1.0,
+                 "u_ref": 2 ** 0.5, "viscosity": 5e-5,
+                 "special": {"L_wall": 5.366, "H_wall": 2.0, "L": 2.0, "H": 1.0, "W": 0.2, "box_offset": 0.1}},
+        "solver": {"is_bc_trick": True, "density_evolution": True, "artificial_alpha": 0.1,
+                   "t_end": 12.0, "dt": 3e-4},
+        "nl": {"backend": a.backend}}))
+    check_cfg(cfg)
+    Case = load_case(here, "jax_sph_db.py")
+    case = Case(cfg)
+    stdout = sys.stdout
+    sys.stdout = open(os.devnull, "w")  # initialize() prints its set-up
+    try:
+        cfg, box, state, g_ext_fn, bc_fn, nw_fn, eos_fn, key, disp, shift = case.initialize()
+    finally:
+        sys.stdout = stdout
+    solver = WCSPH(disp, eos_fn, g_ext_fn, cfg.case.dx, cfg.case.dim, cfg.solver.dt, cfg.case.c_ref,
+                   cfg.solver.eta_limiter, cfg.solver.name, cfg.kernel.name, cfg.solver.is_bc_trick,
+                   cfg.solver.density_evolution, cfg.solver.artificial_alpha, cfg.solver.free_slip,
+                   cfg.solver.density_renormalize, cfg.solver.heat_conduction)
+    forward = solver.forward_wrapper()
+    n = int((state["tag"] != Tag.PAD_VALUE).sum())
+    nl = partition.neighbor_list(disp, box, r_cutoff=solver._kernel_fn.cutoff, backend=cfg.nl.backend,
+                                 capacity_multiplier=1.25, mask_self=False, format=Sparse,
+                                 num_particles_max=state["r"].shape[0], num_partitions=cfg.nl.num_partitions,
+                                 pbc=np.array(cfg.case.pbc))
+    nbrs = nl.allocate(state["r"], num_particles=n)
+    advance = jax.jit(si_euler(cfg.solver.tvf, forward, shift, bc_fn, nw_fn))
+    state, nbrs = advance(0.0, state, nbrs)  # compile, initial accelerations
+    jax.block_until_ready(state["v"])
+    dt = cfg.solver.dt
+    for _ in range(20):  # warm: leave the start, settle the list size
+        state, nbrs = advance(dt, state, nbrs)
+    jax.block_until_ready(state["v"])
+    realloc = 0
+    t0 = time.perf_counter()
+    for _ in range(a.steps):
+        new, new_nbrs = advance(dt, state, nbrs)
+        if new_nbrs.did_buffer_overflow:
+            realloc += 1
+            nbrs = nl.allocate(state["r"], num_particles=n)
+            new, new_nbrs = advance(dt, state, nbrs)
+        state, nbrs = new, new_nbrs
+    jax.block_until_ready(state["v"])
+    el = time.perf_counter() - t0
+    print(json.dumps({"code": "jax-sph 0.1.0 (PyPI)", "jax": jax.__version__, "backend": a.backend,
+                      "precision": a.precision, "particles": n,
+                      "fluid_particles": int((state["tag"] == Tag.FLUID).sum()), "kernel": cfg.kernel.name,
+                      "cutoff": float(solver._kernel_fn.cutoff), "dx": cfg.case.dx, "steps": a.steps,
+                      "ms_per_step": 1e3 * el / a.steps, "reallocations": realloc,
+                      "finite": bool(np.isfinite(np.asarray(state["r"])).all())}))
+
+
+if __name__ == "__main__":
+    main()

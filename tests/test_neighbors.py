@@ -1,0 +1,88 @@
+"""Our cell-list builder against jax-md's: the same pairs, a safe trigger, overflow flagged."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph import neighbors as nb
+
+
+def _pairs(idx, n):
+    idx = np.asarray(idx)
+    keep = (idx[0] < n) & (idx[1] < n)
+    a, b = idx[0][keep], idx[1][keep]
+    assert np.all(a < b)  # OrderedSparse: i < j, each pair once
+    out = set(zip(a.tolist(), b.tolist()))
+    assert len(out) == keep.sum()  # no duplicates
+    return out
+
+
+def _within(x, r, domain):
+    """Brute-force pair set |x_i - x_j| < r, minimum image along periodic axes."""
+    x = np.asarray(x, float)
+    dr = x[:, None, :] - x[None, :, :]
+    for a, per in enumerate(domain.periodic):
+        if per:
+            dr[..., a] -= domain.size[a] * np.round(dr[..., a] / domain.size[a])
+    d2 = np.sum(dr * dr, -1)
+    i, j = np.nonzero(np.triu(d2 < r * r, 1))
+    return set(zip(i.tolist(), j.tolist()))
+
+
+@pytest.mark.parametrize("dim,periodic", [(2, False), (2, True), (3, False), (3, True)])
+def test_same_pair_set_as_jax_md(dim, periodic):
+    rng = np.random.default_rng(dim + 10 * periodic)
+    upper = (0.5, 0.3, 0.2)[:dim]
+    domain = nb.Domain((0.0,) * dim, upper, (periodic,) + (False,) * (dim - 1), "float64")
+    n = 700 if dim == 2 else 900
+    x = jnp.asarray(rng.uniform(0.0, upper, (n, dim)))
+    cutoff, skin = 0.04, 0.01
+    ref, ours = nb.JaxMDNeighbors(domain, cutoff, skin), nb.CellListNeighbors(domain, cutoff, skin)
+    a, b = ref.allocate(x), ours.allocate(x)
+    assert _pairs(b.idx, n) == _pairs(a.idx, n) == _within(x, cutoff + skin, domain)
+    assert not b.did_buffer_overflow
+    # after a random move of about a skin every particle: rebuilt, still the same set
+    x2 = nb.wrap(x + jnp.asarray(rng.normal(0.0, skin, x.shape)), domain)
+    b2 = jax.jit(ours.update)(x2, b)
+    assert _pairs(b2.idx, n) == _within(x2, cutoff + skin, domain)
+    assert not b2.did_buffer_overflow
+
+
+def test_trigger_ignores_a_uniform_shift_and_keeps_every_pair_within_the_cutoff():
+    rng = np.random.default_rng(3)
+    domain = nb.Domain((0.0, 0.0), (1.0, 1.0), (False, False), "float64")
+    n, cutoff, skin = 600, 0.05, 0.01
+    x = jnp.asarray(rng.uniform(0.2, 0.8, (n, 2)))
+    ours = nb.CellListNeighbors(domain, cutoff, skin)
+    b = ours.allocate(x)
+    shifted = x + jnp.array([0.1, -0.05])  # 10 skins: jax-md would rebuild
+    assert not bool(ours.needs_rebuild(shifted, b))
+    # random moves below the trigger: the old list must still hold every pair within the cutoff
+    for k in range(20):
+        u = jnp.asarray(rng.normal(0.0, 1.0, x.shape))
+        u = u / jnp.max(jnp.linalg.norm(u, axis=-1)) * (0.49 * skin)  # |u_k| < skin / 2: top-2 sum < skin
+        moved = shifted + u
+        assert not bool(ours.needs_rebuild(moved, b))
+        assert _within(moved, cutoff, domain) <= _pairs(b.idx, n)
+    # one particle moving a whole skin relative to the rest does trigger
+    assert bool(ours.needs_rebuild(shifted.at[0, 0].add(1.01 * skin), b))
+
+
+def test_overflow_of_pair_or_cell_buffer_is_flagged_and_reallocation_fixes_it():
+    rng = np.random.default_rng(4)
+    domain = nb.Domain((0.0, 0.0), (1.0, 1.0), (False, False), "float64")
+    x = jnp.asarray(rng.uniform(0.3, 0.7, (400, 2)))
+    ours = nb.CellListNeighbors(domain, 0.05, 0.01, capacity_multiplier=1.0)
+    b = ours.allocate(x)
+    crowded = x.at[:, :].multiply(0.5).at[:, :].add(0.25)  # twice the density in a quarter of the area
+    over = jax.jit(ours.rebuild)(crowded, b)
+    assert bool(over.did_buffer_overflow)
+    again = ours.allocate(crowded)
+    assert not bool(again.did_buffer_overflow)
+    assert _pairs(again.idx, 400) == _within(crowded, 0.06, domain)
+
+
+def test_a_periodic_axis_too_short_for_three_cells_is_refused():
+    domain = nb.Domain((0.0, 0.0), (0.1, 1.0), (True, False))
+    with pytest.raises(ValueError, match="periodic axis 0"):
+        nb.CellListNeighbors(domain, 0.04, 0.01)
