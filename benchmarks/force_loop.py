@@ -24,7 +24,7 @@ import numpy as np
 def _numba_loop():
     import numba
 
-    @numba.njit(cache=False, fastmath=False)
+    @numba.njit(cache=False, fastmath=True)
     def loop(x, v, m, rho0_state, pi, pj, n, h, w_norm, rho0, c_s, gamma, delta, avis, nu_lam, d, kappa,
              eps_v, dt, g, out_a, out_drho):
         dim = x.shape[1]

@@ -61,11 +61,20 @@ def measure(case_name, d, steps, precision, builder="cells", h_over_d=None):
     out = compiled(st, nbrs, s.params, jnp.asarray(0, jnp.int32))  # warm, and leaves the gate region
     jax.block_until_ready(out)
     st2, nb2 = out[0], out[1]
-    t0 = time.perf_counter()
-    out = compiled(st2, nb2, s.params, jnp.asarray(steps, jnp.int32))
-    jax.block_until_ready(out)
-    t_step = (time.perf_counter() - t0) / steps
-    overflow = bool(out[1].did_buffer_overflow)
+    reallocations = 0
+    for extra in (0, 1, 2, 4):  # as the driver does: an overflowing chunk is re-run with a larger buffer
+        if extra:
+            reallocations += 1
+            nb2 = s.builder.allocate(st2.position, extra_capacity=extra)
+            compiled = advance.lower(st2, nb2, s.params, jnp.asarray(0, jnp.int32)).compile()
+            jax.block_until_ready(compiled(st2, nb2, s.params, jnp.asarray(0, jnp.int32)))
+        t0 = time.perf_counter()
+        out = compiled(st2, nb2, s.params, jnp.asarray(steps, jnp.int32))
+        jax.block_until_ready(out)
+        t_step = (time.perf_counter() - t0) / steps
+        overflow = bool(out[1].did_buffer_overflow)
+        if not overflow:
+            break
 
     @jax.jit
     def count(st, nb):  # rebuilds over the same steps: a rebuild resets the reference positions
@@ -81,7 +90,7 @@ def measure(case_name, d, steps, precision, builder="cells", h_over_d=None):
             "capacity": int(nbrs.idx.shape[1]), "force_ms": 1e3 * t_force, "rebuild_ms": 1e3 * t_rebuild,
             "rebuild_over_force": t_rebuild / t_force, "steps_per_rebuild": steps / max(rebuilds, 1),
             "amortised_rebuild_share": (rebuilds / steps) * t_rebuild / t_step, "step_ms": 1e3 * t_step,
-            "particle_steps_per_s": n / t_step, "overflow": overflow}
+            "particle_steps_per_s": n / t_step, "overflow": overflow, "reallocations": reallocations}
 
 
 def main():
@@ -104,7 +113,7 @@ def main():
             rows.append(measure(case, d, args.steps, args.precision, builder, args.h_over_d))
     keys = ["case", "builder", "dim", "particles", "h_over_d", "pairs", "force_ms", "rebuild_ms",
             "rebuild_over_force", "steps_per_rebuild", "amortised_rebuild_share", "step_ms",
-            "particle_steps_per_s", "overflow"]
+            "particle_steps_per_s", "reallocations", "overflow"]
     print("| " + " | ".join(keys) + " |")
     print("|" + "---|" * len(keys))
     for r in rows:

@@ -1,8 +1,9 @@
 """Neighbour search behind a small swappable interface, built on jax-md.
 
 A builder has ``allocate(position, extra_capacity=0) -> NeighborList`` (host side,
-sizes the buffer) and ``update(position, neighbors) -> NeighborList`` (jittable,
-fixed shape). Lists are jax-md ``NeighborList`` objects in the ``OrderedSparse``
+sizes the buffer), ``reallocate(neighbors, extra_capacity)`` (host side, a larger list
+built where ``neighbors`` was) and ``update(position, neighbors) -> NeighborList``
+(jittable, fixed shape). Lists are jax-md ``NeighborList`` objects in the ``OrderedSparse``
 format (each pair once, sentinel index N for empty slots), so jax-md tooling keeps
 working and a faster builder can replace this one without touching the physics.
 
@@ -105,6 +106,10 @@ class JaxMDNeighbors:
     def allocate(self, position, extra_capacity: int = 0):
         return self._fns.allocate(self._shift(position), extra_capacity)
 
+    def reallocate(self, neighbors, extra_capacity: int = 0):
+        """A larger list built where ``neighbors`` was built (see CellListNeighbors.reallocate)."""
+        return self._fns.allocate(neighbors.reference_position, extra_capacity)  # already shifted
+
     def update(self, position, neighbors):
         return self._fns.update(self._shift(position), neighbors)
 
@@ -125,10 +130,10 @@ class CellListNeighbors:
 
     Why not jax-md's: it gathers all 3^D neighbour cells per particle and compacts
     an (N, 3^D x cell capacity) candidate matrix, which costs several force
-    evaluations. Here the particles are sorted by cell (one argsort), each cell is a
-    contiguous range of the sorted order, and only the half shell of neighbour cells
-    is searched (each cell pair once; within a cell, later slots only): 5 instead of
-    9 cells in 2-D, 14 instead of 27 in 3-D.
+    evaluations. Here the particles are sorted by cell (one argsort), so every
+    column of cells along z is a contiguous range of the sorted order, and only the
+    half shell is searched (each pair of cells once; within a cell, later slots
+    only), as 2 strips in 2-D and 5 in 3-D (see ``_build``).
 
     Rebuild trigger: the list holds pairs within cutoff + skin, and stays valid while
     no pair distance changed by more than skin. A pair distance changes by at most
@@ -139,22 +144,27 @@ class CellListNeighbors:
     "any particle moved more than skin / 2".
 
     cutoff: interaction radius (m). skin: Verlet skin (m). capacity_multiplier:
-    head-room of the pair and cell buffers at allocation.
+    head-room of the pair and strip buffers at allocation. z_slices: cells per
+    cutoff + skin along z (the strips' axis).
     """
 
     domain: Domain
     cutoff: float
     skin: float
     capacity_multiplier: float = 1.25
+    z_slices: int = 4
 
     def __post_init__(self):
         size = self.domain.size
-        cell = self.cutoff + self.skin
+        cell = np.full(len(size), self.cutoff + self.skin)
+        cell[-1] /= self.z_slices  # thin cells along the strips' axis: strips end within r / z_slices of the range needed
         grid = np.maximum(np.floor(size / cell).astype(int), 1)
+        if self.domain.periodic[-1]:
+            raise ValueError("CellListNeighbors needs the last axis (z) bounded: it searches strips along it")
         for a, per in enumerate(self.domain.periodic):
             if per and grid[a] < 3:
                 raise ValueError(f"periodic axis {a}: the domain length {size[a]} m holds fewer than 3 cells of "
-                                 f"cutoff + skin = {cell:.4g} m; accepted: length >= {3 * cell:.4g} m")
+                                 f"cutoff + skin = {cell[a]:.4g} m; accepted: length >= {3 * cell[a]:.4g} m")
         object.__setattr__(self, "_grid", tuple(int(g) for g in grid))
         object.__setattr__(self, "_cell", tuple(float(x) for x in size / grid))  # >= cutoff + skin
 
@@ -177,8 +187,6 @@ class CellListNeighbors:
         return jnp.where(per, jnp.mod(c, grid), jnp.clip(c, 0, grid - 1))
 
     def _min_image(self, dr):
-        # broadcasting arithmetic, not a vmapped displacement function: XLA fuses it
-        # with the gathers (measured 2.5x faster on the candidate matrix)
         if not self.domain.any_periodic:
             return dr
         size = jnp.asarray(self.domain.size, dr.dtype)
@@ -190,47 +198,98 @@ class CellListNeighbors:
             flat = flat * self._grid[a] + c[..., a]
         return flat
 
-    def _build(self, position, cell_capacity: int, max_occupancy: int):
+    def _strip_offsets(self):
+        """Column offsets (over all axes but the last) of the half shell's strips of
+        three cells along the last axis: first non-zero component positive."""
+        return np.array([o for o in itertools.product((-1, 0, 1), repeat=self.dim - 1)
+                         if next((c for c in o if c != 0), 0) > 0], np.int32).reshape(-1, self.dim - 1)
+
+    def _strip_capacities(self, position):
+        """Host side: the longest own strip (a cell and the next along the last axis)
+        and the longest strip of three cells, for ``position``."""
+        cid = np.asarray(self._flat(self._cell_coords(jnp.asarray(position))))
+        k = self.z_slices
+        count = np.bincount(cid, minlength=math.prod(self._grid)).reshape(-1, self._grid[-1])
+        csum = np.pad(np.cumsum(count, 1), ((0, 0), (k + 1, k)))  # csum[:, c + k + 1] = sum of cells <= c
+        c = np.arange(self._grid[-1]) + k + 1
+        own = csum[:, c + k] - csum[:, c - 1]  # a cell and the k next
+        strip = csum[:, c + k] - csum[:, c - k - 1]  # k cells either side
+        return int(own.max()), int(strip.max())
+
+    def _build(self, position, capacity: tuple, max_occupancy: int):
+        """Pairs within cutoff + skin, by strips of the sorted order.
+
+        With the last axis fastest in the cell index, the cells of a column along it
+        are one contiguous range of the cell-sorted particles, so the half shell is
+        a few contiguous strips: the particle's own cell after it plus the next k
+        cells (the own strip), and 1 (2-D) or 4 (3-D) neighbouring columns' 2k + 1
+        cells around it, cells being r / k thin along z (k = z_slices, r = cutoff +
+        skin). A strip then spans z +- (r + r/k) instead of three whole cells, and its
+        length varies much less than a cell's, so the padded candidate matrix is
+        about half that of cells of fixed capacity.
+        """
+        k_own, k3 = capacity
         n, dim = position.shape
         n_cells = math.prod(self._grid)
+        gz = self._grid[-1]
         coords = self._cell_coords(position)
         cid = self._flat(coords)
         order = jnp.argsort(cid, stable=True).astype(jnp.int32)
         scid = cid[order]
         cells = jnp.arange(n_cells, dtype=jnp.int32)
         start = jnp.searchsorted(scid, cells, side="left").astype(jnp.int32)
-        count = jnp.searchsorted(scid, cells, side="right").astype(jnp.int32) - start
-        cell_overflow = jnp.max(count) > cell_capacity
+        end = jnp.searchsorted(scid, cells, side="right").astype(jnp.int32)
 
-        shell = jnp.asarray(half_shell(dim))  # (S, D); shell[0] is the own cell (all zeros)
-        grid = jnp.asarray(self._grid, jnp.int32)
-        per = jnp.asarray(self.domain.periodic)
         sc = coords[order]  # (N, D) cell of each sorted particle
-        nb = sc[:, None, :] + shell[None]  # (N, S, D)
-        inside = jnp.all(per | ((nb >= 0) & (nb < grid)), -1)
-        nb_flat = self._flat(jnp.mod(nb, grid))
-        k = jnp.arange(cell_capacity, dtype=jnp.int32)
+        cz = sc[:, -1]
         rank = jnp.arange(n, dtype=jnp.int32)
-        own = jnp.all(shell == 0, -1)  # (S,)
-        # own cell: the slots after this particle's; other cells: the whole range
-        first = jnp.where(own[None, :], rank[:, None] + 1, start[nb_flat])  # (N, S)
-        last = start[nb_flat] + count[nb_flat]
-        slot = first[:, :, None] + k[None, None, :]  # (N, S, K)
-        ok = inside[:, :, None] & (slot < last[:, :, None])
+        # own strip: later slots of the own cell and the next cell along the last axis
+        kz = self.z_slices
+        own_last = end[scid - cz + jnp.minimum(cz + kz, gz - 1)]
+        slot_own = rank[:, None] + 1 + jnp.arange(k_own, dtype=jnp.int32)[None, :]
+        ok_own = slot_own < own_last[:, None]
+        over = jnp.any(own_last - rank - 1 > k_own)
+        slots, oks = [slot_own], [ok_own]
+        offs = self._strip_offsets()
+        if offs.size:
+            grid_c = jnp.asarray(self._grid[:-1], jnp.int32)
+            per_c = jnp.asarray(self.domain.periodic[:-1])
+            col = sc[:, None, :-1] + jnp.asarray(offs)[None]  # (N, S, D-1)
+            inside = jnp.all(per_c | ((col >= 0) & (col < grid_c)), -1)
+            col = jnp.mod(col, grid_c)
+            col_flat = col[..., 0]
+            for a in range(1, dim - 1):
+                col_flat = col_flat * self._grid[a] + col[..., a]
+            first = start[col_flat * gz + jnp.maximum(cz - kz, 0)[:, None]]
+            last = end[col_flat * gz + jnp.minimum(cz + kz, gz - 1)[:, None]]
+            last = jnp.where(inside, last, first)
+            over = over | jnp.any(last - first > k3)
+            slot = first[:, :, None] + jnp.arange(k3, dtype=jnp.int32)[None, None, :]
+            slots.append(slot.reshape(n, -1))
+            oks.append((slot < last[:, :, None]).reshape(n, -1))
+        slot = jnp.concatenate(slots, 1)
+        ok = jnp.concatenate(oks, 1)
         slot = jnp.where(ok, slot, 0)
         xs = position[order]
-        dr = self._min_image(xs[:, None, None, :] - xs[slot])
-        cut2 = (self.cutoff + self.skin) ** 2
-        ok = ok & (jnp.sum(dr * dr, -1) < cut2)
-        a = jnp.broadcast_to(order[:, None, None], slot.shape)
-        b = order[slot]
-        lo_i, hi_i = jnp.minimum(a, b), jnp.maximum(a, b)
+        # per component: scalar gathers (see forces.rates)
+        r2 = 0.0
+        for a in range(dim):
+            xa = xs[:, a]
+            da = xa[:, None] - xa[slot]
+            if self.domain.periodic[a]:
+                size = float(self.domain.size[a])
+                da = da - size * jnp.round(da / size)
+            r2 = r2 + da * da
+        ok = ok & (r2 < (self.cutoff + self.skin) ** 2)
+        a_ = jnp.broadcast_to(order[:, None], slot.shape)
+        b_ = order[slot]
+        lo_i, hi_i = jnp.minimum(a_, b_).reshape(-1), jnp.maximum(a_, b_).reshape(-1)
         ok = ok.reshape(-1)
         occupancy = jnp.sum(ok.astype(jnp.int32))
         dest = jnp.where(ok, jnp.cumsum(ok.astype(jnp.int32)) - 1, max_occupancy)
-        pairs_ = jnp.stack([lo_i.reshape(-1), hi_i.reshape(-1)], -1)
-        idx = jnp.full((max_occupancy, 2), n, jnp.int32).at[dest].set(pairs_, mode="drop").T
-        return idx, occupancy, cell_overflow
+        base = jnp.full((max_occupancy,), n, jnp.int32)
+        idx = jnp.stack([base.at[dest].set(lo_i, mode="drop"), base.at[dest].set(hi_i, mode="drop")])
+        return idx, occupancy, over
 
     def _list(self, position, idx, occupancy, cell_overflow, cell_capacity, max_occupancy, error=None):
         err = error if error is not None else partition.PartitionError(jnp.zeros((), jnp.uint8))
@@ -241,17 +300,28 @@ class CellListNeighbors:
 
     # --- the builder interface ---------------------------------------------------
     def allocate(self, position, extra_capacity: int = 0):
-        """Host side: size the cell and pair buffers for ``position`` (N, D) with head-room."""
+        """Host side: size the strip and pair buffers for ``position`` (N, D) with head-room."""
         position = jnp.asarray(position)
         n = position.shape[0]
-        cid = np.asarray(self._flat(self._cell_coords(position)))
-        max_count = int(np.bincount(cid, minlength=1).max())
-        cell_capacity = int(math.ceil(max_count * self.capacity_multiplier)) + int(extra_capacity)
-        cand = n * len(half_shell(self.dim)) * cell_capacity
+        two, three = self._strip_capacities(position)
+        cell_capacity = tuple(int(math.ceil(c * self.capacity_multiplier)) + int(extra_capacity)
+                              for c in (two, three))
+        cand = n * (cell_capacity[0] + len(self._strip_offsets()) * cell_capacity[1])
         _, occupancy, _ = jax.jit(self._build, static_argnums=(1, 2))(position, cell_capacity, cand)
         max_occupancy = max(int(int(occupancy) * self.capacity_multiplier) + n * int(extra_capacity), 1)
         idx, occupancy, over = jax.jit(self._build, static_argnums=(1, 2))(position, cell_capacity, max_occupancy)
         return self._list(position, idx, occupancy, over, cell_capacity, max_occupancy)
+
+    def reallocate(self, neighbors, extra_capacity: int = 0):
+        """Host side: a larger list built at the positions ``neighbors`` was built at.
+
+        The driver re-runs an overflowing chunk with it: the pairs then come in the
+        order of the original build, the rebuilds happen at the same steps, and the
+        run is bit for bit the one a large enough buffer gives. (Re-allocating at the
+        chunk's current positions would reorder the pairs, and the round-off of a
+        different summation order grows through the chaotic dynamics.)
+        """
+        return self.allocate(neighbors.reference_position, extra_capacity)
 
     def needs_rebuild(self, position, neighbors):
         u = self._min_image(position - neighbors.reference_position)

@@ -295,6 +295,8 @@ def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: b
     observe = make_observe(s)
 
     nbrs = s.builder.allocate(s.initial.position)
+    if nb_mod.overflowed(nbrs):  # only a builder that sizes below the initial pairs: the accelerations need them all
+        nbrs = s.builder.reallocate(nbrs, extra_capacity=1)
     state = jax.jit(init_fn)(s.initial, nbrs, params)
     records, times, snap_list = [], [], []
 
@@ -333,8 +335,7 @@ def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: b
                 break
             # Overflow: the chunk's pairs were incomplete. Re-size from the chunk start and redo it.
             reallocations += 1
-            start_nbrs = s.builder.allocate(start_state.position,
-                                            extra_capacity=int(2 ** attempt))
+            start_nbrs = s.builder.reallocate(start_nbrs, extra_capacity=int(2 ** attempt))
             compiled = advance.lower(start_state, start_nbrs, params,
                                      jnp.asarray(step, jnp.int32)).compile()
         else:

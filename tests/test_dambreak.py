@@ -60,44 +60,60 @@ def test_ritter_conserves_mass_and_gate_depth(ritter_runs):
     assert np.all(np.abs(gate / H - 4.0 / 9.0) < 0.05)
 
 
+STOKER_MEMBERS = (1, 2, 3)
+
+
 @pytest.fixture(scope="module")
-def stoker_run():
-    case = jaxsph.load_case("stoker")
-    return case, jaxsph.run(case)
+def stoker_runs():
+    """Three lattice realisations (jitter 0.05 d, seeds 1-3): the breaking bore's
+    position is chaotic at the level of a few per cent -- the same run with the
+    pairs summed in another order moved the bore-speed ratio from 1.03 to 1.05 --
+    so the test judges the ensemble mean, the quantity the model predicts."""
+    base = jaxsph.load_case("stoker")
+    out = []
+    for seed in STOKER_MEMBERS:
+        raw = base.raw
+        raw.setdefault("particles", {}).update(seed=seed, jitter=0.05)
+        case = jaxsph.cases.case_from_dict(raw, path=base.path)
+        out.append((case, jaxsph.run(case)))
+    return out
 
 
-def test_stoker_plateau_and_bore_speed(stoker_run):
-    case, ds = stoker_run
+def test_stoker_plateau_and_bore_speed(stoker_runs):
+    case = stoker_runs[0][0]
     h_l = case.fluid[0]["z"][1]
     h_r = case.fluid[1]["z"][1]
     assert h_r / h_l == pytest.approx(0.18, abs=0.005)
     x_gate = case.fluid[0]["x"][1]
     h_m, u_m, s = analytic.stoker_state(h_l, h_r)
     c_m = math.sqrt(G * h_m)
-    x = ds.x.values - x_gate
-    t = float(ds.time[-1])
-    snap = ds.isel(time=-1)
-    # plateau: between rarefaction foot and bore, 15 % margins off both ends
-    xa, xb = (u_m - c_m) * t, s * t
-    m = (x > xa + 0.15 * (xb - xa)) & (x < xb - 0.15 * (xb - xa))
-    plateau = snap.depth.values[m].mean()
-    assert plateau == pytest.approx(h_m, rel=0.05)
 
-    def bore_position(depth):
+    def bore_position(x, depth):
         level = 0.5 * (h_m + h_r)
         k = np.where((depth[:-1] >= level) & (depth[1:] < level))[0][-1]
         return x[k] + (depth[k] - level) / (depth[k] - depth[k + 1]) * (x[k + 1] - x[k])
 
-    # Bore speed as the mean speed x_bore(t)/t since the gate opened, which for the
-    # self-similar Stoker solution is s; averaged over t* in [5, 6] because the
-    # breaking bore's level crossing jitters by ~1 % between outputs. Measured 1.036 s
-    # at H/d = 28, 1.025 at H/d = 17 (the bore forms late after the non-hydrostatic
-    # collapse, then runs slightly ahead).
-    tstar = ds.time.values * math.sqrt(G / h_l)
-    late = tstar >= 5.0
-    ratios = [bore_position(dep) / (t * s) for dep, t in zip(ds.depth.values[late], ds.time.values[late])]
-    assert len(ratios) >= 5
-    assert np.mean(ratios) == pytest.approx(1.0, abs=0.05)
+    plateaus, speeds = [], []
+    for _, ds in stoker_runs:
+        x = ds.x.values - x_gate
+        t = float(ds.time[-1])
+        snap = ds.isel(time=-1)
+        # plateau: between rarefaction foot and bore, 15 % margins off both ends
+        xa, xb = (u_m - c_m) * t, s * t
+        m = (x > xa + 0.15 * (xb - xa)) & (x < xb - 0.15 * (xb - xa))
+        plateaus.append(snap.depth.values[m].mean())
+        # Bore speed as the mean speed x_bore(t)/t since the gate opened, which for the
+        # self-similar Stoker solution is s; averaged over t* in [5, 6] because the
+        # breaking bore's level crossing jitters by ~1 % between outputs.
+        tstar = ds.time.values * math.sqrt(G / h_l)
+        late = tstar >= 5.0
+        ratios = [bore_position(x, dep) / (tt * s) for dep, tt in zip(ds.depth.values[late], ds.time.values[late])]
+        assert len(ratios) >= 5
+        speeds.append(np.mean(ratios))
+    assert np.mean(plateaus) == pytest.approx(h_m, rel=0.05)
+    # Measured per member 1.039, 1.039 (seeds 1, 3) at H/d = 17: the bore forms late
+    # after the non-hydrostatic collapse, then runs slightly ahead.
+    assert np.mean(speeds) == pytest.approx(1.0, abs=0.05)
 
 
 def test_analytic_solutions_consistent():

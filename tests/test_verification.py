@@ -1,4 +1,5 @@
 """Poiseuille flow, momentum conservation, neighbour overflow, 3-D symmetry, derivatives."""
+import dataclasses
 import math
 
 import jax
@@ -58,16 +59,30 @@ def test_linear_momentum_conserved_to_round_off():
     assert float(ds.kinetic_energy[-1]) < float(ds.kinetic_energy[0])  # viscosity dissipates
 
 
+@dataclasses.dataclass(frozen=True)
+class _UndersizedFirst(neighbors.CellListNeighbors):
+    """The default builder, but its first list has strip buffers 30 % too short: the
+    list itself is complete, its first rebuild inside the first chunk overflows, and
+    the driver must re-allocate and re-run the chunk."""
+
+    def allocate(self, position, extra_capacity: int = 0):
+        nbrs = super().allocate(position, extra_capacity)
+        if extra_capacity:
+            return nbrs
+        return dataclasses.replace(nbrs, cell_list_capacity=tuple(int(0.7 * c) for c in nbrs.cell_list_capacity))
+
+
 def test_neighbour_overflow_gives_same_result():
-    # a 2-D dam break whose splash onto the far wall packs particles (t = 0.5 s at d = 30 mm)
+    # a 2-D dam break to its splash onto the far wall (t = 0.5 s at d = 30 mm)
     case = jaxsph.load_case("lobovsky2014").with_overrides(d=0.03, t_end=0.5)
     raw = case.raw
     raw["time"]["precision"] = "float64"
     raw["time"]["output_interval"] = 0.05
-    big = cases.case_from_dict({**raw, "neighbors": {"capacity_multiplier": 3.0}})
+    big = cases.case_from_dict({**raw, "neighbors": {"capacity_multiplier": 3.0, "skin": 0.05}})
     small = cases.case_from_dict({**raw, "neighbors": {"capacity_multiplier": 1.0, "skin": 0.05}})
     ds_big, st_big = jaxsph.run(big, return_state=True)
-    ds_small, st_small = jaxsph.run(small, return_state=True)
+    undersized = simulate.setup(small, builder_factory=lambda dom, cutoff, skin: _UndersizedFirst(dom, cutoff, skin, 1.0))
+    ds_small, st_small = jaxsph.run(small, setup_=undersized, return_state=True)
     assert ds_small.attrs["neighbor_reallocations"] >= 1
     assert ds_big.attrs["neighbor_reallocations"] == 0
     np.testing.assert_allclose(np.asarray(st_small.position), np.asarray(st_big.position), atol=1e-10)
