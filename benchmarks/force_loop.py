@@ -24,6 +24,13 @@ import numpy as np
 def _numba_loop():
     import numba
 
+    @numba.njit(fastmath=True, inline="always")
+    def kernel(q, h, w_norm):
+        """W'(r) and W'(r)/r of the cubic spline for 0 <= q < 2 (jaxsph.kernels)."""
+        if q < 1.0:
+            return (-3.0 * q + 2.25 * q * q) / (w_norm * h), (-3.0 + 2.25 * q) / (w_norm * h * h)
+        return -0.75 * (2.0 - q) ** 2 / (w_norm * h), -0.75 * (2.0 - q) ** 2 / q / (w_norm * h * h)
+
     @numba.njit(cache=False, fastmath=True)
     def loop(x, v, m, rho0_state, pi, pj, n, h, w_norm, rho0, c_s, gamma, delta, avis, nu_lam, d, kappa,
              eps_v, dt, g, out_a, out_drho):
@@ -44,12 +51,7 @@ def _numba_loop():
             q = r / h
             if q >= 2.0:
                 continue
-            if q < 1.0:
-                dw = (-3.0 * q + 2.25 * q * q) / (w_norm * h)
-                f = (-3.0 + 2.25 * q) / (w_norm * h * h)
-            else:
-                dw = -0.75 * (2.0 - q) ** 2 / (w_norm * h)
-                f = -0.75 * (2.0 - q) ** 2 / q / (w_norm * h * h)
+            dw, f = kernel(q, h, w_norm)
             inv_r = 1.0 / r if r > 0 else 1.0
             div = 0.0
             gdr = 0.0
@@ -78,12 +80,7 @@ def _numba_loop():
             q = r / h
             if q >= 2.0:
                 continue
-            if q < 1.0:
-                dw = (-3.0 * q + 2.25 * q * q) / (w_norm * h)
-                f = (-3.0 + 2.25 * q) / (w_norm * h * h)
-            else:
-                dw = -0.75 * (2.0 - q) ** 2 / (w_norm * h)
-                f = -0.75 * (2.0 - q) ** 2 / q / (w_norm * h * h)
+            dw, f = kernel(q, h, w_norm)
             inv_r = 1.0 / r if r > 0 else 1.0
             press = -(p[i] / rho[i] ** 2 + p[j] / rho[j] ** 2)
             nu = nu_lam + avis * d * d * math.sqrt(s2 + eps_v * eps_v) / math.sqrt(r2 + eta2)

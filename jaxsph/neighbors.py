@@ -114,14 +114,6 @@ class JaxMDNeighbors:
         return self._fns.update(self._shift(position), neighbors)
 
 
-def half_shell(dim: int) -> np.ndarray:
-    """(S, D) cell offsets whose first non-zero component is positive, plus 0:
-    every pair of neighbouring cells is visited once (S = 5 in 2-D, 14 in 3-D)."""
-    offs = [o for o in itertools.product((-1, 0, 1), repeat=dim)
-            if next((c for c in o if c != 0), 1) > 0]
-    return np.array(offs, np.int32)
-
-
 @dataclasses.dataclass(frozen=True)
 class CellListNeighbors:
     """Cell-list builder of our own, pure JAX (jit, GPU), returning jax-md's
@@ -200,13 +192,13 @@ class CellListNeighbors:
 
     def _strip_offsets(self):
         """Column offsets (over all axes but the last) of the half shell's strips of
-        three cells along the last axis: first non-zero component positive."""
+        2k + 1 cells along the last axis: first non-zero component positive."""
         return np.array([o for o in itertools.product((-1, 0, 1), repeat=self.dim - 1)
                          if next((c for c in o if c != 0), 0) > 0], np.int32).reshape(-1, self.dim - 1)
 
     def _strip_capacities(self, position):
-        """Host side: the longest own strip (a cell and the next along the last axis)
-        and the longest strip of three cells, for ``position``."""
+        """Host side: the longest own strip (a cell and the k next along the last
+        axis) and the longest strip of 2k + 1 cells, for ``position``."""
         cid = np.asarray(self._flat(self._cell_coords(jnp.asarray(position))))
         k = self.z_slices
         count = np.bincount(cid, minlength=math.prod(self._grid)).reshape(-1, self._grid[-1])
@@ -228,7 +220,7 @@ class CellListNeighbors:
         length varies much less than a cell's, so the padded candidate matrix is
         about half that of cells of fixed capacity.
         """
-        k_own, k3 = capacity
+        k_own, k_strip = capacity
         n, dim = position.shape
         n_cells = math.prod(self._grid)
         gz = self._grid[-1]
@@ -243,7 +235,7 @@ class CellListNeighbors:
         sc = coords[order]  # (N, D) cell of each sorted particle
         cz = sc[:, -1]
         rank = jnp.arange(n, dtype=jnp.int32)
-        # own strip: later slots of the own cell and the next cell along the last axis
+        # own strip: later slots of the own cell and of the k next cells along the last axis
         kz = self.z_slices
         own_last = end[scid - cz + jnp.minimum(cz + kz, gz - 1)]
         slot_own = rank[:, None] + 1 + jnp.arange(k_own, dtype=jnp.int32)[None, :]
@@ -263,8 +255,8 @@ class CellListNeighbors:
             first = start[col_flat * gz + jnp.maximum(cz - kz, 0)[:, None]]
             last = end[col_flat * gz + jnp.minimum(cz + kz, gz - 1)[:, None]]
             last = jnp.where(inside, last, first)
-            over = over | jnp.any(last - first > k3)
-            slot = first[:, :, None] + jnp.arange(k3, dtype=jnp.int32)[None, None, :]
+            over = over | jnp.any(last - first > k_strip)
+            slot = first[:, :, None] + jnp.arange(k_strip, dtype=jnp.int32)[None, None, :]
             slots.append(slot.reshape(n, -1))
             oks.append((slot < last[:, :, None]).reshape(n, -1))
         slot = jnp.concatenate(slots, 1)
@@ -303,9 +295,8 @@ class CellListNeighbors:
         """Host side: size the strip and pair buffers for ``position`` (N, D) with head-room."""
         position = jnp.asarray(position)
         n = position.shape[0]
-        two, three = self._strip_capacities(position)
         cell_capacity = tuple(int(math.ceil(c * self.capacity_multiplier)) + int(extra_capacity)
-                              for c in (two, three))
+                              for c in self._strip_capacities(position))
         cand = n * (cell_capacity[0] + len(self._strip_offsets()) * cell_capacity[1])
         _, occupancy, _ = jax.jit(self._build, static_argnums=(1, 2))(position, cell_capacity, cand)
         max_occupancy = max(int(int(occupancy) * self.capacity_multiplier) + n * int(extra_capacity), 1)
