@@ -185,6 +185,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "downstream": (_choice("wall", "outflow"), "wall"),
         "outflow_x": (_number(), None),
     },
+    "coupling": {  # optional: the 2-D/3-D coupled model of a channel case (jaxsph.coupling)
+        "x_interface": (_number(), None),  # m: 2-D upstream, 3-D downstream
+    },
     "neighbors": {
         "skin": (_number(0.0, 2.0), None),  # in h; default DEFAULT_SKIN by dimension
         "capacity_multiplier": (_number(1.0, 10.0), 1.25),
@@ -240,6 +243,7 @@ class Case:
     output: dict
     neighbors: dict
     channel: dict
+    coupling: dict
     walls: list
     fluid: list
     description: str = ""
@@ -371,13 +375,27 @@ def _check_consistency(case: Case) -> None:
     if dom["periodic_x"] and any(f.startswith("x_") for f in dom["walls"]):
         raise CaseError("domain.walls: x_lower/x_upper cannot be walls when domain.periodic_x = true")
     chan = case.channel_geometry
+    xi = case.coupling["x_interface"]
+    if xi is not None:
+        if chan is None:
+            raise CaseError("coupling.x_interface: the coupled model needs a [channel] case")
+        lo = chan.gate if chan.x_gate is not None else chan.x_start
+        if not lo < xi < chan.x_end:
+            raise CaseError(f"coupling.x_interface = {xi} m: accepted ({lo:.6g}, {chan.x_end:.6g}) m "
+                            "(downstream of the gate, inside the channel)")
     if chan is not None:
         if case.fluid:
             raise CaseError("a channel case fills its water from [channel] (reservoir_depth, tailwater_depth); "
                             "remove the [[fluid]] blocks")
         if dim == 3:
             with _channel_errors():
-                chan.walls(3)  # refuses what 3-D cannot do yet, with the reason
+                if xi is None:
+                    chan.walls(3)  # refuses what 3-D cannot do yet, with the reason
+                else:  # only the coupled model's 3-D part must be possible in 3-D
+                    from .coupling import box_margin
+
+                    skin = case.neighbors["skin"]
+                    chan.part(xi, None, box_margin(case.d, case.physics["h_over_d"], skin)).walls(3)
         for a, (lo, hi) in chan.domain(dim).items():
             if lo < dom[a][0] - 1e-9 or hi > dom[a][1] + 1e-9:
                 raise CaseError(f"domain.{a} = {dom[a]} does not hold the channel's {a} range [{lo:.6g}, {hi:.6g}]")

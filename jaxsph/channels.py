@@ -51,6 +51,12 @@ class Channel:
     tailwater_depth: float = 0.0
     downstream: str = "wall"
     outflow_x: float | None = None
+    # A coupled model's part of the channel (jaxsph.coupling): it owns the water in
+    # [reach_lo, reach_hi) and sees the channel margin m beyond either cut end; a cut
+    # end has no end wall. None: the whole channel.
+    reach_lo: float | None = None
+    reach_hi: float | None = None
+    reach_margin: float = 0.0
 
     # --- geometry ---------------------------------------------------------------
     @property
@@ -68,6 +74,22 @@ class Channel:
     @property
     def max_width(self) -> float:
         return max(float(b) for _, b in self.width)
+
+    def part(self, lo: float | None, hi: float | None, margin: float) -> "Channel":
+        """The part of the channel a coupled model simulates: water in [lo, hi) (None:
+        to the channel's end), the box ``margin`` (m) beyond a cut end, no wall there."""
+        for v in (lo, hi):
+            if v is not None and not self.x_start < v < self.x_end:
+                raise ChannelError(f"coupling: the interface x = {v} m lies outside the channel "
+                                   f"({self.x_start}, {self.x_end}) m")
+        return dataclasses.replace(self, reach_lo=lo, reach_hi=hi, reach_margin=float(margin))
+
+    @property
+    def box_x(self) -> tuple:
+        """x range (m) of this (part of the) channel's domain."""
+        lo = self.x_start if self.reach_lo is None else max(self.x_start, self.reach_lo - self.reach_margin)
+        hi = self.x_end if self.reach_hi is None else min(self.x_end, self.reach_hi + self.reach_margin)
+        return lo, hi
 
     def bed(self, x):
         """Bed elevation z_bed(x) (m)."""
@@ -101,7 +123,7 @@ class Channel:
         times the highest surface above it, y over the widest section."""
         z_lo = float(min(self.bed(self.x_start), self.bed(self.x_end)))
         z_hi = z_lo + (1.0 + headroom) * (self.top - z_lo)
-        out = {"x": [self.x_start, self.x_end], "z": [z_lo, z_hi]}
+        out = {"x": list(self.box_x), "z": [z_lo, z_hi]}
         if dim == 3:
             out["y"] = [-0.5 * self.max_width, 0.5 * self.max_width]
         return out
@@ -115,19 +137,23 @@ class Channel:
         bed_p = list(zero)
         bed_p[0] = self.gate
         planes.append(("bed", bed_p, bed_n))
-        up_p, up_n = list(zero), list(zero)
-        up_p[0], up_n[0] = self.x_start, 1.0
-        planes.append(("upstream end", up_p, up_n))
-        if self.downstream == "wall":
+        if self.reach_lo is None:
+            up_p, up_n = list(zero), list(zero)
+            up_p[0], up_n[0] = self.x_start, 1.0
+            planes.append(("upstream end", up_p, up_n))
+        if self.downstream == "wall" and self.reach_hi is None:
             dn_p, dn_n = list(zero), list(zero)
             dn_p[0], dn_n[0] = self.x_end, -1.0
             planes.append(("downstream end", dn_p, dn_n))
         if dim == 3:
-            if not self.constant_width:
+            lo, hi = self.box_x
+            inside = [float(self.width_at(lo)), float(self.width_at(hi, "upstream"))]
+            inside += [b for (x, b) in self.width if lo < x < hi]
+            if len(set(inside)) > 1:
                 raise ChannelError(
                     "channel.width: a width that changes along x needs wall segments in 3-D, which this version "
-                    "does not have yet; use a constant width in 3-D or the 2-D model (--model 2d)")
-            half = 0.5 * self.max_width
+                    "does not have yet; use a constant width in the 3-D part or the 2-D model (--model 2d)")
+            half = 0.5 * inside[0]
             planes.append(("side y-", [0.0, -half, 0.0], [0.0, 1.0, 0.0]))
             planes.append(("side y+", [0.0, half, 0.0], [0.0, -1.0, 0.0]))
         return planes
@@ -143,6 +169,10 @@ class Channel:
         cols = np.concatenate([up[::-1], down])
         if self.downstream == "outflow" and self.outflow_x is not None:
             cols = cols[cols < self.outflow_x]
+        if self.reach_lo is not None:
+            cols = cols[cols >= self.reach_lo]
+        if self.reach_hi is not None:
+            cols = cols[cols < self.reach_hi]
         pos = []
         for x in cols:
             surf = res if x < self.gate else tail
@@ -162,6 +192,8 @@ class Channel:
                 yy, zz = np.meshgrid(y, z, indexing="ij")
                 pos.append(np.stack([np.full(yy.size, x), yy.ravel(), zz.ravel()], -1))
         if not pos:
+            if self.reach_lo is not None or self.reach_hi is not None:  # a dry part of a coupled run
+                return np.zeros((0, dim)), np.zeros(0)
             raise ChannelError("channel: no water (reservoir_depth and tailwater_depth are both 0)")
         pos = np.concatenate(pos)
         surf = np.where(pos[:, 0] < self.gate, res if res is not None else 0.0, tail if tail is not None else 0.0)

@@ -66,22 +66,27 @@ def _run(args) -> int:
         raw.setdefault("time", {})["precision"] = args.precision
     if args.snapshots:
         raw.setdefault("output", {})["snapshots"] = True
-    if args.model == "coupled":
-        print("error: --model coupled: the 2-D/3-D coupling is not in this version yet (issue 5); "
-              "use --model 2d or --model 3d", file=sys.stderr)
-        return 2
     dims = {"2d": 2, "3d": 3}.get(args.model)
     case = cases.case_from_dict(raw, path=case.path).with_overrides(
         d=args.d, t_end=args.t_end, dimensions=dims, avis=args.avis, bvis=args.bvis, h_over_d=args.h_over_d)
     if case.time["precision"] == "float64":
         jax.config.update("jax_enable_x64", True)
-    s = simulate.setup(case)
+    if args.model == "coupled":
+        from . import coupled
+
+        s = coupled.setup_coupled(case)
+        n, what = int(s.two.initial.active.sum()) + int(s.three.initial.active.sum()), \
+            f"coupled 2-D/3-D (interface x = {s.iface.x:g} m, {s.iface.rows} rows across)"
+        runner = lambda: coupled.run_coupled(case, setup_=s, progress=not args.quiet)
+    else:
+        s = simulate.setup(case)
+        n, what = int(s.initial.active.sum()), f"{case.dimensions}-D"
+        runner = lambda: simulate.run(case, setup_=s, progress=not args.quiet)
     if not args.quiet:
-        print(f"jaxsph {__version__}: case '{case.name}', {case.dimensions}-D, "
-              f"{int(s.initial.active.sum())} particles, d = {case.d:g} m, dt = {s.dt:.3g} s, {s.n_steps} steps, "
-              f"{case.time['precision']}", file=sys.stderr)
+        print(f"jaxsph {__version__}: case '{case.name}', {what}, {n} particles, d = {case.d:g} m, "
+              f"dt = {s.dt:.3g} s, {s.n_steps} steps, {case.time['precision']}", file=sys.stderr)
     try:
-        ds = simulate.run(case, setup_=s, progress=not args.quiet)
+        ds = runner()
     except simulate.SimulationError as err:
         print(f"error: {err}", file=sys.stderr)
         if err.partial is not None:

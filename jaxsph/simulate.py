@@ -75,7 +75,7 @@ class Setup:
         return self.output_every * self.n_outputs
 
 
-def _domain_walls(case, dim):
+def _domain_walls(case, dim, chan=None):
     dom = case.domain
     axes = ["x", "y", "z"] if dim == 3 else ["x", "z"]
     planes = []
@@ -89,15 +89,20 @@ def _domain_walls(case, dim):
         planes.append(walls_mod.plane_wall(point, normal, True))
     for w in case.walls:
         planes.append(walls_mod.plane_wall(w["point"], w["normal"], w["friction"]))
-    chan = case.channel_geometry
+    chan = chan or case.channel_geometry
     if chan is not None:
         planes += [walls_mod.plane_wall(point, normal, True) for _, point, normal in chan.walls(dim)]
     return planes
 
 
 def setup(case: cases_mod.Case, params: Params | None = None, *, h_over_d_max: float | None = None,
-          builder_factory: Callable | None = None, dt: float | None = None) -> Setup:
+          builder_factory: Callable | None = None, dt: float | None = None, channel=None,
+          capacity: int | None = None) -> Setup:
     """Build model, domain, neighbour builder, time step and initial state of ``case``.
+
+    channel: a part of the case's channel (:meth:`jaxsph.channels.Channel.part`) to
+    simulate instead of the whole (a coupled model's 2-D or 3-D set). capacity: slots
+    of the particle buffer (>= the initial particles; the extra ones start inactive).
 
     h_over_d_max: build the neighbour cutoff for this h/d (>= params.h_over_d), so
     that h/d can vary (calibration) with static shapes. dt: impose the time step
@@ -117,10 +122,13 @@ def setup(case: cases_mod.Case, params: Params | None = None, *, h_over_d_max: f
     gravity = tuple([0.0] * (dim - 1) + [-g])
     body = tuple(ph["body_force"] or [0.0] * dim)
     hd_max = max(float(params.h_over_d), h_over_d_max or 0.0)
-    walls = walls_mod.make_walls(_domain_walls(case, dim), dim, dtype)
+    chan = channel or case.channel_geometry
+    with cases_mod._channel_errors():
+        walls = walls_mod.make_walls(_domain_walls(case, dim, chan), dim, dtype)
     axes = ["x", "y", "z"] if dim == 3 else ["x", "z"]
-    domain = nb_mod.Domain(lower=tuple(case.domain[a][0] for a in axes),
-                           upper=tuple(case.domain[a][1] for a in axes),
+    box = chan.domain(dim) if channel is not None else case.domain
+    domain = nb_mod.Domain(lower=tuple(box[a][0] for a in axes),
+                           upper=tuple(box[a][1] for a in axes),
                            periodic=tuple([case.domain["periodic_x"]] + [False] * (dim - 1)),
                            dtype=case.time["precision"])
     h = float(params.h_over_d) * d
@@ -135,7 +143,6 @@ def setup(case: cases_mod.Case, params: Params | None = None, *, h_over_d_max: f
         raise ValueError(f"dt = {dt} s: accepted range (0, {dt_cfl:.6g}] s (the stability limit for these parameters)")
     output_every = max(1, int(round(case.time["output_interval"] / dt)))
     n_outputs = max(1, int(np.ceil(case.time["t_end"] / (output_every * dt) - 1e-9)))  # the run covers t_end
-    chan = case.channel_geometry
     if chan is not None:
         pos, rho = chan.fill(dim, d, rho0=ph["rho0"], c_s=c_s, gamma=ph["gamma"], g=g)
         pos = lattice.jittered(pos, d, case.particles["jitter"], case.particles["seed"])
@@ -145,6 +152,20 @@ def setup(case: cases_mod.Case, params: Params | None = None, *, h_over_d_max: f
                                                 gamma=ph["gamma"], g=g, jitter=case.particles["jitter"],
                                                 seed=case.particles["seed"])
     n = pos.shape[0]
+    mass = np.full((n,), ph["rho0"] * d**dim)
+    active = np.ones((n,), bool)
+    if capacity is not None:
+        if capacity < n:
+            raise ValueError(f"capacity = {capacity}: accepted >= {n} (the initial particles)")
+        # free slots: inactive, massless, parked on the domain's upper face (no wall there)
+        park = np.array([0.5 * (lo + hi) for lo, hi in zip(domain.lower, domain.upper)])
+        park[-1] = domain.upper[-1]
+        pos = np.concatenate([pos, np.tile(park, (capacity - n, 1))])
+        vel = np.concatenate([vel, np.zeros((capacity - n, dim))])
+        rho = np.concatenate([rho, np.full(capacity - n, ph["rho0"])])
+        mass = np.concatenate([mass, np.zeros(capacity - n)])
+        active = np.concatenate([active, np.zeros(capacity - n, bool)])
+        n = capacity
     model = forces.Model(dim=dim, d=d, rho0=ph["rho0"], gamma=ph["gamma"], c_s=c_s, gravity=gravity,
                          body_force=body, walls=walls, side_walls=bool(ph["side_walls"] and dim == 2),
                          h_over_d_max=hd_max, wall_capacity=wall_capacity(pos, walls, hd_max * d),
@@ -155,7 +176,7 @@ def setup(case: cases_mod.Case, params: Params | None = None, *, h_over_d_max: f
     builder = factory(domain, model.cutoff, case.neighbors["skin"] * hd_max * d)
     state = ParticleState(
         position=jnp.asarray(pos, dtype), velocity=jnp.asarray(vel, dtype), density=jnp.asarray(rho, dtype),
-        mass=jnp.full((n,), ph["rho0"] * d**dim, dtype), active=jnp.ones((n,), bool),
+        mass=jnp.asarray(mass, dtype), active=jnp.asarray(active),
         acceleration=jnp.zeros((n, dim), dtype), density_rate=jnp.zeros((n,), dtype))
     lo, hi = case.output["profile_x"] or case.domain["x"]
     profile_x = np.linspace(lo, hi, case.output["profile_points"])
@@ -249,6 +270,15 @@ def fault_check(state: ParticleState, model: forces.Model, domain: nb_mod.Domain
     code = (FAULT_NONFINITE * jnp.any(nonfinite) + FAULT_BEHIND_WALL * jnp.any(behind)
             + FAULT_OUTSIDE * jnp.any(outside)).astype(jnp.int32)
     return code, nonfinite | behind | outside
+
+
+def fault_message(step: int, dt: float, code: int, bad, state: ParticleState, t_kept: float) -> str:
+    """The diagnostic of a fault found by :func:`fault_check` at ``step``."""
+    what = ", ".join(name for bit, name in _FAULT_NAMES.items() if code & bit)
+    pos = np.asarray(state.position)[bad[:5]]
+    return (f"simulation stopped at step {step} (t = {step * dt:.6g} s): {what}; "
+            f"{bad.size} particle(s), first indices {bad[:10].tolist()}, "
+            f"positions {np.array2string(pos, precision=4)}; results up to t = {t_kept:.6g} s are kept")
 
 
 def make_advance(model, domain, builder, dt, n_steps: int):
@@ -415,13 +445,7 @@ def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: b
         f_step = int(f_step)
         if f_step >= 0:
             bad = np.flatnonzero(np.asarray(f_mask))
-            code = int(f_code)
-            what = ", ".join(name for bit, name in _FAULT_NAMES.items() if code & bit)
-            pos = np.asarray(new_state.position)[bad[:5]]
-            msg = (f"simulation stopped at step {f_step} (t = {f_step * s.dt:.6g} s): {what}; "
-                   f"{bad.size} particle(s), first indices {bad[:10].tolist()}, "
-                   f"positions {np.array2string(pos, precision=4)}; "
-                   f"results up to t = {times[-1]:.6g} s are kept")
+            msg = fault_message(f_step, s.dt, int(f_code), bad, new_state, times[-1])
             partial = io.make_dataset(s, times, records, snap_list, {**meta(), "status": "stopped: " + msg})
             raise SimulationError(msg, partial=partial, step=f_step, time=f_step * s.dt, particles=bad)
         state, nbrs = new_state, new_nbrs

@@ -1,0 +1,327 @@
+"""Running the coupled 2-D/3-D model of a channel case (``jaxsph run CASE --model coupled``).
+
+The 2-D set simulates the channel upstream of ``coupling.x_interface`` (the width-
+averaged model, its side walls at +-d/2), the 3-D set downstream (side walls at +-b/2);
+:mod:`jaxsph.coupling` hands particles over. Both sets take the same time step (same d,
+h and sound speed), each has its own neighbour list, and one jitted ``advance`` runs a
+chunk of coupled steps under ``lax.scan``; overflow, faults and progress are handled as
+in :func:`jaxsph.simulate.run`.
+
+The 3-D buffer holds every particle the 2-D set can hand over (n = round(b/d) slots per
+2-D particle) from the start, so it never overflows; its neighbour list is sized on a
+dense lattice of that many particles, so the pair buffer rarely needs to grow.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time as _time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import cases as cases_mod
+from . import coupling, depth as depth_mod, io, neighbors as nb_mod, simulate
+from .simulate import SimulationError
+from .state import Params
+
+
+@dataclasses.dataclass
+class CoupledSetup:
+    case: cases_mod.Case  # the 3-D form of the case (its outputs are the coupled run's)
+    params: Params
+    two: simulate.Setup
+    three: simulate.Setup
+    iface: coupling.Interface
+    dt: float
+    output_every: int
+    n_outputs: int
+
+    @property
+    def n_steps(self) -> int:
+        return self.output_every * self.n_outputs
+
+
+def setup_coupled(case: cases_mod.Case, params: Params | None = None) -> CoupledSetup:
+    xi = case.coupling["x_interface"]
+    if xi is None:
+        raise cases_mod.CaseError("--model coupled needs coupling.x_interface (m) in the case: where the 2-D model "
+                                  "hands over to the 3-D one, upstream of the first width change")
+    case2 = case.with_overrides(dimensions=2)
+    case3 = case.with_overrides(dimensions=3)
+    params = params or simulate.params_from_case(case)
+    chan = case.channel_geometry
+    d = case.d
+    hd = float(params.h_over_d)
+    margin2 = coupling.box_margin(d, hd, case2.neighbors["skin"])
+    margin3 = coupling.box_margin(d, hd, case3.neighbors["skin"])
+    b = float(chan.width_at(xi))
+    if float(chan.width_at(xi, "upstream")) != b or any(
+            xs < xi and (bs != b) for xs, bs in chan.width[1:] if xs > xi - margin2):
+        raise cases_mod.CaseError(f"coupling.x_interface = {xi} m: the width must be constant over the 2-D "
+                                  f"model's band upstream of it ({margin2:.3g} m); move the interface")
+    with cases_mod._channel_errors():
+        part2 = chan.part(None, xi, margin2)
+        part3 = chan.part(xi, None, margin3)
+    n_rows = max(1, int(round(b / d)))
+    s2 = simulate.setup(case2, params, channel=part2)
+    n2 = s2.initial.capacity
+    n3_init = int(np.asarray(chan.fill(3, d, rho0=1.0, c_s=1.0, gamma=7.0, g=9.81)[0][:, 0] >= xi).sum()) \
+        if chan.tailwater_depth > 0 else 0
+    s3 = simulate.setup(case3, params, channel=part3, dt=s2.dt, capacity=n3_init + n_rows * n2)
+    iface = coupling.make_interface(xi, b, d, s3.model.cutoff, case3.neighbors["skin"] * hd * d,
+                                    case.max_fluid_height)
+    return CoupledSetup(case=case3, params=params, two=s2, three=s3, iface=iface, dt=s2.dt,
+                        output_every=s2.output_every, n_outputs=s2.n_outputs)
+
+
+def dense_block(n: int, iface: coupling.Interface, domain: nb_mod.Domain, d: float, depth: float) -> np.ndarray:
+    """n positions on the densest lattice the 3-D set can hold (spacing d, s, d from the
+    interface downstream): sizes the 3-D neighbour buffers for a full channel."""
+    layers = max(1, int(math.ceil(depth / d)))
+    per_column = layers * iface.rows
+    length = domain.upper[0] - iface.x
+    columns = max(1, min(int(math.ceil(n / per_column)), int(length / d)))
+    layers = max(layers, int(math.ceil(n / (columns * iface.rows))))
+    k = np.arange(n)
+    col, rest = k // (layers * iface.rows), k % (layers * iface.rows)
+    lay, row = rest // iface.rows, rest % iface.rows
+    z0 = domain.lower[-1] + 0.5 * d
+    return np.stack([iface.x + (col + 0.5) * d, iface.y_rows[row], z0 + (lay + 0.5) * d], -1)
+
+
+def make_coupled_step(cs_: CoupledSetup):
+    s2, s3, iface = cs_.two, cs_.three, cs_.iface
+    init2, step2 = simulate.make_step(s2.model, s2.domain, s2.builder, cs_.dt)
+    init3, step3 = simulate.make_step(s3.model, s3.domain, s3.builder, cs_.dt)
+    reach = s3.builder.cutoff + s3.builder.skin
+
+    def init_fn(cs, nb2, nb3, params):
+        return cs.replace(two=init2(cs.two, nb2, params), three=init3(cs.three, nb3, params))
+
+    def step_fn(cs, nb2, nb3, params):
+        two, nb2 = step2(cs.two, nb2, params)
+        three, nb3 = step3(cs.three, nb3, params)
+        cs, new = coupling.exchange(cs.replace(two=two, three=three), iface)
+        x3 = cs.three.position
+        nb3 = nb3.set(reference_position=jnp.where(new[:, None], x3, nb3.reference_position))
+        # a new image closer than cutoff + skin to a 3-D particle needs its pairs now
+        x_new = jnp.max(jnp.where(new, x3[:, 0], -jnp.inf))
+        unsafe = x_new > coupling.min_real_x(cs) - reach
+        nb3 = jax.lax.cond(unsafe, lambda: s3.builder.rebuild(x3, nb3, cs.three.active), lambda: nb3)
+        return cs, nb2, nb3
+
+    return init_fn, step_fn
+
+
+def make_advance(cs_: CoupledSetup, n_steps: int):
+    _, step_fn = make_coupled_step(cs_)
+    m2, d2, m3, d3 = cs_.two.model, cs_.two.domain, cs_.three.model, cs_.three.domain
+
+    def advance(cs, nb2, nb3, params, step0):
+        def body(carry, k):
+            c, b2, b3, f_step, f_code, f_set, f2, f3 = carry
+            c, b2, b3 = step_fn(c, b2, b3, params)
+            code2, bad2 = simulate.fault_check(c.two, m2, d2)
+            code3, bad3 = simulate.fault_check(c.three, m3, d3)
+            code = code2 | code3
+            first = (f_step < 0) & (code > 0)
+            f_step = jnp.where(first, step0 + k + 1, f_step)
+            f_code = jnp.where(first, code, f_code)
+            f_set = jnp.where(first, jnp.where(code2 > 0, 2, 3), f_set)
+            f2 = jnp.where(first, bad2, f2)
+            f3 = jnp.where(first, bad3, f3)
+            return (c, b2, b3, f_step, f_code, f_set, f2, f3), None
+
+        z = lambda n: jnp.zeros((n,), bool)
+        init = (cs, nb2, nb3, jnp.asarray(-1, jnp.int32), jnp.asarray(0, jnp.int32), jnp.asarray(0, jnp.int32),
+                z(cs.two.capacity), z(cs.three.capacity))
+        out, _ = jax.lax.scan(body, init, jnp.arange(n_steps, dtype=jnp.int32))
+        return out
+
+    return jax.jit(advance)
+
+
+def make_observe(cs_: CoupledSetup):
+    """Jitted observables of a coupled state: each point is read from the set that
+    simulates its x (the 2-D set upstream of x_c, the 3-D set downstream, both with
+    their images/ghosts, so the depth is continuous across x_c)."""
+    s2, s3, iface = cs_.two, cs_.three, cs_.iface
+    d, dtype = s3.model.d, s3.dtype
+    xc, b = iface.x, iface.width
+    g = abs(s3.model.gravity[-1])
+    m2_particle = s2.model.rho0 * d**2  # every 2-D particle: kg per m of width
+    n_band = 2 * iface.buffer * iface.rows
+    px = jnp.asarray(s3.profile_x, dtype)
+    gxy = jnp.asarray(s3.gauge_xy.reshape(-1, 2), dtype)
+    n_sec, n_y = s3.section_inside.shape
+    sec3 = np.stack(np.meshgrid(s3.section_x, s3.section_y, indexing="ij"), -1).reshape(-1, 2)
+    sec3 = jnp.asarray(sec3, dtype)
+    inside = jnp.asarray(s3.section_inside)
+    g2 = jnp.asarray(s2.model.gravity, dtype)
+    g3 = jnp.asarray(s3.model.gravity, dtype)
+
+    def observe(cs: coupling.CoupledState, params: Params):
+        h = params.h_over_d * d
+        two, three = cs.two, cs.three
+        dep2 = lambda x: depth_mod.depth_at(x[:, None], two.position, two.mass, two.active, rho0=s2.model.rho0, h=h, dim=2)
+        dep3 = lambda xy: depth_mod.depth_at(xy, three.position, three.mass, three.active, rho0=s3.model.rho0, h=h, dim=3)
+        pick = lambda x, xy: jnp.where(x < xc, dep2(x), dep3(xy))
+        profile_xy = jnp.stack([px, jnp.zeros_like(px)], -1)
+        real2 = two.active & (cs.phase != coupling.GHOST)
+        real3 = three.active & ~cs.image
+        m2 = jnp.where(real2, two.mass, 0.0) * b
+        m3 = jnp.where(real3, three.mass, 0.0)
+        ke = 0.5 * (jnp.sum(m2 * jnp.sum(two.velocity**2, -1)) + jnp.sum(m3 * jnp.sum(three.velocity**2, -1)))
+        pe = -(jnp.sum(m2 * (two.position @ g2)) + jnp.sum(m3 * (three.position @ g3)))
+        front = jnp.maximum(jnp.max(jnp.where(real2, two.position[:, 0], -jnp.inf)),
+                            jnp.max(jnp.where(real3, three.position[:, 0], -jnp.inf))) + 0.5 * d
+        speed2 = jnp.sqrt(jnp.sum(two.velocity**2, -1))
+        speed3 = jnp.sqrt(jnp.sum(three.velocity**2, -1))
+        # the flow arriving at the interface: 2-D particles in the last 2 d before x_c
+        near = real2 & (two.position[:, 0] >= xc - 2 * d) & (two.position[:, 0] < xc)
+        cnt = jnp.sum(near.astype(dtype))
+        u_c = jnp.sum(jnp.where(near, two.velocity[:, 0], 0.0)) / jnp.maximum(cnt, 1.0)
+        h_c = dep2(jnp.asarray([xc], dtype))[0]
+        # closest pair of 3-D particles (images included) within W of x_c: a created
+        # particle placed onto another one would show here
+        band = three.active & (jnp.abs(three.position[:, 0] - xc) < iface.window)
+        bidx = jnp.nonzero(band, size=n_band, fill_value=three.capacity)[0]
+        bok = bidx < three.capacity
+        bp = three.position[jnp.minimum(bidx, three.capacity - 1)]
+        r2 = jnp.sum((bp[:, None, :] - bp[None, :, :]) ** 2, -1)
+        r2 = jnp.where(bok[:, None] & bok[None, :] & ~jnp.eye(n_band, dtype=bool), r2, jnp.inf)
+        min_spacing = jnp.sqrt(jnp.min(r2))
+        sec_x = sec3[:, 0]
+        sec = jnp.where(sec_x < xc, dep2(sec_x), dep3(sec3)).reshape(n_sec, n_y) if n_sec else jnp.zeros((0, n_y), dtype)
+        return {
+            "depth": pick(px, profile_xy),
+            "gauge_depth": pick(gxy[:, 0], gxy) if gxy.shape[0] else jnp.zeros((0,), dtype),
+            "front_x": front,
+            "depth_section": jnp.where(inside, sec, jnp.nan) if n_sec else sec,
+            "total_mass": jnp.sum(m2) + jnp.sum(m3),
+            "outflow_mass": jnp.sum(jnp.where(three.active, 0.0, three.mass)),
+            "kinetic_energy": ke,
+            "potential_energy": pe,
+            "active_particles": jnp.sum(real2.astype(jnp.int32)) + jnp.sum(real3.astype(jnp.int32)),
+            "max_speed": jnp.maximum(jnp.max(jnp.where(real2, speed2, 0.0)), jnp.max(jnp.where(real3, speed3, 0.0))),
+            "particles_2d": jnp.sum(real2.astype(jnp.int32)),
+            "particles_3d": jnp.sum(real3.astype(jnp.int32)),
+            "mass_2d": jnp.sum(m2),
+            "mass_3d": jnp.sum(m3),
+            "interface_mass": cs.handed.astype(dtype) * m2_particle * b,
+            "interface_depth": h_c,
+            "interface_velocity": u_c,
+            "interface_froude": jnp.where(h_c > 0, u_c / jnp.sqrt(g * jnp.maximum(h_c, 1e-12)), 0.0),
+            "backflow_particles": cs.backflow,
+            "interface_min_spacing": min_spacing,
+        }
+
+    return jax.jit(observe)
+
+
+_EXTRA = {
+    "particles_2d": ("1", "particles of the 2-D set (not counting its ghosts)"),
+    "particles_3d": ("1", "particles of the 3-D set (not counting its images)"),
+    "mass_2d": ("kg", "width-integrated mass of the 2-D set (2-D mass x b)"),
+    "mass_3d": ("kg", "mass of the 3-D set"),
+    "interface_mass": ("kg", "mass handed from the 2-D to the 3-D set so far (width-integrated)"),
+    "interface_depth": ("m", "water depth at the interface (2-D set)"),
+    "interface_velocity": ("m s-1", "mean velocity along x arriving at the interface (2-D particles within 2 d)"),
+    "interface_froude": ("1", "Froude number u / sqrt(g h) at the interface"),
+    "backflow_particles": ("1", "most 3-D particles seen upstream of the interface so far"),
+    "interface_min_spacing": ("m", "closest distance of two 3-D particles (images included) within the band W of "
+                                   "the interface (inf: none there)"),
+}
+
+
+def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, progress: bool = False,
+                setup_: CoupledSetup | None = None, return_state: bool = False):
+    """Run a channel case with the coupled 2-D/3-D model; returns the result Dataset
+    (the layout of :func:`jaxsph.simulate.run`'s, plus the interface variables)."""
+    if isinstance(case, str):
+        case = cases_mod.load_case(case)
+    cs_ = setup_ or setup_coupled(case, params)
+    params = cs_.params
+    s2, s3, iface = cs_.two, cs_.three, cs_.iface
+    init_fn, _ = make_coupled_step(cs_)
+    advance = make_advance(cs_, cs_.output_every)
+    observe = make_observe(cs_)
+
+    nb2 = s2.builder.allocate(s2.initial.position)
+    hint = dense_block(s3.initial.capacity, iface, s3.domain, s3.model.d, case.max_fluid_height)
+    nb3 = s3.builder.allocate(jnp.asarray(hint, s3.dtype))
+    nb3 = jax.jit(s3.builder.rebuild)(s3.initial.position, nb3, s3.initial.active)
+    cs = coupling.init_state(s2.initial, s3.initial, iface)
+    cs = jax.jit(init_fn)(cs, nb2, nb3, params)
+    records, times = [], []
+
+    def record(c, step):
+        records.append(jax.device_get(observe(c, params)))
+        times.append(step * cs_.dt)
+
+    record(cs, 0)
+    t_compile = _time.perf_counter()
+    lower = lambda c, b2, b3, st: advance.lower(c, b2, b3, params, jnp.asarray(st, jnp.int32)).compile()
+    compiled = lower(cs, nb2, nb3, 0)
+    compile_s = _time.perf_counter() - t_compile
+    prog = simulate.Progress(cs_.n_steps, cs_.dt, int(np.sum(np.asarray(s2.initial.active))), enabled=progress)
+    wall, reallocations, step = 0.0, 0, 0
+    meta = lambda status="complete": {"wall_time_s": wall, "compile_time_s": compile_s, "n_steps": step,
+                                      "reallocations": reallocations, "status": status}
+    for _ in range(cs_.n_outputs):
+        c0, b20, b30 = cs, nb2, nb3
+        for attempt in range(simulate.MAX_REALLOCATIONS + 1):
+            t0 = _time.perf_counter()
+            out = compiled(c0, b20, b30, params, jnp.asarray(step, jnp.int32))
+            jax.block_until_ready(out)
+            wall += _time.perf_counter() - t0
+            new, nb2n, nb3n, f_step, f_code, f_set, f2, f3 = out
+            o2, o3 = nb_mod.overflowed(nb2n), nb_mod.overflowed(nb3n)
+            if not (o2 or o3) or (attempt >= 1 and int(f_step) >= 0):
+                break
+            reallocations += 1
+            if o2:
+                b20 = s2.builder.reallocate(b20, extra_capacity=int(2 ** attempt))
+            if o3:
+                b30 = s3.builder.rebuild(c0.three.position, s3.builder.allocate(
+                    jnp.asarray(hint, s3.dtype), extra_capacity=int(2 ** (attempt + 1))), c0.three.active)
+            compiled = lower(c0, b20, b30, step)
+        else:
+            raise SimulationError(f"neighbour buffer still overflowing after {simulate.MAX_REALLOCATIONS} "
+                                  "re-allocations")
+        if bool(new.overflow):
+            msg = (f"coupling interface at x = {iface.x} m: more than {iface.buffer} 2-D particles in its band "
+                   "(the interface buffer); results after t = {:.6g} s would be wrong".format(times[-1]))
+            raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("stopped: " + msg)))
+        f_step = int(f_step)
+        if f_step >= 0:
+            which = "2-D" if int(f_set) == 2 else "3-D"
+            st = new.two if int(f_set) == 2 else new.three
+            bad = np.flatnonzero(np.asarray(f2 if int(f_set) == 2 else f3))
+            msg = f"{which} set: " + simulate.fault_message(f_step, cs_.dt, int(f_code), bad, st, times[-1])
+            raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("stopped: " + msg)),
+                                  step=f_step, time=f_step * cs_.dt, particles=bad)
+        cs, nb2, nb3 = new, nb2n, nb3n
+        step += cs_.output_every
+        record(cs, step)
+        prog.update(step)
+    prog.update(step, final=True)
+    ds = _dataset(cs_, times, records, meta())
+    coupling.warn_if_not_one_way(ds.interface_froude.values, ds.interface_depth.values,
+                                 int(ds.backflow_particles.values[-1]), cs_.case.d, iface.x)
+    return (ds, cs) if return_state else ds
+
+
+def _dataset(cs_: CoupledSetup, times, records, meta):
+    ds = io.make_dataset(cs_.three, times, records, [], meta)
+    for name, (units, long_name) in _EXTRA.items():
+        ds[name] = ("time", np.stack([np.asarray(r[name]) for r in records]), {"units": units, "long_name": long_name})
+    ds["total_mass"].attrs["long_name"] = "total fluid mass (width-integrated: 2-D mass x b + 3-D mass)"
+    iface = cs_.iface
+    ds.attrs.update({"model": "coupled 2-D/3-D", "interface_x_m": iface.x,
+                     "interface_width_m": iface.width, "interface_rows": iface.rows,
+                     "interface_band_m": iface.window,
+                     "n_particles": int(records[0]["particles_2d"]) + int(records[0]["particles_3d"])})
+    return ds

@@ -1,0 +1,268 @@
+"""2-D/3-D coupling (paper section 1.3, Fig. 2a): the width-averaged 2-D model upstream
+of an interface at x_c, the 3-D model downstream, stepped together in one jitted step.
+
+Both particle sets live in fixed-capacity buffers; particles are handed over by masks
+and slot allocation. A 2-D slot is in one of three phases:
+
+PLAIN   an ordinary 2-D particle upstream of the window [x_c - W, x_c);
+IMAGED  inside the window: it owns n = round(b/d) slots of the 3-D set holding its
+        *images* -- copies at the 3-D rows y_k = (k - (n - 1)/2) s, s = b/n, with its
+        x, z, velocity (u, 0, w) and density, re-set from it after every step and not
+        integrated. They are the upstream neighbours the 3-D particles near x_c lack
+        (the issue's "3-D images of the 2-D particles within 2h upstream").
+GHOST   past x_c: its images became 3-D particles (they are integrated from now on),
+        and the 2-D slot turned into their width average (mean x, z, u, w and
+        density of its n copies), not integrated: the downstream neighbours the 2-D
+        particles near x_c lack. Freed once the average is past x_c + W.
+
+So nothing jumps: an image becomes a particle where it is, a 2-D particle becomes a
+ghost where it is, and the Verlet lists stay valid (a fresh image appears at x_c - W,
+further than cutoff + skin from every 3-D particle, so its missing pairs cannot
+matter before the next rebuild; where it would be closer the 3-D list is rebuilt at
+once). W = cutoff + skin + 2 d.
+
+Mass (width-integrated): a 2-D particle of mass m (kg per m of width) stands for m b
+kg of the channel; its n copies carry m s each, so the hand-over conserves mass
+exactly, and the copies at spacing s across and d along x and z have the 3-D density
+rho0. Counted: sum over 2-D particles not GHOST of m b + 3-D particles + outflow.
+
+The paper's interface is one-way: the 2-D model upstream never learns what happens
+downstream except through the ghosts' pressure within 2h. That is right where the
+flow at x_c is supercritical (the expansions of channel A); where it is not (a surge
+running upstream into the narrow reach, the paper's open problem), the run records the
+interface Froude number and the 3-D particles that went back upstream of x_c, and the
+driver warns.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .state import ParticleState
+
+PLAIN, IMAGED, GHOST = 0, 1, 2
+
+
+class CouplingError(ValueError):
+    """A coupled set-up that cannot work (the message names the field)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Interface:
+    """A 2-D -> 3-D interface (static; lengths in m).
+
+    x: the interface x_c.  width: the channel width b at x_c.  rows: copies across, n.
+    window: W, the length of the image band upstream and of the ghost band downstream.
+    buffer: most 2-D particles in either band (compacted work arrays; more is reported).
+    """
+
+    x: float
+    width: float
+    rows: int
+    window: float
+    buffer: int
+
+    @property
+    def spacing(self) -> float:
+        """s = b / n, the copies' spacing across (m)."""
+        return self.width / self.rows
+
+    @property
+    def y_rows(self) -> np.ndarray:
+        return (np.arange(self.rows) - 0.5 * (self.rows - 1)) * self.spacing
+
+    @property
+    def hysteresis(self) -> float:
+        """An imaged particle is un-imaged only this far (m) upstream of the window's start,
+        so a particle hovering at x_c - W is not imaged and freed step after step."""
+        return 0.25 * self.window
+
+
+def box_margin(d: float, h_over_d: float, skin_h: float) -> float:
+    """How far (m) each set's box reaches past the interface: the band W plus 2 d
+    (W = 2 h + skin + 2 d, skin = skin_h h)."""
+    h = h_over_d * d
+    return 2.0 * h + skin_h * h + 4.0 * d
+
+
+def make_interface(x: float, width: float, d: float, cutoff: float, skin: float, max_depth: float) -> Interface:
+    rows = max(1, int(round(width / d)))
+    window = cutoff + skin + 2.0 * d
+    # particles of the 2-D set in a band of length W (+ hysteresis), at twice the lattice density
+    buffer = int(2 * math.ceil(1.25 * window / d + 2) * math.ceil(max_depth / d + 2))
+    return Interface(x=float(x), width=float(width), rows=rows, window=float(window), buffer=buffer)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class CoupledState:
+    """The two particle sets and the interface's bookkeeping.
+
+    two: the 2-D set (N2 slots).  three: the 3-D set (N3 slots).
+    phase: (N2,) int32, PLAIN / IMAGED / GHOST.  links: (N2, n) int32, the 3-D slots
+    of a slot's images or copies (N3: none).  image: (N3,) bool, the slot holds an
+    image (not integrated, not counted).  handed: () int32, 2-D particles handed to the
+    3-D set so far.  backflow: () int32, the most 3-D particles upstream of x_c - d at
+    any step (0 for a one-way interface that works).  overflow: () bool, a band held
+    more 2-D particles than the interface's buffer (the run is then wrong: reported).
+    """
+
+    two: ParticleState
+    three: ParticleState
+    phase: jnp.ndarray
+    links: jnp.ndarray
+    image: jnp.ndarray
+    handed: jnp.ndarray
+    backflow: jnp.ndarray
+    overflow: jnp.ndarray
+
+    def replace(self, **kw) -> "CoupledState":
+        return dataclasses.replace(self, **kw)
+
+
+def init_state(two: ParticleState, three: ParticleState, iface: Interface) -> CoupledState:
+    n2, n3 = two.capacity, three.capacity
+    return CoupledState(two=two, three=three, phase=jnp.full((n2,), PLAIN, jnp.int32),
+                        links=jnp.full((n2, iface.rows), n3, jnp.int32), image=jnp.zeros((n3,), bool),
+                        handed=jnp.zeros((), jnp.int32), backflow=jnp.zeros((), jnp.int32),
+                        overflow=jnp.zeros((), bool))
+
+
+def _mark(links, rows_mask, n3):
+    """(N3,) bool: the slots in ``links`` of the rows where ``rows_mask``."""
+    idx = jnp.where(rows_mask[:, None], links, n3).reshape(-1)
+    return jnp.zeros((n3,), bool).at[idx].set(True, mode="drop")
+
+
+def exchange(cs: CoupledState, iface: Interface):
+    """The interface after a step of both sets: un-image, image, move the images,
+    hand over, average the ghosts, free them (module docstring).
+
+    Returns (state, new (N3,) bool: slots that became images now).
+    """
+    two, three = cs.two, cs.three
+    n2, n3, n = two.capacity, three.capacity, iface.rows
+    k = iface.buffer
+    xc, w = iface.x, iface.window
+    x2 = two.position[:, 0]
+    phase, links, image = cs.phase, cs.links, cs.image
+
+    # 1. images of particles that went back upstream out of the window are freed
+    back = (phase == IMAGED) & (x2 < xc - w - iface.hysteresis)
+    freed = _mark(links, back, n3)
+    three = three.replace(active=three.active & ~freed, mass=jnp.where(freed, 0.0, three.mass))
+    image = image & ~freed
+    links = jnp.where(back[:, None], n3, links)
+    phase = jnp.where(back, PLAIN, phase)
+
+    # 2. particles entering the window get n free 3-D slots (free: inactive and
+    #    massless; an outflowed slot keeps its mass, so it is counted, never reused)
+    want = two.active & (phase == PLAIN) & (x2 >= xc - w)
+    rank = jnp.cumsum(want, dtype=jnp.int32) - 1
+    free = ~three.active & (three.mass == 0)
+    free_list = jnp.nonzero(free, size=k * n, fill_value=n3)[0].astype(jnp.int32)
+    take = want & (rank < k) & ((rank + 1) * n <= jnp.sum(free, dtype=jnp.int32))
+    slot = jnp.clip(rank, 0, k - 1)[:, None] * n + jnp.arange(n, dtype=jnp.int32)[None, :]
+    links = jnp.where(take[:, None], free_list[slot], links)
+    phase = jnp.where(take, IMAGED, phase)
+    new = _mark(links, take, n3)
+    overflow = cs.overflow | jnp.any(want & ~take)
+
+    # 3. the images follow their 2-D particles
+    idx = jnp.nonzero(phase == IMAGED, size=k, fill_value=n2)[0]
+    overflow = overflow | (jnp.sum((phase == IMAGED).astype(jnp.int32)) > k)
+    ok = idx < n2
+    src = jnp.minimum(idx, n2 - 1)
+    slots = jnp.where(ok[:, None], links[src], n3).reshape(-1)
+    rep = lambda a: jnp.repeat(a, n)
+    dtype = three.position.dtype
+    y = jnp.tile(jnp.asarray(iface.y_rows, dtype), k)
+    pos = jnp.stack([rep(two.position[src, 0]), y, rep(two.position[src, 1])], -1)
+    vel = jnp.stack([rep(two.velocity[src, 0]), jnp.zeros_like(y), rep(two.velocity[src, 1])], -1)
+    fresh = new[jnp.minimum(slots, n3 - 1)][:, None]
+    put = lambda a, v: a.at[slots].set(v, mode="drop")
+    three = three.replace(
+        position=put(three.position, pos), velocity=put(three.velocity, vel),
+        density=put(three.density, rep(two.density[src])),
+        mass=put(three.mass, rep(two.mass[src]) * iface.spacing),
+        active=put(three.active, True),
+        # an image's own rates are not used while it is one; the last ones computed
+        # (with the full neighbourhood near x_c) start its first kick as a particle
+        acceleration=put(three.acceleration, jnp.where(fresh, 0.0, three.acceleration[jnp.minimum(slots, n3 - 1)])),
+        density_rate=put(three.density_rate, jnp.where(fresh[:, 0], 0.0,
+                                                        three.density_rate[jnp.minimum(slots, n3 - 1)])))
+    image = image | _mark(links, phase == IMAGED, n3)
+
+    # 4. hand-over: a particle past x_c gives its images to the 3-D set
+    cross = (phase == IMAGED) & (x2 >= xc)
+    image = image & ~_mark(links, cross, n3)
+    phase = jnp.where(cross, GHOST, phase)
+    handed = cs.handed + jnp.sum(cross, dtype=jnp.int32)
+
+    # 5. ghosts: the width average of their copies; freed past the ghost band
+    gidx = jnp.nonzero(phase == GHOST, size=k, fill_value=n2)[0]
+    overflow = overflow | (jnp.sum((phase == GHOST).astype(jnp.int32)) > k)
+    gok = gidx < n2
+    gsrc = jnp.minimum(gidx, n2 - 1)
+    cp = jnp.minimum(links[gsrc], n3 - 1)  # (k, n)
+    mean = lambda a: jnp.mean(a[cp], 1)
+    gpos = jnp.stack([mean(three.position[:, 0]), mean(three.position[:, 2])], -1)
+    gvel = jnp.stack([mean(three.velocity[:, 0]), mean(three.velocity[:, 2])], -1)
+    tgt = jnp.where(gok, gidx, n2)
+    leave = gok & (gpos[:, 0] > xc + w)
+    two = two.replace(position=two.position.at[tgt].set(gpos.astype(two.position.dtype), mode="drop"),
+                      velocity=two.velocity.at[tgt].set(gvel.astype(two.velocity.dtype), mode="drop"),
+                      density=two.density.at[tgt].set(mean(three.density).astype(two.density.dtype), mode="drop"),
+                      active=two.active.at[jnp.where(leave, gidx, n2)].set(False, mode="drop"))
+    gone = jnp.zeros((n2,), bool).at[jnp.where(leave, gidx, n2)].set(True, mode="drop")
+    phase = jnp.where(gone, PLAIN, phase)
+    links = jnp.where(gone[:, None], n3, links)
+
+    real3 = three.active & ~image
+    backflow = jnp.maximum(cs.backflow, jnp.sum(real3 & (three.position[:, 0] < xc - iface.spacing), dtype=jnp.int32))
+    out = cs.replace(two=two, three=three, phase=phase, links=links, image=image, handed=handed,
+                     backflow=backflow, overflow=overflow)
+    return out, new
+
+
+def min_real_x(cs: CoupledState):
+    """Smallest x (m) of a 3-D particle that is not an image (+inf if none)."""
+    real = cs.three.active & ~cs.image
+    return jnp.min(jnp.where(real, cs.three.position[:, 0], jnp.inf))
+
+
+def width_integrated_mass(cs: CoupledState, iface: Interface):
+    """(2-D mass x b, 3-D mass, outflow mass) in kg, float64 on the host."""
+    two, three = jax.device_get((cs.two, cs.three))
+    phase, image = np.asarray(cs.phase), np.asarray(cs.image)
+    m2 = np.asarray(two.mass, np.float64)
+    m3 = np.asarray(three.mass, np.float64)
+    a2, a3 = np.asarray(two.active), np.asarray(three.active)
+    m2d = float(np.sum(m2[a2 & (phase != GHOST)]) * iface.width)
+    m3d = float(np.sum(m3[a3 & ~image]))
+    out = float(np.sum(m3[~a3]))
+    return m2d, m3d, out
+
+
+def warn_if_not_one_way(froude, depth, backflow, d, x_c):
+    """Warn where the one-way interface is wrong: water at x_c flowing subcritically
+    (Fr < 1), or 3-D particles that went back upstream of it (the paper's open problem)."""
+    froude, depth = np.asarray(froude), np.asarray(depth)
+    wet = depth > d
+    sub = wet & (froude < 1.0)
+    if int(backflow) > 0 or np.any(sub):
+        what = []
+        if np.any(sub):
+            what.append(f"the flow at the interface was subcritical (Fr < 1) at {int(sub.sum())} output(s), "
+                        f"lowest Fr = {float(np.min(froude[sub])):.3g}")
+        if int(backflow) > 0:
+            what.append(f"up to {int(backflow)} 3-D particles went back upstream of x_c")
+        warnings.warn(f"coupling interface at x = {x_c} m: " + "; ".join(what) + ". The 2-D/3-D coupling is one-way "
+                      "(paper section 1.3): a disturbance travelling upstream into the 2-D reach is not "
+                      "represented there; move the interface upstream or use the full 3-D model",
+                      RuntimeWarning, stacklevel=3)

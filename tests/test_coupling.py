@@ -1,0 +1,151 @@
+"""The 2-D -> 3-D coupling (paper section 1.3, Fig. 2a): hand-over bookkeeping, mass
+accounting, and a dam break through an interface in a straight channel against the
+full 3-D run of the same case."""
+import warnings
+
+import numpy as np
+import pytest
+
+import jax.numpy as jnp
+
+import jaxsph
+from jaxsph import coupled, coupling
+from jaxsph.state import ParticleState
+
+CASE = "data/cases/straight-coupled.toml"
+
+
+def _set(pos, mass, active=None, cap=None):
+    pos = np.asarray(pos, np.float64)
+    n, dim = pos.shape
+    cap = cap or n
+    p = np.zeros((cap, dim))
+    p[:n] = pos
+    m = np.zeros(cap)
+    m[:n] = mass
+    act = np.zeros(cap, bool)
+    act[:n] = True if active is None else active
+    z = jnp.zeros((cap, dim))
+    return ParticleState(position=jnp.asarray(p), velocity=z + 0.5, density=jnp.full((cap,), 1000.0),
+                         mass=jnp.asarray(m), active=jnp.asarray(act), acceleration=z, density_rate=jnp.zeros(cap))
+
+
+def test_hand_over_images_rows_then_makes_particles_and_ghosts():
+    d, b = 0.02, 0.1
+    iface = coupling.Interface(x=1.0, width=b, rows=5, window=0.1, buffer=8)
+    m2 = 1000.0 * d * d
+    # one 2-D particle upstream of the window, one inside it, one just past x_c
+    two = _set([[0.5, 0.05], [0.95, 0.03], [1.001, 0.01]], m2)
+    three = _set(np.zeros((0, 3)), 0.0, cap=20)
+    cs = coupling.init_state(two, three, iface)
+    cs, new = coupling.exchange(cs, iface)
+    phase = np.asarray(cs.phase)
+    assert phase.tolist() == [coupling.PLAIN, coupling.IMAGED, coupling.GHOST]
+    assert int(new.sum()) == 10 and int(cs.handed) == 1
+    links = np.asarray(cs.links)
+    img = np.asarray(cs.three.position)[links[1]]
+    # images: the 2-D x, z on rows s = b/n apart, centred, inside the walls at +-b/2
+    np.testing.assert_allclose(img[:, 0], 0.95)
+    np.testing.assert_allclose(img[:, 2], 0.03)
+    np.testing.assert_allclose(np.sort(img[:, 1]), (np.arange(5) - 2) * b / 5, atol=1e-15)
+    np.testing.assert_allclose(np.asarray(cs.three.velocity)[links[1]], [[0.5, 0.0, 0.5]] * 5)
+    image = np.asarray(cs.image)
+    assert image[links[1]].all() and not image[links[2]].any()  # past x_c: real 3-D particles
+    # the copies carry m s each: the hand-over conserves the width-integrated mass m b
+    np.testing.assert_allclose(np.asarray(cs.three.mass)[links[2]].sum(), m2 * b, rtol=1e-15)
+    m2d, m3d, out = coupling.width_integrated_mass(cs, iface)
+    assert m2d + m3d + out == pytest.approx(3 * m2 * b, rel=1e-15)
+    # the ghost is the average of its copies; past the band it is freed
+    moved = cs.three.position.at[links[2], 0].add(0.2)
+    cs2, _ = coupling.exchange(cs.replace(three=cs.three.replace(position=moved)), iface)
+    assert not bool(cs2.two.active[2]) and int(cs2.phase[2]) == coupling.PLAIN
+    assert bool(cs2.three.active[links[2]].all())
+    # a particle that goes back upstream out of the window loses its images
+    back = cs.two.position.at[1, 0].set(1.0 - 0.1 - 0.3)
+    cs3, _ = coupling.exchange(cs.replace(two=cs.two.replace(position=back)), iface)
+    assert int(cs3.phase[1]) == coupling.PLAIN
+    assert not np.asarray(cs3.three.active)[links[1]].any()
+    assert np.all(np.asarray(cs3.three.mass)[links[1]] == 0.0)  # free again, not outflow
+    assert not bool(cs3.overflow)
+
+
+def test_interface_buffer_overflow_is_flagged():
+    iface = coupling.Interface(x=1.0, width=0.1, rows=2, window=0.1, buffer=2)
+    two = _set([[0.95, 0.01], [0.96, 0.01], [0.97, 0.01]], 0.4)
+    cs, _ = coupling.exchange(coupling.init_state(two, _set(np.zeros((0, 3)), 0.0, cap=10), iface), iface)
+    assert bool(cs.overflow)
+
+
+@pytest.fixture(scope="module")
+def straight_runs():
+    case = jaxsph.load_case(CASE).with_overrides(t_end=0.5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # a supercritical interface: no one-way warning
+        ds, state = coupled.run_coupled(case, return_state=True)
+    full = jaxsph.run(case.with_overrides(dimensions=3))
+    return case, ds, state, full
+
+
+def test_coupled_mass_is_conserved_width_integrated(straight_runs):
+    case, ds, state, _ = straight_runs
+    m0 = float(ds.total_mass[0])
+    # float32 sums of ~1e3 particles: round-off ~1e-7
+    np.testing.assert_allclose(ds.total_mass.values + ds.outflow_mass.values, m0, rtol=1e-6)
+    assert int(ds.particles_3d[-1]) > 0 and int(ds.particles_2d[-1]) < int(ds.particles_2d[0])
+    # every 3-D particle came through the interface (dry bed downstream)
+    np.testing.assert_allclose(ds.interface_mass.values, ds.mass_3d.values + ds.outflow_mass.values, rtol=1e-6)
+    cs_ = coupled.setup_coupled(case)
+    m2d, m3d, out = coupling.width_integrated_mass(state, cs_.iface)
+    assert m2d + m3d + out == pytest.approx(m0, rel=1e-6)
+
+
+def test_axis_depth_continuous_at_the_interface_and_equal_to_full_3d(straight_runs):
+    case, ds, _, full = straight_runs
+    d, xc = case.d, ds.attrs["interface_x_m"]
+    x = ds.x.values
+    arrived = ds.interface_depth.values > 0.5 * d
+    assert arrived.sum() >= 3  # the wave passed the interface for several outputs
+    for k in np.flatnonzero(arrived):
+        dep = ds.depth.values[k]
+        jump = np.interp(xc + 1.5 * d, x, dep) - np.interp(xc - 1.5 * d, x, dep)
+        assert abs(jump) < d, float(ds.time[k])
+    # against the full 3-D run, on the wet axis, at every output (measured max 0.77 d)
+    for k in range(ds.sizes["time"]):
+        a, b = ds.depth.values[k], full.depth.values[k]
+        wet = (a > 0.5 * d) | (b > 0.5 * d)
+        if wet.any():
+            assert np.max(np.abs(a - b)[wet]) < d, float(ds.time[k])
+
+
+def test_created_particles_never_overlap(straight_runs):
+    case, ds, _, _ = straight_runs
+    s = ds.interface_min_spacing.values
+    seen = np.isfinite(s)
+    assert seen.sum() >= 3
+    assert np.all(s[seen] > 0.5 * case.d)
+    assert int(ds.backflow_particles[-1]) == 0
+    assert np.all(ds.interface_froude.values[ds.interface_depth.values > case.d] > 1.0)  # supercritical
+
+
+def test_coupled_setup_errors_name_the_field():
+    case = jaxsph.load_case(CASE)
+    raw = case.raw
+    raw["coupling"] = {"x_interface": 5.0}
+    with pytest.raises(jaxsph.CaseError, match="coupling.x_interface = 5.0 m: accepted"):
+        jaxsph.cases.case_from_dict(raw)
+    raw["coupling"] = {}
+    with pytest.raises(jaxsph.CaseError, match="needs coupling.x_interface"):
+        coupled.setup_coupled(jaxsph.cases.case_from_dict(raw))
+    # the Rajar channels change width in the 3-D part: refused until 3-D wall segments exist
+    with pytest.raises(jaxsph.CaseError, match="wall segments"):
+        coupled.setup_coupled(jaxsph.load_case("rajar-case1"))
+
+
+def test_cli_runs_the_coupled_model(tmp_path):
+    from jaxsph import cli
+
+    out = tmp_path / "c.nc"
+    assert cli.main(["run", CASE, "--model", "coupled", "--t-end", "0.05", "--out", str(out), "--quiet"]) == 0
+    ds = jaxsph.read_netcdf(out)
+    assert ds.attrs["model"] == "coupled 2-D/3-D" and ds.interface_mass.attrs["units"] == "kg"
+    assert "mass_2d" in ds and float(ds.time[-1]) >= 0.05
