@@ -109,7 +109,8 @@ def test_axis_depth_continuous_at_the_interface_and_equal_to_full_3d(straight_ru
         dep = ds.depth.values[k]
         jump = np.interp(xc + 1.5 * d, x, dep) - np.interp(xc - 1.5 * d, x, dep)
         assert abs(jump) < d, float(ds.time[k])
-    # against the full 3-D run, on the wet axis, at every output (measured max 0.77 d)
+    # against the full 3-D run, on the wet axis, at every output (measured max 0.74 d,
+    # python benchmarks/coupled_vs_3d.py --t-end 0.5; the bound is one d)
     for k in range(ds.sizes["time"]):
         a, b = ds.depth.values[k], full.depth.values[k]
         wet = (a > 0.5 * d) | (b > 0.5 * d)

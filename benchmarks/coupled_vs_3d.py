@@ -1,0 +1,66 @@
+"""The coupled 2-D/3-D model against the full 3-D model of the same case, side by side in
+one process (issue 5; the paper's Table 3): stepping wall time and its ratio, particles,
+and the axis depth difference (max and RMSE over the wet axis) at the output times.
+
+    python benchmarks/coupled_vs_3d.py                               # straight-coupled to its t_end
+    python benchmarks/coupled_vs_3d.py rajar-case1 --t-end 2 --d 0.039
+
+A case the coupled model cannot run yet is reported with the reason. Paste the table into
+benchmarks/RESULTS.md with the command, the machine and the date.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+
+
+def compare(name: str, d: float | None, t_end: float | None):
+    import jaxsph
+    from jaxsph import coupled
+
+    case = jaxsph.load_case(name).with_overrides(d=d, t_end=t_end)
+    try:
+        cs_ = coupled.setup_coupled(case)
+    except jaxsph.CaseError as err:
+        print(f"{name}: not runnable coupled: {err}")
+        return None
+    t0 = time.perf_counter()
+    dc = coupled.run_coupled(case, setup_=cs_)
+    tc = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    d3 = jaxsph.run(case.with_overrides(dimensions=3))
+    t3 = time.perf_counter() - t0
+    print(f"{name}: d = {case.d} m, t_end = {float(dc.time[-1]):.3f} s, {dc.attrs['n_steps']} steps")
+    print(f"  stepping wall time: coupled {dc.attrs['wall_time_s']:.2f} s, full 3-D {d3.attrs['wall_time_s']:.2f} s, "
+          f"ratio {dc.attrs['wall_time_s'] / d3.attrs['wall_time_s']:.3f} "
+          f"(with set-up and compilation: {tc:.1f} s vs {t3:.1f} s)")
+    print(f"  particles at the end: coupled {int(dc.particles_2d[-1])} 2-D + {int(dc.particles_3d[-1])} 3-D "
+          f"(3-D buffer {cs_.three.initial.capacity} slots), full 3-D {int(d3.active_particles[-1])}")
+    print("  time (s)   max |coupled - 3-D| (m)   RMSE (m)   over the wet axis")
+    for k in range(dc.sizes["time"]):
+        a, b = dc.depth.values[k], d3.depth.values[k]
+        wet = (a > 0.5 * case.d) | (b > 0.5 * case.d)
+        if wet.any():
+            diff = (a - b)[wet]
+            print(f"  {float(dc.time[k]):8.3f}   {np.max(np.abs(diff)):10.4f}   {np.sqrt(np.mean(diff**2)):10.4f}")
+    return dc, d3
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("cases", nargs="*", default=["straight-coupled"])
+    ap.add_argument("--d", type=float, help="particle size (m)")
+    ap.add_argument("--t-end", type=float, help="end time (s)")
+    args = ap.parse_args()
+    print(f"# {time.strftime('%Y-%m-%d %H:%M')} {platform.processor() or platform.machine()}, "
+          f"{os.cpu_count()} cores; python benchmarks/coupled_vs_3d.py {' '.join(args.cases)}")
+    for name in args.cases:
+        compare(name, args.d, args.t_end)
+
+
+if __name__ == "__main__":
+    main()
