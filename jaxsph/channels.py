@@ -146,17 +146,43 @@ class Channel:
             dn_p[0], dn_n[0] = self.x_end, -1.0
             planes.append(("downstream end", dn_p, dn_n))
         if dim == 3:
-            lo, hi = self.box_x
-            inside = [float(self.width_at(lo)), float(self.width_at(hi, "upstream"))]
-            inside += [b for (x, b) in self.width if lo < x < hi]
-            if len(set(inside)) > 1:
-                raise ChannelError(
-                    "channel.width: a width that changes along x needs wall segments in 3-D, which this version "
-                    "does not have yet; use a constant width in the 3-D part or the 2-D model (--model 2d)")
-            half = 0.5 * inside[0]
+            half = 0.5 * max(b for _, _, b in self.reaches())
             planes.append(("side y-", [0.0, -half, 0.0], [0.0, 1.0, 0.0]))
             planes.append(("side y+", [0.0, half, 0.0], [0.0, -1.0, 0.0]))
         return planes
+
+    def reaches(self) -> list:
+        """(x0, x1, b) of the constant-width reaches inside this part's box (3-D walls
+        take sudden steps only: a width changing linearly along x is refused)."""
+        lo, hi = self.box_x
+        out = []
+        for (x0, b0), (x1, b1) in zip(self.width[:-1], self.width[1:]):
+            if x1 <= lo or x0 >= hi or x1 == x0:
+                continue
+            if b1 != b0:
+                raise ChannelError(
+                    f"channel.width: the width changes linearly from {b0} m at x = {x0} m to {b1} m at x = {x1} m; "
+                    "3-D side walls take sudden steps only (a repeated x); use steps or the 2-D model (--model 2d)")
+            out.append((max(x0, lo), min(x1, hi), float(b0)))
+        return out
+
+    def blocks(self) -> list:
+        """The solid blocks beside the narrower reaches (3-D; :mod:`jaxsph.wall_blocks`)."""
+        from .wall_blocks import Block
+
+        reach = self.reaches()
+        b_max = max(b for _, _, b in reach)
+        lo, hi = self.box_x
+        out = []
+        for x0, x1, b in reach:
+            if b >= b_max:
+                continue
+            for side in (-1.0, 1.0):
+                face = ((0.0, -side, 0.0), -0.5 * b)
+                cap = ((0.0, -side, 0.0), -0.5 * b_max)
+                out.append(Block(face=face, lo=((1.0, 0.0, 0.0), x0) if x0 > lo else None,
+                                 hi=((1.0, 0.0, 0.0), x1) if x1 < hi else None, cap=cap))
+        return out
 
     # --- the initial water ----------------------------------------------------------
     def fill(self, dim: int, d: float, *, rho0: float, c_s: float, gamma: float, g: float):

@@ -124,7 +124,8 @@ def setup(case: cases_mod.Case, params: Params | None = None, *, h_over_d_max: f
     hd_max = max(float(params.h_over_d), h_over_d_max or 0.0)
     chan = channel or case.channel_geometry
     with cases_mod._channel_errors():
-        walls = walls_mod.make_walls(_domain_walls(case, dim, chan), dim, dtype)
+        blocks = chan.blocks() if chan is not None and dim == 3 else ()
+        walls = walls_mod.make_walls(_domain_walls(case, dim, chan), dim, dtype, blocks)
     axes = ["x", "y", "z"] if dim == 3 else ["x", "z"]
     box = chan.domain(dim) if channel is not None else case.domain
     domain = nb_mod.Domain(lower=tuple(box[a][0] for a in axes),
@@ -260,7 +261,7 @@ def fault_check(state: ParticleState, model: forces.Model, domain: nb_mod.Domain
               & jnp.isfinite(state.density))
     nonfinite = act & ~finite
     if model.walls.count:
-        behind = act & jnp.any(walls_mod.wall_distances(state.position, model.walls) < 0, -1)
+        behind = act & walls_mod.behind_wall(state.position, model.walls)
     else:
         behind = jnp.zeros_like(act)
     lo = jnp.asarray(domain.lower, state.position.dtype)

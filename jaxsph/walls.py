@@ -67,6 +67,7 @@ class Walls(NamedTuple):
     normals: jnp.ndarray
     offsets: jnp.ndarray
     friction: jnp.ndarray
+    blocks: tuple = ()  # static jaxsph.wall_blocks.Block's: the solid beside a stepped channel (3-D)
 
     @property
     def count(self) -> int:
@@ -83,8 +84,12 @@ def plane_wall(point, normal, friction: bool = True):
     return n, float(np.dot(n, np.asarray(point, dtype=float))), 1.0 if friction else 0.0
 
 
-def make_walls(planes, dim: int, dtype=jnp.float32) -> Walls:
-    """Stack ``plane_wall`` tuples into a :class:`Walls` pytree."""
+def make_walls(planes, dim: int, dtype=jnp.float32, blocks=()) -> Walls:
+    """Stack ``plane_wall`` tuples into a :class:`Walls` pytree (with the solid
+    ``blocks`` of a stepped channel, :mod:`jaxsph.wall_blocks`; they need the planes
+    of their caps among ``planes``)."""
+    if blocks and not planes:
+        raise ValueError("wall blocks need their cap planes among the walls")
     if not planes:
         return Walls(jnp.zeros((0, dim), dtype), jnp.zeros((0,), dtype), jnp.zeros((0,), dtype))
     normals = np.stack([p[0] for p in planes])
@@ -94,6 +99,7 @@ def make_walls(planes, dim: int, dtype=jnp.float32) -> Walls:
         jnp.asarray(normals, dtype),
         jnp.asarray([p[1] for p in planes], dtype),
         jnp.asarray([p[2] for p in planes], dtype),
+        tuple(blocks),
     )
 
 
@@ -221,11 +227,45 @@ def wall_distances(position, walls: Walls):
 class WallGeometry(NamedTuple):
     """Distances (N, W) of every particle to every wall, the wall integrals there,
     and corner_gradient (N, D): grad_i of the kernel volume behind both walls of
-    every right-angle corner, which the sum over planes would count twice."""
+    every right-angle corner, which the sum over planes would count twice, minus
+    grad_i of the blocks' volume (a stepped channel). faces: the blocks' faces,
+    None without blocks: (normals (F, D) numpy, distance (N, F), weight (N, F),
+    integrals (N, F))."""
 
     distance: jnp.ndarray
     integrals: WallIntegrals
     corner_gradient: jnp.ndarray
+    faces: tuple | None = None
+
+
+def behind_wall(position, walls: Walls):
+    """(N,) bool: behind a plane wall or inside a block's solid (a fault)."""
+    out = jnp.any(wall_distances(position, walls) < 0, -1)
+    if walls.blocks:
+        from . import wall_blocks
+
+        out = out | wall_blocks.inside_any(position, walls.blocks)
+    return out
+
+
+def _block_terms(position, l, walls: Walls, h, dim: int):
+    """The blocks' faces and their gradient terms (see :mod:`jaxsph.wall_blocks`)."""
+    from . import wall_blocks
+
+    bg = wall_blocks.block_geometry(position, walls.blocks, h, dim)
+    grad = bg.extra_gradient
+    fn = bg.face_normals
+    wn = np.asarray(walls.normals)
+    # the corner of a plane wall (the bed, an end wall) with a face: weighted by omega
+    for a in range(len(wn)):
+        for f in range(len(fn)):
+            if abs(float(wn[a] @ fn[f])) < ORTHOGONAL_TOL:
+                dq_a, dq_f = corner_volume_gradient(l[:, a], jnp.maximum(bg.face_distance[:, f], 0.0), h, dim)
+                w = bg.face_weight[:, f]
+                grad = grad + w[:, None] * (dq_a[:, None] * walls.normals[a]
+                                            + dq_f[:, None] * jnp.asarray(fn[f], position.dtype))
+    fi = wall_integrals(jnp.maximum(bg.face_distance, 0.0), h, dim)
+    return grad, (fn, bg.face_distance, bg.face_weight, fi)
 
 
 def _tabulated(l, walls: Walls, h, dim: int):
@@ -241,7 +281,12 @@ def near_wall_count(position, walls: Walls, h) -> jnp.ndarray:
     """Number of particles closer than the kernel support 2h to some wall."""
     if walls.count == 0:
         return jnp.zeros((), jnp.int32)
-    return jnp.sum(jnp.any(wall_distances(position, walls) < 2.0 * h, -1).astype(jnp.int32))
+    near = jnp.any(wall_distances(position, walls) < 2.0 * h, -1)
+    if walls.blocks:
+        from . import wall_blocks
+
+        near = near | wall_blocks.near_any(position, walls.blocks, h)
+    return jnp.sum(near.astype(jnp.int32))
 
 
 def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = None) -> WallGeometry:
@@ -263,6 +308,10 @@ def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = No
     def full(_):
         return _tabulated(l, walls, h, dim)
 
+    if walls.blocks:  # a stepped channel: evaluated for every particle (no compaction yet)
+        wi, grad = full(None)
+        extra, faces = _block_terms(position, l, walls, h, dim)
+        return WallGeometry(l, wi, grad + extra, faces)
     if capacity is None or capacity >= n or walls.count == 0:
         wi, grad = full(None)
         return WallGeometry(l, wi, grad)
@@ -312,7 +361,18 @@ def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, 
     gamma_t = (beta - gamma) / (dim - 1)
     c_v = jnp.sum(nu_w * (beta + gamma_t / 3.0), -1)  # multiplies v
     c_n = nu_w * (gamma - gamma_t) / 3.0 * v_n  # extra along n
-    return accel - kappa * (c_v[:, None] * velocity + c_n @ n)
+    accel = accel - kappa * (c_v[:, None] * velocity + c_n @ n)
+    if geom.faces is not None:  # the blocks' faces: the same friction, weighted by omega
+        fn, fl, fw, fi = geom.faces
+        fn = jnp.asarray(fn, velocity.dtype)
+        l_b = jnp.maximum(fl, L_MIN_FRACTION * d)
+        nu_f = (nu_laminar + bvis * d**2 * speed / l_b) * fw
+        beta, gamma = fi.beta1 / l_b, fi.gamma1 / l_b
+        gamma_t = (beta - gamma) / (dim - 1)
+        c_v = jnp.sum(nu_f * (beta + gamma_t / 3.0), -1)
+        c_n = nu_f * (gamma - gamma_t) / 3.0 * (velocity @ fn.T)
+        accel = accel - kappa * (c_v[:, None] * velocity + c_n @ fn)
+    return accel
 
 
 MAX_TANGENTIAL_FRACTION = 0.45
@@ -333,10 +393,14 @@ def tangential_wall_support(accel_pressure, geom: WallGeometry, walls: Walls):
     if walls.count == 0:
         return accel_pressure
     frac = jnp.minimum(geom.integrals.volume, MAX_TANGENTIAL_FRACTION)
-    scale = frac / (1.0 - frac)  # (N, W)
+    normals = [walls.normals[k] for k in range(walls.count)]
+    if geom.faces is not None:
+        fn, _, fw, fi = geom.faces
+        frac = jnp.concatenate([frac, jnp.minimum(fw * fi.volume, MAX_TANGENTIAL_FRACTION)], -1)
+        normals += [jnp.asarray(v, accel_pressure.dtype) for v in fn]
+    scale = frac / (1.0 - frac)  # (N, W [+ F])
     a = accel_pressure
-    for k in range(walls.count):
-        n = walls.normals[k]
+    for k, n in enumerate(normals):
         a_n = (a @ n)[:, None] * n
         a = a + scale[:, k:k + 1] * (a - a_n)
     return a

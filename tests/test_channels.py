@@ -60,13 +60,19 @@ def test_channel_errors_name_the_field(channel, message):
         cases.case_from_dict(raw)
 
 
-def test_channel_refuses_fluid_blocks_and_3d_width_changes():
+def test_channel_refuses_fluid_blocks_and_3d_width_tapers():
     raw = _raw()
     raw["fluid"] = [{"x": [0.0, 0.2], "z": [0.0, 0.2]}]
     with pytest.raises(CaseError, match="remove the \\[\\[fluid\\]\\] blocks"):
         cases.case_from_dict(raw)
-    with pytest.raises(CaseError, match="needs wall segments in 3-D"):
-        cases.load_case("rajar-case1").with_overrides(dimensions=3)
+    taper = _raw()
+    taper["channel"]["width"] = [[-0.5, 0.4], [0.5, 0.4], [0.8, 0.6], [1.0, 0.6]]
+    with pytest.raises(CaseError, match="changes linearly from 0.4 m at x = 0.5 m to 0.6 m at x = 0.8 m; "
+                                        "3-D side walls take sudden steps only"):
+        cases.case_from_dict(taper).with_overrides(dimensions=3)
+    # sudden steps are walls in 3-D: channel A's expansion gives a solid block per side
+    a3 = cases.load_case("rajar-case1").with_overrides(dimensions=3)
+    assert len(a3.channel_geometry.blocks()) == 2
     three = cases.case_from_dict(_raw()).with_overrides(dimensions=3)  # constant width: side walls are planes
     assert three.domain["y"] == [-0.2, 0.2]
 
@@ -148,3 +154,34 @@ def test_cross_sections_follow_the_local_width():
     with pytest.raises(CaseError, match="output.sections\\[0\\] = 99.0 m lies outside"):
         raw["output"]["sections"] = [99.0]
         cases.case_from_dict(raw, path=case.path)
+
+
+def test_3d_pool_across_a_sudden_expansion_stays_at_rest_and_level():
+    """Water at rest in a 3-D channel widening from 0.1 to 0.3 m at x = 0.2 m: the solid
+    blocks beside the narrow reach (jaxsph.wall_blocks) hold it at the narrow walls, the
+    convex edges and the step faces. A step face that did not hold would let the pool
+    fill the space behind it at ~sqrt(g H) ~ 1 m/s; measured v_rms 1.2-1.7 % of sqrt(gH)
+    over 0.2 s (2.5 % at 0.3 s), the resting column's noise floor (tests/test_hydrostatic.py)."""
+    raw = {"name": "step-pool", "dimensions": 3, "particles": {"d": 0.02},
+           "time": {"t_end": 0.2, "output_interval": 0.05},
+           "channel": {"width": [[-0.3, 0.1], [0.2, 0.1], [0.2, 0.3], [0.6, 0.3]], "x_gate": 0.0,
+                       "reservoir_depth": 0.1, "tailwater_depth": 0.1},
+           "output": {"sections": [0.1, 0.4], "section_points": 7, "snapshots": True}}
+    case = cases.case_from_dict(raw)
+    d, H = case.d, 0.1
+    s = simulate.setup(case)
+    assert len(s.model.walls.blocks) == 2
+    ds = simulate.run(case, setup_=s, progress=False)  # a particle inside a block would stop it
+    v_rms = np.sqrt(2.0 * ds.kinetic_energy.values.max() / float(ds.total_mass[0]))
+    assert v_rms < 0.05 * np.sqrt(9.81 * H)
+    disp = np.linalg.norm(ds.particle_position.values[-1] - ds.particle_position.values[0], axis=-1)
+    assert np.median(disp) < 0.5 * d and disp.max() < 2.0 * d  # measured 0.05 d, 1.3 d (at the edges)
+    x = ds.x.values
+    inner = (x > -0.3 + 2 * d) & (x < 0.6 - 2 * d)
+    assert np.all(np.abs(ds.depth.values[-1, inner] - H) < 0.5 * d)
+    sec = ds.depth_section.values[-1]
+    # across the narrow section (3 of 7 points inside 0.1 m) and the wide one, 2h off the walls
+    y = ds.y.values
+    wide = np.abs(y) < 0.15 - 2 * d
+    assert np.all(np.abs(sec[1, wide] - H) < 0.5 * d)
+    assert np.isnan(sec[0, np.abs(y) > 0.05 + 1e-9]).all()

@@ -137,9 +137,15 @@ def test_coupled_setup_errors_name_the_field():
     raw["coupling"] = {}
     with pytest.raises(jaxsph.CaseError, match="needs coupling.x_interface"):
         coupled.setup_coupled(jaxsph.cases.case_from_dict(raw))
-    # the Rajar channels change width in the 3-D part: refused until 3-D wall segments exist
-    with pytest.raises(jaxsph.CaseError, match="wall segments"):
-        coupled.setup_coupled(jaxsph.load_case("rajar-case1"))
+    # a width tapering linearly in the 3-D part cannot be walled in 3-D
+    raw = jaxsph.load_case(CASE).raw
+    raw["channel"]["width"] = [[-0.6, 0.1], [0.8, 0.1], [1.2, 0.3], [1.6, 0.3]]
+    with pytest.raises(jaxsph.CaseError, match="3-D side walls take sudden steps only"):
+        coupled.setup_coupled(jaxsph.cases.case_from_dict(raw))
+    # an interface where the 2-D band upstream is not of constant width
+    raw["channel"]["width"] = [[-0.6, 0.1], [0.3, 0.1], [0.3, 0.12], [1.6, 0.12]]
+    with pytest.raises(jaxsph.CaseError, match="the width must be constant over the 2-D"):
+        coupled.setup_coupled(jaxsph.cases.case_from_dict(raw))
 
 
 def test_cli_runs_the_coupled_model(tmp_path):

@@ -146,3 +146,64 @@ def test_near_wall_compaction_equals_full_evaluation(dim):
                                    atol=tol * float(jnp.max(jnp.abs(full.corner_gradient))))
         far = ~np.any(close, -1)
         assert np.all(np.asarray(got.integrals.volume)[far] == 0.0)
+
+
+# --- solid blocks beside a stepped channel (3-D expansions) ----------------------
+def _expansion_blocks():
+    from jaxsph.channels import Channel
+
+    chan = Channel(width=((-1.0, 0.2), (0.0, 0.2), (0.0, 0.6), (1.0, 0.6)))
+    return chan.blocks()
+
+
+def _block_quadrature(p, h, blocks, n=64):
+    """Kernel volume inside the blocks around p, by the midpoint rule on the support cube."""
+    from jaxsph import kernels
+
+    g = (np.arange(n) + 0.5) / n * 4 * h - 2 * h
+    X, Y, Z = np.meshgrid(g, g, g, indexing="ij")
+    r = np.sqrt(X**2 + Y**2 + Z**2)
+    w = np.asarray(kernels.kernel(jnp.asarray(r), h, 3)) * (4 * h / n) ** 3
+    x, y = p[0] + X, p[1] + Y
+    inside = np.zeros_like(r, bool)
+    for b in blocks:
+        yf = -b.face[1] / b.face[0][1]  # face plane y = yf
+        ycap = -b.cap[1] / b.cap[0][1]
+        lo_y, hi_y = min(yf, ycap), max(yf, ycap)
+        sel = (y > lo_y) & (y < hi_y)
+        if b.hi is not None:
+            sel &= x < b.hi[1]
+        if b.lo is not None:
+            sel &= x > b.lo[1]
+        inside |= sel
+    return float(np.sum(w[inside]))
+
+
+def test_block_volume_matches_quadrature_at_a_step_and_gradient_is_its_derivative():
+    """The signed-quadrant volumes (jaxsph.wall_blocks) against direct integration of
+    the kernel over the solid beside an expansion from 0.2 to 0.6 m at x = 0, at points
+    in the narrow reach, at the convex edge, in front of the step face, and in the
+    concave corner of the step face and the wide wall; and -grad of the volume (autodiff)
+    against the gradient the walls use."""
+    from jaxsph import wall_blocks
+
+    blocks = _expansion_blocks()
+    h = 0.04
+    pts = np.array([[-0.5, 0.08, 0.0],   # narrow reach, 0.02 from its wall
+                    [-0.02, 0.09, 0.0],  # just upstream of the convex edge
+                    [0.03, 0.12, 0.0],   # beside the edge, downstream, in front of the step face
+                    [0.05, 0.25, 0.0],   # in front of the step face
+                    [0.02, 0.28, 0.0],   # concave corner of step face and wide wall
+                    [0.5, 0.0, 0.0]])    # far from every block
+    geo = wall_blocks.block_geometry(jnp.asarray(pts), blocks, h, 3)
+    for p, v in zip(pts, np.asarray(geo.volume)):
+        # midpoint rule on 64^3 nodes, the kernel cut by a face inside a cell: ~1e-4 absolute
+        assert v == pytest.approx(_block_quadrature(p, h, blocks), abs=5e-4), p  # measured <= 1.2e-4
+    vol = lambda x: jnp.sum(wall_blocks.block_geometry(x, blocks, h, 3).volume)
+    g = jax.grad(vol)(jnp.asarray(pts))
+    np.testing.assert_allclose(np.asarray(geo.extra_gradient), -np.asarray(g), rtol=1e-6, atol=1e-6 / h)
+    # omega: 1 along a face far from its ends, 0 behind it
+    w = np.asarray(geo.face_weight)
+    assert w[0].max() == pytest.approx(1.0, abs=1e-6) and w[5].max() == 0.0
+    assert bool(wall_blocks.inside_any(jnp.asarray([[-0.5, 0.15, 0.0]]), blocks)[0])
+    assert not bool(wall_blocks.inside_any(jnp.asarray(pts), blocks).any())
