@@ -20,8 +20,9 @@ then up to one cell per column too large (documented in data/rajar/README.md).
 The 2-D model is the width-averaged x-z plane: b(x) does not enter its momentum (its
 side walls are at +-d/2, ``physics.side_walls``), only its mass accounting (a 2-D
 particle stands for b/d particles of the channel) and the coupling. In 3-D the side
-walls follow b(x); this slice supports constant width in 3-D (two plane walls), and a
-width that changes is refused with a clear error until wall segments exist.
+walls follow b(x) where it steps: plane walls at the widest reach's +-b_max/2 and solid
+blocks beside the narrower reaches (:mod:`jaxsph.wall_blocks`); a width that tapers
+linearly is refused in 3-D with a clear error.
 """
 from __future__ import annotations
 

@@ -24,11 +24,12 @@ tables), and the pressure-normal and continuity wall terms need nothing else: th
 exact as a flat wall.
 
 Friction and the tangential pressure support act per face, as for a plane, weighted by
-omega = (the block's volume) / (the face plane's Gamma) for a particle in front of the
-face: 1 along a face far from its ends, falling to 0 past them. Near a convex edge a
-particle in front of two faces of one block is counted by both (a region within 2h of
-the edge line; documented approximation), and the bed's corner with a face is the
-bed-plane corner table weighted by the same omega (exact away from the face's ends).
+omega = (the block's volume) / (the sum of Gamma over the block's face planes the particle
+is in front of): 1 along a face far from its ends, falling to 0 past them; near a convex
+edge, where a particle faces two faces of one block, the volume is shared between them
+in proportion to their Gamma, so it is counted once. The bed's corner with a face is the
+bed-plane corner table weighted by the same omega (exact away from the face's ends; an
+approximation within 2h of an edge, where three planes meet).
 Faces are vertical, so the hydrostatic pressure continuation (g.n = 0) adds nothing.
 """
 from __future__ import annotations
@@ -130,12 +131,16 @@ def block_geometry(position, blocks, h, dim: int) -> BlockGeometry:
             faces.append((np.asarray(b.hi[0], float), _dist(position, b.hi)))
         if b.lo is not None:
             faces.append((-np.asarray(b.lo[0], float), -_dist(position, b.lo)))
-        for n_, l_ in faces:
-            g, _ = signed_half(jnp.maximum(l_, 0.0), h, dim)
-            w = jnp.where(l_ > 0, jnp.clip(vol / jnp.maximum(g, 1e-12), 0.0, 1.0), 0.0)
+        # omega: the block's volume shared among the faces the particle is in front of,
+        # in proportion to their planes' Gamma (near a convex edge it faces two), so the
+        # block is counted once by friction, support and the bed's corner
+        gam = [jnp.where(l_ > 0, signed_half(jnp.maximum(l_, 0.0), h, dim)[0], 0.0) for _, l_ in faces]
+        total_g = sum(gam)
+        w = jnp.where(total_g > 1e-12, jnp.clip(vol / jnp.maximum(total_g, 1e-12), 0.0, 1.0), 0.0)
+        for (n_, l_), g in zip(faces, gam):
             normals.append(n_)
             dists.append(l_)
-            weights.append(jnp.where(g > 1e-12, w, 0.0))
+            weights.append(jnp.where(g > 0, w, 0.0))
     return BlockGeometry(total, grad, np.stack(normals), jnp.stack(dists, -1), jnp.stack(weights, -1))
 
 

@@ -350,8 +350,13 @@ def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, 
     n = walls.normals  # (W, D)
     g_n = n @ gravity  # (W,)
     # p_w(s) = p_i + rho_i (g.n)(n.s): only the normal part of g continues the pressure.
-    coef_n = (2.0 * p / rho)[:, None] * wi.plane - (wi.volume + l * wi.plane) * g_n  # (N, W)
-    accel = coef_n @ n + (2.0 * p / rho)[:, None] * geom.corner_gradient
+    # A wall pushes, never pulls: under tension (p < 0, a particle receding from a wall
+    # or past a convex step edge) water separates from a wall rather than being held;
+    # with p itself, front particles passing the edge of a 3-D expansion were measured to
+    # be sucked through the bed (data/cases/expansion-coupled.toml, bvis = 0).
+    p_w = jnp.maximum(p, 0.0)
+    coef_n = (2.0 * p_w / rho)[:, None] * wi.plane - (wi.volume + l * wi.plane) * g_n  # (N, W)
+    accel = coef_n @ n + (2.0 * p_w / rho)[:, None] * geom.corner_gradient
     # Friction: Eq. (4)'s viscous term over the wall continuum, nu_b from Eq. (9).
     v_n = velocity @ n.T  # (N, W)
     speed = safe_norm(velocity, velocity_eps)[:, None]
