@@ -39,7 +39,7 @@ def compare(name: str, d: float | None, t_end: float | None):
           f"ratio {dc.attrs['wall_time_s'] / d3.attrs['wall_time_s']:.3f} "
           f"(with set-up and compilation: {tc:.1f} s vs {t3:.1f} s)")
     print(f"  particles at the end: coupled {int(dc.particles_2d[-1])} 2-D + {int(dc.particles_3d[-1])} 3-D "
-          f"(3-D buffer {cs_.three.initial.capacity} slots), full 3-D {int(d3.active_particles[-1])}")
+          f"(3-D buffer {dc.attrs['buffer_slots_3d']} slots at the end), full 3-D {int(d3.active_particles[-1])}")
     print("  time (s)   max |coupled - 3-D| (m)   RMSE (m)   over the wet axis")
     for k in range(dc.sizes["time"]):
         a, b = dc.depth.values[k], d3.depth.values[k]

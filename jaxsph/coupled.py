@@ -7,9 +7,13 @@ h and sound speed), each has its own neighbour list, and one jitted ``advance`` 
 chunk of coupled steps under ``lax.scan``; overflow, faults and progress are handled as
 in :func:`jaxsph.simulate.run`.
 
-The 3-D buffer holds every particle the 2-D set can hand over (n = round(b/d) slots per
-2-D particle) from the start, so it never overflows; its neighbour list is sized on a
-dense lattice of that many particles, so the pair buffer rarely needs to grow.
+The 3-D buffer starts with room for a few bands of images and grows between chunks (by
+half its size, or a few bands, up to n = round(b/d) slots per 2-D particle): before a
+chunk when its free slots run low, or by re-running a chunk that ran out (as for a
+neighbour overflow; slot indices are kept, so the run is the one a large buffer gives).
+Every per-slot cost of the 3-D set (wall tables, the neighbour sort) so scales with the
+particles it holds, not with the whole event's. Its neighbour list is sized on a dense
+lattice of as many particles as slots.
 """
 from __future__ import annotations
 
@@ -37,13 +41,23 @@ class CoupledSetup:
     dt: float
     output_every: int
     n_outputs: int
+    max_capacity3: int = 0  # the 3-D buffer never needs more (n slots per 2-D particle)
 
     @property
     def n_steps(self) -> int:
         return self.output_every * self.n_outputs
 
 
-def setup_coupled(case: cases_mod.Case, params: Params | None = None) -> CoupledSetup:
+GROWTH_PARTICLES = 4  # the 3-D buffer starts with, and grows by, images for 4 bands of 2-D particles
+
+
+def setup_coupled(case: cases_mod.Case, params: Params | None = None, *,
+                  initial_capacity3: int | None = None) -> CoupledSetup:
+    """The two sets, the interface and the time step of a coupled run of ``case``.
+
+    initial_capacity3: slots of the 3-D buffer at the start (default: the 3-D particles
+    at t = 0 plus images for GROWTH_PARTICLES bands); it grows as needed.
+    """
     xi = case.coupling["x_interface"]
     if xi is None:
         raise cases_mod.CaseError("--model coupled needs coupling.x_interface (m) in the case: where the 2-D model "
@@ -64,16 +78,25 @@ def setup_coupled(case: cases_mod.Case, params: Params | None = None) -> Coupled
     with cases_mod._channel_errors():
         part2 = chan.part(None, xi, margin2)
         part3 = chan.part(xi, None, margin3)
-    n_rows = max(1, int(round(b / d)))
     s2 = simulate.setup(case2, params, channel=part2)
     n2 = s2.initial.capacity
+    iface = coupling.make_interface(xi, b, d, s2.model.cutoff, case3.neighbors["skin"] * hd * d,
+                                    case.max_fluid_height)
     n3_init = int(np.asarray(chan.fill(3, d, rho0=1.0, c_s=1.0, gamma=7.0, g=9.81)[0][:, 0] >= xi).sum()) \
         if chan.tailwater_depth > 0 else 0
-    s3 = simulate.setup(case3, params, channel=part3, dt=s2.dt, capacity=n3_init + n_rows * n2)
-    iface = coupling.make_interface(xi, b, d, s3.model.cutoff, case3.neighbors["skin"] * hd * d,
-                                    case.max_fluid_height)
+    most = n3_init + iface.rows * n2  # every 2-D particle handed over
+    start = n3_init + iface.rows * GROWTH_PARTICLES * iface.buffer if initial_capacity3 is None \
+        else max(n3_init, int(initial_capacity3))
+    s3 = simulate.setup(case3, params, channel=part3, dt=s2.dt, capacity=min(most, start))
+    s3.model = _with_wall_capacity(s3.model, s3.initial.capacity)
     return CoupledSetup(case=case3, params=params, two=s2, three=s3, iface=iface, dt=s2.dt,
-                        output_every=s2.output_every, n_outputs=s2.n_outputs)
+                        output_every=s2.output_every, n_outputs=s2.n_outputs, max_capacity3=most)
+
+
+def _with_wall_capacity(model, slots: int):
+    """The 3-D model with its wall tables evaluated for at most half its slots (the rest
+    are free or far from walls; more near walls falls back to all, exactly)."""
+    return dataclasses.replace(model, wall_capacity=max(1, slots // 2))
 
 
 def dense_block(n: int, iface: coupling.Interface, domain: nb_mod.Domain, d: float, depth: float) -> np.ndarray:
@@ -250,10 +273,25 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
     observe = make_observe(cs_)
 
     nb2 = s2.builder.allocate(s2.initial.position)
-    hint = dense_block(s3.initial.capacity, iface, s3.domain, s3.model.d, case.max_fluid_height)
-    nb3 = s3.builder.allocate(jnp.asarray(hint, s3.dtype))
-    nb3 = jax.jit(s3.builder.rebuild)(s3.initial.position, nb3, s3.initial.active)
+    park = np.array([0.5 * (lo + hi) for lo, hi in zip(s3.domain.lower, s3.domain.upper)])
+    park[-1] = s3.domain.upper[-1]
+
+    def list3(c, extra=0):
+        hint = dense_block(c.three.capacity, iface, s3.domain, s3.model.d, case.max_fluid_height)
+        nb = s3.builder.allocate(jnp.asarray(hint, s3.dtype), extra_capacity=extra)
+        return jax.jit(s3.builder.rebuild)(c.three.position, nb, c.three.active)
+
+    def grow(c):
+        nonlocal advance
+        cap = c.three.capacity
+        new_cap = min(cs_.max_capacity3, cap + max(cap // 2, iface.rows * GROWTH_PARTICLES * iface.buffer))
+        c = coupling.grow_three(c, new_cap, park, s3.model.rho0)
+        cs_.three.model = _with_wall_capacity(cs_.three.model, new_cap)
+        advance = make_advance(cs_, cs_.output_every)
+        return c, list3(c)
+
     cs = coupling.init_state(s2.initial, s3.initial, iface)
+    nb3 = list3(cs)
     cs = jax.jit(init_fn)(cs, nb2, nb3, params)
     records, times = [], []
 
@@ -279,14 +317,16 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
             wall += _time.perf_counter() - t0
             new, nb2n, nb3n, f_step, f_code, f_set, f2, f3 = out
             o2, o3 = nb_mod.overflowed(nb2n), nb_mod.overflowed(nb3n)
-            if not (o2 or o3) or (attempt >= 1 and int(f_step) >= 0):
+            short = bool(new.short) and c0.three.capacity < cs_.max_capacity3
+            if not (o2 or o3 or short) or (attempt >= 1 and int(f_step) >= 0):
                 break
             reallocations += 1
+            if short:  # the 3-D buffer ran out of free slots: a larger one, the chunk again
+                c0, b30 = grow(c0)
             if o2:
                 b20 = s2.builder.reallocate(b20, extra_capacity=int(2 ** attempt))
             if o3:
-                b30 = s3.builder.rebuild(c0.three.position, s3.builder.allocate(
-                    jnp.asarray(hint, s3.dtype), extra_capacity=int(2 ** (attempt + 1))), c0.three.active)
+                b30 = list3(c0, extra=int(2 ** (attempt + 1)))
             compiled = lower(c0, b20, b30, step)
         else:
             raise SimulationError(f"neighbour buffer still overflowing after {simulate.MAX_REALLOCATIONS} "
@@ -306,9 +346,15 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
         cs, nb2, nb3 = new, nb2n, nb3n
         step += cs_.output_every
         record(cs, step)
+        free = int(jnp.sum(~cs.three.active & (cs.three.mass == 0)))
+        if free < iface.rows * GROWTH_PARTICLES * iface.buffer and cs.three.capacity < cs_.max_capacity3:
+            cs, nb3 = grow(cs)  # before it runs out
+            reallocations += 1
+            compiled = lower(cs, nb2, nb3, step)
         prog.update(step)
     prog.update(step, final=True)
     ds = _dataset(cs_, times, records, meta())
+    ds.attrs["buffer_slots_3d"] = int(cs.three.capacity)
     coupling.warn_if_not_one_way(ds.interface_froude.values, ds.interface_depth.values,
                                  int(ds.backflow_particles.values[-1]), cs_.case.d, iface.x)
     return (ds, cs) if return_state else ds

@@ -110,6 +110,8 @@ class CoupledState:
     3-D set so far.  backflow: () int32, the most 3-D particles upstream of x_c - d at
     any step (0 for a one-way interface that works).  overflow: () bool, a band held
     more 2-D particles than the interface's buffer (the run is then wrong: reported).
+    short: () bool, the 3-D buffer had too few free slots for the images wanted (the
+    driver grows the buffer and runs the chunk again).
     """
 
     two: ParticleState
@@ -120,6 +122,7 @@ class CoupledState:
     handed: jnp.ndarray
     backflow: jnp.ndarray
     overflow: jnp.ndarray
+    short: jnp.ndarray
 
     def replace(self, **kw) -> "CoupledState":
         return dataclasses.replace(self, **kw)
@@ -130,7 +133,7 @@ def init_state(two: ParticleState, three: ParticleState, iface: Interface) -> Co
     return CoupledState(two=two, three=three, phase=jnp.full((n2,), PLAIN, jnp.int32),
                         links=jnp.full((n2, iface.rows), n3, jnp.int32), image=jnp.zeros((n3,), bool),
                         handed=jnp.zeros((), jnp.int32), backflow=jnp.zeros((), jnp.int32),
-                        overflow=jnp.zeros((), bool))
+                        overflow=jnp.zeros((), bool), short=jnp.zeros((), bool))
 
 
 def _mark(links, rows_mask, n3):
@@ -171,7 +174,8 @@ def exchange(cs: CoupledState, iface: Interface):
     links = jnp.where(take[:, None], free_list[slot], links)
     phase = jnp.where(take, IMAGED, phase)
     new = _mark(links, take, n3)
-    overflow = cs.overflow | jnp.any(want & ~take)
+    short = cs.short | jnp.any(want & (rank < k) & ~take)
+    overflow = cs.overflow | jnp.any(want & (rank >= k))
 
     # 3. the images follow their 2-D particles
     idx = jnp.nonzero(phase == IMAGED, size=k, fill_value=n2)[0]
@@ -226,8 +230,24 @@ def exchange(cs: CoupledState, iface: Interface):
     real3 = three.active & ~image
     backflow = jnp.maximum(cs.backflow, jnp.sum(real3 & (three.position[:, 0] < xc - iface.spacing), dtype=jnp.int32))
     out = cs.replace(two=two, three=three, phase=phase, links=links, image=image, handed=handed,
-                     backflow=backflow, overflow=overflow)
+                     backflow=backflow, overflow=overflow, short=short)
     return out, new
+
+
+def grow_three(cs: CoupledState, capacity: int, park, rho0: float) -> CoupledState:
+    """The state with the 3-D buffer padded to ``capacity`` slots (free: inactive,
+    massless, parked at ``park`` (D,)); slot indices are kept, the 'none' link follows."""
+    three = cs.three
+    n3 = three.capacity
+    extra = capacity - n3
+    if extra <= 0:
+        return cs
+    pad = lambda a, v: jnp.concatenate([a, jnp.broadcast_to(jnp.asarray(v, a.dtype), (extra,) + a.shape[1:])])
+    three = three.replace(position=pad(three.position, park), velocity=pad(three.velocity, 0.0),
+                          density=pad(three.density, rho0), mass=pad(three.mass, 0.0), active=pad(three.active, False),
+                          acceleration=pad(three.acceleration, 0.0), density_rate=pad(three.density_rate, 0.0))
+    return cs.replace(three=three, image=pad(cs.image, False),
+                      links=jnp.where(cs.links == n3, capacity, cs.links), short=jnp.zeros((), bool))
 
 
 def min_real_x(cs: CoupledState):

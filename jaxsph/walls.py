@@ -308,24 +308,56 @@ def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = No
     def full(_):
         return _tabulated(l, walls, h, dim)
 
-    if walls.blocks:  # a stepped channel: evaluated for every particle (no compaction yet)
-        wi, grad = full(None)
-        extra, faces = _block_terms(position, l, walls, h, dim)
-        return WallGeometry(l, wi, grad + extra, faces)
+    if walls.blocks:  # a stepped channel: the blocks' faces too
+        def full(_):
+            wi, grad = _tabulated(l, walls, h, dim)
+            extra, (fn, fl, fw, fi) = _block_terms(position, l, walls, h, dim)
+            return wi, grad + extra, (fl, fw, fi)
     if capacity is None or capacity >= n or walls.count == 0:
-        wi, grad = full(None)
-        return WallGeometry(l, wi, grad)
+        out = full(None)
+        return WallGeometry(l, out[0], out[1], _faces(walls, *out[2:]))
 
     near = jnp.any(l < 2.0 * h, -1)
+    if walls.blocks:
+        from . import wall_blocks
+
+        near = near | wall_blocks.near_any(position, walls.blocks, h)
 
     def compact(_):
         (sel,) = jnp.nonzero(near, size=capacity, fill_value=n)
-        wi_c, grad_c = _tabulated(l[jnp.minimum(sel, n - 1)], walls, h, dim)
+        idx = jnp.minimum(sel, n - 1)
         put = lambda a: jnp.zeros((n,) + a.shape[1:], a.dtype).at[sel].set(a, mode="drop")
-        return WallIntegrals(*(put(a) for a in wi_c)), put(grad_c)
+        wi_c, grad_c = _tabulated(l[idx], walls, h, dim)
+        if not walls.blocks:
+            return WallIntegrals(*(put(a) for a in wi_c)), put(grad_c)
+        extra, (fn, fl, fw, fi) = _block_terms(position[idx], l[idx], walls, h, dim)
+        # a far particle's face distances are set large (no face within 2h), weights 0
+        fl = jnp.full((n,) + fl.shape[1:], 4.0 * h, fl.dtype).at[sel].set(fl, mode="drop")
+        return (WallIntegrals(*(put(a) for a in wi_c)), put(grad_c + extra),
+                (fl, put(fw), WallIntegrals(*(put(a) for a in fi))))
 
-    wi, grad = jax.lax.cond(jnp.sum(near.astype(jnp.int32)) > capacity, full, compact, None)
-    return WallGeometry(l, wi, grad)
+    out = jax.lax.cond(jnp.sum(near.astype(jnp.int32)) > capacity, full, compact, None)
+    return WallGeometry(l, out[0], out[1], _faces(walls, *out[2:]))
+
+
+def _faces(walls: Walls, faces=None):
+    """The WallGeometry.faces tuple: the static face normals with the computed arrays."""
+    if faces is None:
+        return None
+    normals = np.concatenate([np.stack(n) for n in _face_normals(walls.blocks)])
+    return (normals,) + tuple(faces)
+
+
+def _face_normals(blocks):
+    out = []
+    for b in blocks:
+        ns = [np.asarray(b.face[0], float)]
+        if b.hi is not None:
+            ns.append(np.asarray(b.hi[0], float))
+        if b.lo is not None:
+            ns.append(-np.asarray(b.lo[0], float))
+        out.append(ns)
+    return out
 
 
 def wall_density_rate(geom: WallGeometry, velocity, rho, walls: Walls):

@@ -160,3 +160,21 @@ def test_cli_runs_the_coupled_model(tmp_path):
     ds = jaxsph.read_netcdf(out)
     assert ds.attrs["model"] == "coupled 2-D/3-D" and ds.interface_mass.attrs["units"] == "kg"
     assert "mass_2d" in ds and float(ds.time[-1]) >= 0.05
+
+
+def test_3d_buffer_grows_as_particles_are_handed_over(straight_runs):
+    """A 3-D buffer started far too small (100 slots for ~200 in use) grows between
+    chunks and by re-running the chunk that ran out; the run is then the default run's
+    up to the pair order of the re-sized neighbour lists (chaos: measured max 0.2 d of
+    axis depth after 0.5 s), and it conserves mass."""
+    case, ds, _, _ = straight_runs
+    small = coupled.setup_coupled(case, initial_capacity3=100)
+    assert small.three.initial.capacity == 100
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        grown = coupled.run_coupled(case, setup_=small)
+    assert grown.attrs["buffer_slots_3d"] > 100 and grown.attrs["neighbor_reallocations"] >= 1
+    np.testing.assert_allclose(grown.total_mass.values + grown.outflow_mass.values, float(grown.total_mass[0]),
+                               rtol=1e-6)
+    np.testing.assert_array_equal(grown.particles_3d.values, ds.particles_3d.values)
+    assert np.max(np.abs(grown.depth.values - ds.depth.values)) < 0.5 * case.d

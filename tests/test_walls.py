@@ -207,3 +207,34 @@ def test_block_volume_matches_quadrature_at_a_step_and_gradient_is_its_derivativ
     assert w[0].max() == pytest.approx(1.0, abs=1e-6) and w[5].max() == 0.0
     assert bool(wall_blocks.inside_any(jnp.asarray([[-0.5, 0.15, 0.0]]), blocks)[0])
     assert not bool(wall_blocks.inside_any(jnp.asarray(pts), blocks).any())
+
+
+def test_near_wall_compaction_with_blocks_equals_full_evaluation():
+    """The near-wall buffer with a stepped channel's blocks: the same values as the full
+    evaluation (a buffer too small falls back to that evaluation itself, as without
+    blocks: test_near_wall_compaction_equals_full_evaluation)."""
+    from jaxsph.channels import Channel
+
+    chan = Channel(width=((-1.0, 0.2), (0.0, 0.2), (0.0, 0.6), (1.0, 0.6)))
+    planes = [walls.plane_wall(p, n) for _, p, n in chan.walls(3)]
+    ws = walls.make_walls(planes, 3, jnp.float64, chan.blocks())
+    rng = np.random.default_rng(3)
+    n = 400
+    x = np.stack([rng.uniform(-0.9, 0.9, n), rng.uniform(-0.09, 0.09, n), rng.uniform(0.005, 0.3, n)], -1)
+    wide = x[:, 0] > 0
+    x[wide, 1] *= 3.0  # inside the local width on both sides of the step
+    x = jnp.asarray(x)
+    h = 0.03
+    full = jax.jit(lambda x: walls.wall_geometry(x, ws, h, 3))(x)
+    near = int(walls.near_wall_count(x, ws, h))
+    assert 0 < near < n
+    for cap in (near + 10,):
+        got = jax.jit(lambda x: walls.wall_geometry(x, ws, h, 3, cap))(x)
+        np.testing.assert_allclose(got.corner_gradient, full.corner_gradient, rtol=1e-12, atol=1e-12)
+        for a, b in zip(got.integrals, full.integrals):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+        fa, fb = got.faces, full.faces
+        np.testing.assert_array_equal(fa[0], fb[0])
+        np.testing.assert_allclose(fa[2], fb[2], rtol=1e-12, atol=1e-12)  # weights
+        for a, b in zip(fa[3], fb[3]):
+            np.testing.assert_allclose(a * (fb[2] > 0), b * (fb[2] > 0), rtol=1e-12, atol=1e-12)
