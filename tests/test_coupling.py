@@ -79,9 +79,13 @@ def test_interface_buffer_overflow_is_flagged():
 @pytest.fixture(scope="module")
 def straight_runs():
     case = jaxsph.load_case(CASE).with_overrides(t_end=0.5)
+    # a 3-D buffer started far too small (100 slots for ~200 in use): it must grow, between
+    # chunks or by re-running the chunk that ran out, without changing the physics below
+    small = coupled.setup_coupled(case, initial_capacity3=100)
+    assert small.three.initial.capacity == 100
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)  # a supercritical interface: no one-way warning
-        ds, state = coupled.run_coupled(case, return_state=True)
+        ds, state = coupled.run_coupled(case, setup_=small, return_state=True)
     full = jaxsph.run(case.with_overrides(dimensions=3))
     return case, ds, state, full
 
@@ -162,19 +166,22 @@ def test_cli_runs_the_coupled_model(tmp_path):
     assert "mass_2d" in ds and float(ds.time[-1]) >= 0.05
 
 
-def test_3d_buffer_grows_as_particles_are_handed_over(straight_runs):
-    """A 3-D buffer started far too small (100 slots for ~200 in use) grows between
-    chunks and by re-running the chunk that ran out; the run is then the default run's
-    up to the pair order of the re-sized neighbour lists (chaos: measured max 0.2 d of
-    axis depth after 0.5 s), and it conserves mass."""
-    case, ds, _, _ = straight_runs
-    small = coupled.setup_coupled(case, initial_capacity3=100)
-    assert small.three.initial.capacity == 100
+def test_3d_buffer_grew_as_particles_were_handed_over(straight_runs):
+    case, ds, state, _ = straight_runs
+    assert ds.attrs["buffer_slots_3d"] > 100 and ds.attrs["neighbor_reallocations"] >= 1
+    assert state.three.capacity == ds.attrs["buffer_slots_3d"]
+    # every link points at a slot of the grown buffer or is 'none' (= its capacity)
+    links = np.asarray(state.links)
+    assert links.max() <= state.three.capacity
+
+
+def test_one_way_interface_warns_when_the_flow_there_is_subcritical_or_goes_back():
+    d = 0.02
     with warnings.catch_warnings():
-        warnings.simplefilter("error", RuntimeWarning)
-        grown = coupled.run_coupled(case, setup_=small)
-    assert grown.attrs["buffer_slots_3d"] > 100 and grown.attrs["neighbor_reallocations"] >= 1
-    np.testing.assert_allclose(grown.total_mass.values + grown.outflow_mass.values, float(grown.total_mass[0]),
-                               rtol=1e-6)
-    np.testing.assert_array_equal(grown.particles_3d.values, ds.particles_3d.values)
-    assert np.max(np.abs(grown.depth.values - ds.depth.values)) < 0.5 * case.d
+        warnings.simplefilter("error", RuntimeWarning)  # supercritical, or dry: silent
+        coupling.warn_if_not_one_way(np.array([0.0, 3.0, 1.5]), np.array([0.0, 0.05, 0.06]), 0, d, 1.0)
+        coupling.warn_if_not_one_way(np.array([0.2]), np.array([0.5 * d]), 0, d, 1.0)  # too shallow to judge
+    with pytest.warns(RuntimeWarning, match=r"subcritical \(Fr < 1\) at 1 output\(s\), lowest Fr = 0.4"):
+        coupling.warn_if_not_one_way(np.array([2.0, 0.4]), np.array([0.05, 0.08]), 0, d, 1.0)
+    with pytest.warns(RuntimeWarning, match="up to 7 3-D particles went back upstream"):
+        coupling.warn_if_not_one_way(np.array([2.0]), np.array([0.05]), 7, d, 1.0)
