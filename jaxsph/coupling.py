@@ -136,10 +136,14 @@ def init_state(two: ParticleState, three: ParticleState, iface: Interface) -> Co
                         overflow=jnp.zeros((), bool), short=jnp.zeros((), bool))
 
 
-def _mark(links, rows_mask, n3):
-    """(N3,) bool: the slots in ``links`` of the rows where ``rows_mask``."""
-    idx = jnp.where(rows_mask[:, None], links, n3).reshape(-1)
-    return jnp.zeros((n3,), bool).at[idx].set(True, mode="drop")
+def _imaged(phase, links, k, n2, n3):
+    """The IMAGED slots compacted (k of them, n2 = none): (index, ok, source, their 3-D
+    slots (k, n)): every per-step scatter of the interface works on these k rows, not on
+    all N2 (the band holds at most k)."""
+    idx = jnp.nonzero(phase == IMAGED, size=k, fill_value=n2)[0]
+    ok = idx < n2
+    src = jnp.minimum(idx, n2 - 1)
+    return idx, ok, src, jnp.where(ok[:, None], links[src], n3)
 
 
 def exchange(cs: CoupledState, iface: Interface):
@@ -157,7 +161,9 @@ def exchange(cs: CoupledState, iface: Interface):
 
     # 1. images of particles that went back upstream out of the window are freed
     back = (phase == IMAGED) & (x2 < xc - w - iface.hysteresis)
-    freed = _mark(links, back, n3)
+    _, ok0, src0, slots0 = _imaged(phase, links, k, n2, n3)
+    freed = jnp.zeros((n3,), bool).at[jnp.where(back[src0][:, None] & ok0[:, None], slots0, n3).reshape(-1)].set(
+        True, mode="drop")
     three = three.replace(active=three.active & ~freed, mass=jnp.where(freed, 0.0, three.mass))
     image = image & ~freed
     links = jnp.where(back[:, None], n3, links)
@@ -173,22 +179,20 @@ def exchange(cs: CoupledState, iface: Interface):
     slot = jnp.clip(rank, 0, k - 1)[:, None] * n + jnp.arange(n, dtype=jnp.int32)[None, :]
     links = jnp.where(take[:, None], free_list[slot], links)
     phase = jnp.where(take, IMAGED, phase)
-    new = _mark(links, take, n3)
+    n_new = jnp.sum(take, dtype=jnp.int32) * n  # ranks 0.. took free_list[:n_new]
+    new = jnp.zeros((n3,), bool).at[jnp.where(jnp.arange(k * n) < n_new, free_list, n3)].set(True, mode="drop")
     short = cs.short | jnp.any(want & (rank < k) & ~take)
     overflow = cs.overflow | jnp.any(want & (rank >= k))
 
     # 3. the images follow their 2-D particles
-    idx = jnp.nonzero(phase == IMAGED, size=k, fill_value=n2)[0]
+    _, ok, src, slots2 = _imaged(phase, links, k, n2, n3)
     overflow = overflow | (jnp.sum((phase == IMAGED).astype(jnp.int32)) > k)
-    ok = idx < n2
-    src = jnp.minimum(idx, n2 - 1)
-    slots = jnp.where(ok[:, None], links[src], n3).reshape(-1)
+    slots = slots2.reshape(-1)
     rep = lambda a: jnp.repeat(a, n)
     dtype = three.position.dtype
     y = jnp.tile(jnp.asarray(iface.y_rows, dtype), k)
     pos = jnp.stack([rep(two.position[src, 0]), y, rep(two.position[src, 1])], -1)
     vel = jnp.stack([rep(two.velocity[src, 0]), jnp.zeros_like(y), rep(two.velocity[src, 1])], -1)
-    fresh = new[jnp.minimum(slots, n3 - 1)][:, None]
     put = lambda a, v: a.at[slots].set(v, mode="drop")
     three = three.replace(
         position=put(three.position, pos), velocity=put(three.velocity, vel),
@@ -197,14 +201,13 @@ def exchange(cs: CoupledState, iface: Interface):
         active=put(three.active, True),
         # an image's own rates are not used while it is one; the last ones computed
         # (with the full neighbourhood near x_c) start its first kick as a particle
-        acceleration=put(three.acceleration, jnp.where(fresh, 0.0, three.acceleration[jnp.minimum(slots, n3 - 1)])),
-        density_rate=put(three.density_rate, jnp.where(fresh[:, 0], 0.0,
-                                                        three.density_rate[jnp.minimum(slots, n3 - 1)])))
-    image = image | _mark(links, phase == IMAGED, n3)
+        acceleration=jnp.where(new[:, None], 0.0, three.acceleration),
+        density_rate=jnp.where(new, 0.0, three.density_rate))
+    image = image.at[slots].set(True, mode="drop")
 
     # 4. hand-over: a particle past x_c gives its images to the 3-D set
     cross = (phase == IMAGED) & (x2 >= xc)
-    image = image & ~_mark(links, cross, n3)
+    image = image.at[jnp.where(cross[src][:, None] & ok[:, None], slots2, n3).reshape(-1)].set(False, mode="drop")
     phase = jnp.where(cross, GHOST, phase)
     handed = cs.handed + jnp.sum(cross, dtype=jnp.int32)
 

@@ -91,9 +91,11 @@ class BlockGeometry:
     extra_gradient (N, D): -grad of the blocks' cut-off volume (adds to the walls'
     corner gradient).  face_normals (F, D) numpy, into the fluid.  face_distance (N, F) m.
     face_weight (N, F): omega, 0 where the particle is behind the face plane.
+    face_integrals: the wall integrals (N, F) at max(face distance, 0) (weight 0 behind a face).
     """
 
-    def __init__(self, volume, extra_gradient, face_normals, face_distance, face_weight):
+    def __init__(self, volume, extra_gradient, face_normals, face_distance, face_weight, face_integrals):
+        self.face_integrals = face_integrals
         self.volume = volume
         self.extra_gradient = extra_gradient
         self.face_normals = face_normals
@@ -105,7 +107,9 @@ def block_geometry(position, blocks, h, dim: int) -> BlockGeometry:
     dtype = position.dtype
     grad = jnp.zeros_like(position)
     total = jnp.zeros(position.shape[:1], dtype)
-    normals, dists, weights = [], [], []
+    from .walls import wall_integrals
+
+    normals, dists, weights, integrals = [], [], [], []
     for b in blocks:
         lf, lcap = _dist(position, b.face), _dist(position, b.cap)
         nf, ncap = (jnp.asarray(p[0], dtype) for p in (b.face, b.cap))
@@ -134,14 +138,19 @@ def block_geometry(position, blocks, h, dim: int) -> BlockGeometry:
         # omega: the block's volume shared among the faces the particle is in front of,
         # in proportion to their planes' Gamma (near a convex edge it faces two), so the
         # block is counted once by friction, support and the bed's corner
-        gam = [jnp.where(l_ > 0, signed_half(jnp.maximum(l_, 0.0), h, dim)[0], 0.0) for _, l_ in faces]
+        fis = [wall_integrals(jnp.maximum(l_, 0.0), h, dim) for _, l_ in faces]
+        gam = [jnp.where(l_ > 0, fi.volume, 0.0) for (_, l_), fi in zip(faces, fis)]
         total_g = sum(gam)
         w = jnp.where(total_g > 1e-12, jnp.clip(vol / jnp.maximum(total_g, 1e-12), 0.0, 1.0), 0.0)
-        for (n_, l_), g in zip(faces, gam):
+        for (n_, l_), g, fi in zip(faces, gam, fis):
             normals.append(n_)
             dists.append(l_)
             weights.append(jnp.where(g > 0, w, 0.0))
-    return BlockGeometry(total, grad, np.stack(normals), jnp.stack(dists, -1), jnp.stack(weights, -1))
+            integrals.append(fi)
+    stack = lambda k: jnp.stack([getattr(fi, k) for fi in integrals], -1)
+    face_integrals = type(integrals[0])(*(stack(k) for k in integrals[0]._fields))
+    return BlockGeometry(total, grad, np.stack(normals), jnp.stack(dists, -1), jnp.stack(weights, -1),
+                         face_integrals)
 
 
 def inside_any(position, blocks):

@@ -264,8 +264,7 @@ def _block_terms(position, l, walls: Walls, h, dim: int):
                 w = bg.face_weight[:, f]
                 grad = grad + w[:, None] * (dq_a[:, None] * walls.normals[a]
                                             + dq_f[:, None] * jnp.asarray(fn[f], position.dtype))
-    fi = wall_integrals(jnp.maximum(bg.face_distance, 0.0), h, dim)
-    return grad, (fn, bg.face_distance, bg.face_weight, fi)
+    return grad, (fn, bg.face_distance, bg.face_weight, bg.face_integrals)
 
 
 def _tabulated(l, walls: Walls, h, dim: int):
