@@ -187,6 +187,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     },
     "coupling": {  # optional: the 2-D/3-D coupled model of a channel case (jaxsph.coupling)
         "x_interface": (_number(), None),  # m: 2-D upstream, 3-D downstream
+        "x_return": (_number(), None),  # m: optional, 3-D upstream, 2-D again downstream (jaxsph.collapse)
     },
     "neighbors": {
         "skin": (_number(0.0, 2.0), None),  # in h; default DEFAULT_SKIN by dimension
@@ -383,6 +384,16 @@ def _check_consistency(case: Case) -> None:
         if not lo < xi < chan.x_end:
             raise CaseError(f"coupling.x_interface = {xi} m: accepted ({lo:.6g}, {chan.x_end:.6g}) m "
                             "(downstream of the gate, inside the channel)")
+    xr = case.coupling["x_return"]
+    if xr is not None:
+        if xi is None:
+            raise CaseError("coupling.x_return needs coupling.x_interface (the chain is 2-D -> 3-D -> 2-D)")
+        from .coupling import box_margin
+
+        gap = 2.0 * box_margin(case.d, case.physics["h_over_d"], max(case.neighbors["skin"] or 0.0, DEFAULT_SKIN[3]))
+        if not xi + gap <= xr < chan.x_end - gap:
+            raise CaseError(f"coupling.x_return = {xr} m: accepted [{xi + gap:.6g}, {chan.x_end - gap:.6g}) m "
+                            f"(two interface bands, {gap:.3g} m, from x_interface and from the channel's end)")
     if chan is not None:
         if case.fluid:
             raise CaseError("a channel case fills its water from [channel] (reservoir_depth, tailwater_depth); "
@@ -395,7 +406,7 @@ def _check_consistency(case: Case) -> None:
                     from .coupling import box_margin
 
                     skin = case.neighbors["skin"]
-                    chan.part(xi, None, box_margin(case.d, case.physics["h_over_d"], skin)).walls(3)
+                    chan.part(xi, xr, box_margin(case.d, case.physics["h_over_d"], skin)).walls(3)
         for a, (lo, hi) in chan.domain(dim).items():
             if lo < dom[a][0] - 1e-9 or hi > dom[a][1] + 1e-9:
                 raise CaseError(f"domain.{a} = {dom[a]} does not hold the channel's {a} range [{lo:.6g}, {hi:.6g}]")

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import cases as cases_mod
-from . import coupling, depth as depth_mod, io, neighbors as nb_mod, simulate
+from . import collapse, coupling, depth as depth_mod, io, kernels, neighbors as nb_mod, simulate
 from .simulate import SimulationError
 from .state import Params
 
@@ -42,6 +42,7 @@ class CoupledSetup:
     output_every: int
     n_outputs: int
     max_capacity3: int = 0  # the 3-D buffer never needs more (n slots per 2-D particle)
+    ret: collapse.Return | None = None  # the 3-D -> 2-D return of a chain (coupling.x_return)
 
     @property
     def n_steps(self) -> int:
@@ -75,22 +76,48 @@ def setup_coupled(case: cases_mod.Case, params: Params | None = None, *,
             xs < xi and (bs != b) for xs, bs in chan.width[1:] if xs > xi - margin2):
         raise cases_mod.CaseError(f"coupling.x_interface = {xi} m: the width must be constant over the 2-D "
                                   f"model's band upstream of it ({margin2:.3g} m); move the interface")
+    xr = case.coupling["x_return"]
+    if xr is not None:
+        b_r = float(chan.width_at(xr))
+        if any(x > xr - margin3 and bs != b_r for x, bs in chan.width):
+            raise cases_mod.CaseError(f"coupling.x_return = {xr} m: the width must be constant from "
+                                      f"{margin3:.3g} m upstream of it to the channel's end (the 2-D model "
+                                      "downstream is width-averaged); move it")
     with cases_mod._channel_errors():
-        part2 = chan.part(None, xi, margin2)
-        part3 = chan.part(xi, None, margin3)
-    s2 = simulate.setup(case2, params, channel=part2)
-    n2 = s2.initial.capacity
-    iface = coupling.make_interface(xi, b, d, s2.model.cutoff, case3.neighbors["skin"] * hd * d,
+        # a chain's 2-D set simulates both straight reaches: the whole channel, no water between
+        part2 = chan if xr is not None else chan.part(None, xi, margin2)
+        part3 = chan.part(xi, xr, margin3)
+    fill = lambda c, dim: c.fill(dim, d, rho0=1.0, c_s=1.0, gamma=7.0, g=9.81)[0]
+    cutoff = kernels.SUPPORT * hd * d  # the models' (setup builds them for this h/d)
+    iface = coupling.make_interface(xi, b, d, cutoff, case3.neighbors["skin"] * hd * d,
                                     case.max_fluid_height)
-    n3_init = int(np.asarray(chan.fill(3, d, rho0=1.0, c_s=1.0, gamma=7.0, g=9.81)[0][:, 0] >= xi).sum()) \
-        if chan.tailwater_depth > 0 else 0
-    most = n3_init + iface.rows * n2  # every 2-D particle handed over
-    start = n3_init + iface.rows * GROWTH_PARTICLES * iface.buffer if initial_capacity3 is None \
-        else max(n3_init, int(initial_capacity3))
+    ret, cap2 = None, None
+    if xr is not None:
+        ret = collapse.make_return(xr, b_r, d, case.physics["rho0"], iface.window, cutoff,
+                                   case.max_fluid_height, chan.slope, chan.gate, xi + iface.window, b, chan.x_end)
+        n_up = fill(chan.part(None, xi, margin2), 2).shape[0]
+        # nodes, nurseries, the initial water and the 2-D particles the return can make
+        cap2 = fill(chan, 2).shape[0] + (ret.columns + 2) * ret.layers + int(math.ceil(n_up * b / b_r))
+    s2 = simulate.setup(case2, params, channel=part2, capacity=cap2)
+    if ret is not None:  # the 3-D reach's water is the 3-D set's
+        x0 = s2.initial.position[:, 0]
+        mid = (x0 >= xi) & (x0 < xr) & s2.initial.active
+        s2.initial = s2.initial.replace(active=s2.initial.active & ~mid,
+                                        mass=jnp.where(mid, 0.0, s2.initial.mass))
+    n2 = s2.initial.capacity
+    n3_init = int(fill(part3, 3).shape[0]) if chan.tailwater_depth > 0 else 0
+    nodes3 = 0 if ret is None else ret.columns * ret.layers * ret.rows
+    most = n3_init + nodes3 + iface.rows * n2  # every 2-D particle handed over
+    if ret is not None:  # or the 3-D reach full to the highest water on its lattice, + 20 %
+        b_max = max(bs for x0, x1, bs in part3.reaches())
+        lattice = (xr - xi + 2 * iface.window) / d * math.ceil(case.max_fluid_height / d) * math.ceil(b_max / d)
+        most = min(most, n3_init + nodes3 + int(1.2 * lattice))
+    start = n3_init + nodes3 + iface.rows * GROWTH_PARTICLES * iface.buffer if initial_capacity3 is None \
+        else max(n3_init + nodes3, int(initial_capacity3))
     s3 = simulate.setup(case3, params, channel=part3, dt=s2.dt, capacity=min(most, start))
     s3.model = _with_wall_capacity(s3.model, s3.initial.capacity)
     return CoupledSetup(case=case3, params=params, two=s2, three=s3, iface=iface, dt=s2.dt,
-                        output_every=s2.output_every, n_outputs=s2.n_outputs, max_capacity3=most)
+                        output_every=s2.output_every, n_outputs=s2.n_outputs, max_capacity3=most, ret=ret)
 
 
 def _with_wall_capacity(model, slots: int):
@@ -100,22 +127,42 @@ def _with_wall_capacity(model, slots: int):
 
 
 def dense_block(n: int, iface: coupling.Interface, domain: nb_mod.Domain, d: float, depth: float) -> np.ndarray:
-    """n positions on the densest lattice the 3-D set can hold (spacing d, s, d from the
-    interface downstream): sizes the 3-D neighbour buffers for a full channel."""
-    layers = max(1, int(math.ceil(depth / d)))
+    """Up to n positions where the 3-D set's water can be, on its lattice (spacing d, s,
+    d from the interface downstream, as deep as ``depth``): sizes the 3-D neighbour
+    buffers (cells and pairs) for a full channel. Never more than that lattice holds:
+    a buffer's slack slots are never all in use, and stacking them (or parking them
+    at the box's edge) would size every strip of cells for water that cannot be."""
+    top = domain.upper[-1] - domain.lower[-1]
+    layers = max(1, min(int(math.ceil(depth / d)), int(top / d)))
     per_column = layers * iface.rows
-    length = domain.upper[0] - iface.x
-    columns = max(1, min(int(math.ceil(n / per_column)), int(length / d)))
-    layers = max(layers, int(math.ceil(n / (columns * iface.rows))))
-    k = np.arange(n)
-    col, rest = k // (layers * iface.rows), k % (layers * iface.rows)
+    columns = max(1, int((domain.upper[0] - iface.x) / d))
+    k = np.arange(min(n, columns * per_column))
+    col, rest = k // per_column, k % per_column
     lay, row = rest // iface.rows, rest % iface.rows
     z0 = domain.lower[-1] + 0.5 * d
     return np.stack([iface.x + (col + 0.5) * d, iface.y_rows[row], z0 + (lay + 0.5) * d], -1)
 
 
+def _hint2(s2, ret: collapse.Return) -> np.ndarray:
+    """Positions to size a chain's 2-D neighbour list on: the initial water, and its
+    free slots on the lattice downstream of x_r, column by column (not all parked in
+    one point, which would size the list for every slot in one cell)."""
+    state = s2.initial if isinstance(s2, simulate.Setup) else s2
+    pos = np.asarray(state.position)
+    act = np.asarray(state.active)
+    n = int((~act).sum())
+    layers = ret.layers - 2
+    k = np.arange(n)
+    x = ret.x + (k // layers + 0.5) * ret.d
+    x = np.minimum(x, ret.x_end - 0.5 * ret.d)
+    z = ret.bed(x) + (k % layers + 0.5) * ret.d
+    out = pos.copy()
+    out[~act] = np.stack([x, z], -1)
+    return out
+
+
 def make_coupled_step(cs_: CoupledSetup):
-    s2, s3, iface = cs_.two, cs_.three, cs_.iface
+    s2, s3, iface, ret = cs_.two, cs_.three, cs_.iface, cs_.ret
     init2, step2 = simulate.make_step(s2.model, s2.domain, s2.builder, cs_.dt)
     init3, step3 = simulate.make_step(s3.model, s3.domain, s3.builder, cs_.dt)
     reach = s3.builder.cutoff + s3.builder.skin
@@ -133,6 +180,11 @@ def make_coupled_step(cs_: CoupledSetup):
         x_new = jnp.max(jnp.where(new, x3[:, 0], -jnp.inf))
         unsafe = x_new > coupling.min_real_x(cs) - reach
         nb3 = jax.lax.cond(unsafe, lambda: s3.builder.rebuild(x3, nb3, cs.three.active), lambda: nb3)
+        if ret is not None:
+            cs, started = collapse.exchange(cs, ret, params.h_over_d * s3.model.d, cs_.dt)
+            # a new nursery's slot was free (not in the 2-D list)
+            nb2 = jax.lax.cond(started, lambda: s2.builder.rebuild(cs.two.position, nb2, cs.two.active),
+                               lambda: nb2)
         return cs, nb2, nb3
 
     return init_fn, step_fn
@@ -170,8 +222,9 @@ def make_observe(cs_: CoupledSetup):
     """Jitted observables of a coupled state: each point is read from the set that
     simulates its x (the 2-D set upstream of x_c, the 3-D set downstream, both with
     their images/ghosts, so the depth is continuous across x_c)."""
-    s2, s3, iface = cs_.two, cs_.three, cs_.iface
+    s2, s3, iface, ret = cs_.two, cs_.three, cs_.iface, cs_.ret
     d, dtype = s3.model.d, s3.dtype
+    xr = np.inf if ret is None else ret.x
     xc, b = iface.x, iface.width
     g = abs(s3.model.gravity[-1])
     m2_particle = s2.model.rho0 * d**2  # every 2-D particle: kg per m of width
@@ -190,15 +243,22 @@ def make_observe(cs_: CoupledSetup):
         two, three = cs.two, cs.three
         dep2 = lambda x: depth_mod.depth_at(x[:, None], two.position, two.mass, two.active, rho0=s2.model.rho0, h=h, dim=2)
         dep3 = lambda xy: depth_mod.depth_at(xy, three.position, three.mass, three.active, rho0=s3.model.rho0, h=h, dim=3)
-        pick = lambda x, xy: jnp.where(x < xc, dep2(x), dep3(xy))
+        pick = lambda x, xy: jnp.where((x < xc) | (x >= xr), dep2(x), dep3(xy))
         profile_xy = jnp.stack([px, jnp.zeros_like(px)], -1)
         real2 = two.active & (cs.phase != coupling.GHOST)
+        width2 = b
+        out2 = 0.0
+        if ret is not None:
+            real2 &= cs.phase != collapse.NODE
+            width2 = collapse.width_of(ret, two.position[:, 0])
+            out2 = jnp.sum(jnp.where(two.active, 0.0, two.mass)) * ret.width
         real3 = three.active & ~cs.image
-        m2 = jnp.where(real2, two.mass, 0.0) * b
+        m2 = jnp.where(real2, two.mass, 0.0) * width2
         m3 = jnp.where(real3, three.mass, 0.0)
         ke = 0.5 * (jnp.sum(m2 * jnp.sum(two.velocity**2, -1)) + jnp.sum(m3 * jnp.sum(three.velocity**2, -1)))
         pe = -(jnp.sum(m2 * (two.position @ g2)) + jnp.sum(m3 * (three.position @ g3)))
-        front = jnp.maximum(jnp.max(jnp.where(real2, two.position[:, 0], -jnp.inf)),
+        whole2 = real2 if ret is None else real2 & (cs.phase != collapse.NURSERY)
+        front = jnp.maximum(jnp.max(jnp.where(whole2, two.position[:, 0], -jnp.inf)),
                             jnp.max(jnp.where(real3, three.position[:, 0], -jnp.inf))) + 0.5 * d
         speed2 = jnp.sqrt(jnp.sum(two.velocity**2, -1))
         speed3 = jnp.sqrt(jnp.sum(three.velocity**2, -1))
@@ -207,29 +267,34 @@ def make_observe(cs_: CoupledSetup):
         cnt = jnp.sum(near.astype(dtype))
         u_c = jnp.sum(jnp.where(near, two.velocity[:, 0], 0.0)) / jnp.maximum(cnt, 1.0)
         h_c = dep2(jnp.asarray([xc], dtype))[0]
-        # closest pair of 3-D particles (images included) within W of x_c: a created
-        # particle placed onto another one would show here
+        # closest image (a particle to be made) to a 3-D particle within W of x_c: one
+        # placed onto another would show here (images among themselves are as close as
+        # their 2-D particles, whatever the interface does)
         band = three.active & (jnp.abs(three.position[:, 0] - xc) < iface.window)
+        if ret is not None:
+            band &= three.position[:, 0] < ret.x  # not the return's nodes
         bidx = jnp.nonzero(band, size=n_band, fill_value=three.capacity)[0]
+        bsrc = jnp.minimum(bidx, three.capacity - 1)
         bok = bidx < three.capacity
-        bp = three.position[jnp.minimum(bidx, three.capacity - 1)]
+        bimg = cs.image[bsrc]
+        bp = three.position[bsrc]
         r2 = jnp.sum((bp[:, None, :] - bp[None, :, :]) ** 2, -1)
-        r2 = jnp.where(bok[:, None] & bok[None, :] & ~jnp.eye(n_band, dtype=bool), r2, jnp.inf)
+        r2 = jnp.where(bok[:, None] & bok[None, :] & bimg[:, None] & ~bimg[None, :], r2, jnp.inf)
         min_spacing = jnp.sqrt(jnp.min(r2))
         sec_x = sec3[:, 0]
-        sec = jnp.where(sec_x < xc, dep2(sec_x), dep3(sec3)).reshape(n_sec, n_y) if n_sec else jnp.zeros((0, n_y), dtype)
-        return {
+        sec = jnp.where((sec_x < xc) | (sec_x >= xr), dep2(sec_x), dep3(sec3)).reshape(n_sec, n_y) if n_sec else jnp.zeros((0, n_y), dtype)
+        out = {
             "depth": pick(px, profile_xy),
             "gauge_depth": pick(gxy[:, 0], gxy) if gxy.shape[0] else jnp.zeros((0,), dtype),
             "front_x": front,
             "depth_section": jnp.where(inside, sec, jnp.nan) if n_sec else sec,
             "total_mass": jnp.sum(m2) + jnp.sum(m3),
-            "outflow_mass": jnp.sum(jnp.where(three.active, 0.0, three.mass)),
+            "outflow_mass": jnp.sum(jnp.where(three.active, 0.0, three.mass)) + out2,
             "kinetic_energy": ke,
             "potential_energy": pe,
-            "active_particles": jnp.sum(real2.astype(jnp.int32)) + jnp.sum(real3.astype(jnp.int32)),
+            "active_particles": jnp.sum(whole2.astype(jnp.int32)) + jnp.sum(real3.astype(jnp.int32)),
             "max_speed": jnp.maximum(jnp.max(jnp.where(real2, speed2, 0.0)), jnp.max(jnp.where(real3, speed3, 0.0))),
-            "particles_2d": jnp.sum(real2.astype(jnp.int32)),
+            "particles_2d": jnp.sum(whole2.astype(jnp.int32)),
             "particles_3d": jnp.sum(real3.astype(jnp.int32)),
             "mass_2d": jnp.sum(m2),
             "mass_3d": jnp.sum(m3),
@@ -240,12 +305,51 @@ def make_observe(cs_: CoupledSetup):
             "backflow_particles": cs.backflow,
             "interface_min_spacing": min_spacing,
         }
+        if ret is not None:
+            out.update(return_observables(cs, ret, params.h_over_d * d, real2, g))
+        return out
 
     return jax.jit(observe)
 
 
+def return_observables(cs: coupling.CoupledState, ret: collapse.Return, h, real2, g: float):
+    """The return interface's records: mass through it, depth and Froude number of the
+    2-D flow just downstream, backflow, and the closest pair of whole 2-D particles
+    within W downstream of x_r (a 2-D particle made onto another would show there)."""
+    two, rs = cs.two, cs.ret
+    d, xr = ret.d, ret.x
+    x2 = two.position[:, 0]
+    dep = depth_mod.depth_at(jnp.asarray([xr + 1.5 * d], x2.dtype)[:, None], two.position, two.mass, two.active,
+                             rho0=ret.rho0, h=h, dim=2)[0]
+    near = real2 & (x2 >= xr) & (x2 < xr + 3 * d) & (cs.phase == coupling.PLAIN)
+    cnt = jnp.sum(near.astype(x2.dtype))
+    u = jnp.sum(jnp.where(near, two.velocity[:, 0], 0.0)) / jnp.maximum(cnt, 1.0)
+    whole = real2 & (cs.phase == coupling.PLAIN) & (x2 >= xr) & (x2 < xr + ret.columns * d)
+    k = ret.band2
+    idx = jnp.nonzero(whole, size=k, fill_value=two.capacity)[0]
+    ok = idx < two.capacity
+    p = two.position[jnp.minimum(idx, two.capacity - 1)]
+    r2 = jnp.sum((p[:, None, :] - p[None, :, :]) ** 2, -1)
+    r2 = jnp.where(ok[:, None] & ok[None, :] & ~jnp.eye(k, dtype=bool), r2, jnp.inf)
+    return {"return_mass": rs.returned, "return_transit_mass": jnp.sum(rs.transit),
+            "return_depth": dep, "return_velocity": u,
+            "return_froude": jnp.where(dep > 0, u / jnp.sqrt(g * jnp.maximum(dep, 1e-12)), 0.0),
+            "return_backflow_particles": rs.backflow, "return_min_spacing": jnp.sqrt(jnp.min(r2))}
+
+
+_RETURN = {
+    "return_mass": ("kg", "mass handed from the 3-D to the downstream 2-D set so far (width-integrated)"),
+    "return_transit_mass": ("kg", "of it, mass still in transit (nurseries: 2-D particles being filled)"),
+    "return_depth": ("m", "water depth 1.5 d downstream of the return interface (2-D set)"),
+    "return_velocity": ("m s-1", "mean velocity along x of the 2-D particles within 3 d downstream of x_r"),
+    "return_froude": ("1", "Froude number u / sqrt(g h) downstream of the return interface"),
+    "return_backflow_particles": ("1", "most 2-D particles seen upstream of the return interface so far"),
+    "return_min_spacing": ("m", "closest distance of two whole 2-D particles within the node band downstream "
+                                "of x_r (inf: none there)"),
+}
+
 _EXTRA = {
-    "particles_2d": ("1", "particles of the 2-D set (not counting its ghosts)"),
+    "particles_2d": ("1", "particles of the 2-D set (not counting its ghosts, nodes and nurseries)"),
     "particles_3d": ("1", "particles of the 3-D set (not counting its images)"),
     "mass_2d": ("kg", "width-integrated mass of the 2-D set (2-D mass x b)"),
     "mass_3d": ("kg", "mass of the 3-D set"),
@@ -254,8 +358,8 @@ _EXTRA = {
     "interface_velocity": ("m s-1", "mean velocity along x arriving at the interface (2-D particles within 2 d)"),
     "interface_froude": ("1", "Froude number u / sqrt(g h) at the interface"),
     "backflow_particles": ("1", "most 3-D particles seen upstream of the interface so far"),
-    "interface_min_spacing": ("m", "closest distance of two 3-D particles (images included) within the band W of "
-                                   "the interface (inf: none there)"),
+    "interface_min_spacing": ("m", "closest distance of an image (a 3-D particle to be made) to a 3-D particle, "
+                                   "within the band W of the interface (inf: none there)"),
 }
 
 
@@ -267,12 +371,12 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
         case = cases_mod.load_case(case)
     cs_ = setup_ or setup_coupled(case, params)
     params = cs_.params
-    s2, s3, iface = cs_.two, cs_.three, cs_.iface
+    s2, s3, iface, ret = cs_.two, cs_.three, cs_.iface, cs_.ret
     init_fn, _ = make_coupled_step(cs_)
     advance = make_advance(cs_, cs_.output_every)
     observe = make_observe(cs_)
 
-    nb2 = s2.builder.allocate(s2.initial.position)
+    nb2 = s2.builder.allocate(s2.initial.position if ret is None else jnp.asarray(_hint2(s2, ret), s2.dtype))
     park = np.array([0.5 * (lo + hi) for lo, hi in zip(s3.domain.lower, s3.domain.upper)])
     park[-1] = s3.domain.upper[-1]
 
@@ -291,6 +395,8 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
         return c, list3(c)
 
     cs = coupling.init_state(s2.initial, s3.initial, iface)
+    if ret is not None:
+        cs = collapse.attach(cs, ret)
     nb3 = list3(cs)
     cs = jax.jit(init_fn)(cs, nb2, nb3, params)
     records, times = [], []
@@ -323,14 +429,24 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
             reallocations += 1
             if short:  # the 3-D buffer ran out of free slots: a larger one, the chunk again
                 c0, b30 = grow(c0)
-            if o2:
+            if o2 and ret is None:
                 b20 = s2.builder.reallocate(b20, extra_capacity=int(2 ** attempt))
+            elif o2:  # where the list was built, its free slots spread as in _hint2
+                hint = np.where(np.asarray(c0.two.active)[:, None], np.asarray(b20.reference_position),
+                                _hint2(c0.two, ret))
+                b20 = s2.builder.allocate(jnp.asarray(hint, s2.dtype), extra_capacity=int(2 ** attempt))
             if o3:
                 b30 = list3(c0, extra=int(2 ** (attempt + 1)))
             compiled = lower(c0, b20, b30, step)
         else:
             raise SimulationError(f"neighbour buffer still overflowing after {simulate.MAX_REALLOCATIONS} "
                                   "re-allocations")
+        if ret is not None and (bool(new.ret.short) or bool(new.ret.overflow)):
+            what = (f"no free 2-D slot for a new 2-D particle ({s2.initial.capacity} slots)" if bool(new.ret.short)
+                    else "more particles near it than its work arrays hold")
+            msg = (f"return interface at x = {ret.x} m: {what}; results after t = {times[-1]:.6g} s would be "
+                   "wrong")
+            raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("stopped: " + msg)))
         if bool(new.overflow):
             msg = (f"coupling interface at x = {iface.x} m: more than {iface.buffer} 2-D particles in its band "
                    "(the interface buffer); results after t = {:.6g} s would be wrong".format(times[-1]))
@@ -357,16 +473,24 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
     ds.attrs["buffer_slots_3d"] = int(cs.three.capacity)
     coupling.warn_if_not_one_way(ds.interface_froude.values, ds.interface_depth.values,
                                  int(ds.backflow_particles.values[-1]), cs_.case.d, iface.x)
+    if ret is not None:
+        collapse.warn_if_backflow(int(ds.return_backflow_particles.values[-1]), ret.x)
     return (ds, cs) if return_state else ds
 
 
 def _dataset(cs_: CoupledSetup, times, records, meta):
     ds = io.make_dataset(cs_.three, times, records, [], meta)
+    ds.attrs["model"] = "coupled 2-D/3-D"
     for name, (units, long_name) in _EXTRA.items():
         ds[name] = ("time", np.stack([np.asarray(r[name]) for r in records]), {"units": units, "long_name": long_name})
+    if cs_.ret is not None:
+        for name, (units, long_name) in _RETURN.items():
+            ds[name] = ("time", np.stack([np.asarray(r[name]) for r in records]),
+                        {"units": units, "long_name": long_name})
+        ds.attrs.update({"model": "coupled 2-D/3-D/2-D", "return_x_m": cs_.ret.x, "return_width_m": cs_.ret.width})
     ds["total_mass"].attrs["long_name"] = "total fluid mass (width-integrated: 2-D mass x b + 3-D mass)"
     iface = cs_.iface
-    ds.attrs.update({"model": "coupled 2-D/3-D", "interface_x_m": iface.x,
+    ds.attrs.update({"interface_x_m": iface.x,
                      "interface_width_m": iface.width, "interface_rows": iface.rows,
                      "interface_band_m": iface.window,
                      "n_particles": int(records[0]["particles_2d"]) + int(records[0]["particles_3d"])})

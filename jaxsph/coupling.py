@@ -123,6 +123,7 @@ class CoupledState:
     backflow: jnp.ndarray
     overflow: jnp.ndarray
     short: jnp.ndarray
+    ret: object = None  # jaxsph.collapse.ReturnState of a chain 2-D -> 3-D -> 2-D, else None
 
     def replace(self, **kw) -> "CoupledState":
         return dataclasses.replace(self, **kw)
@@ -171,7 +172,7 @@ def exchange(cs: CoupledState, iface: Interface):
 
     # 2. particles entering the window get n free 3-D slots (free: inactive and
     #    massless; an outflowed slot keeps its mass, so it is counted, never reused)
-    want = two.active & (phase == PLAIN) & (x2 >= xc - w)
+    want = two.active & (phase == PLAIN) & (x2 >= xc - w) & (x2 < xc + w)  # not a downstream 2-D reach's
     rank = jnp.cumsum(want, dtype=jnp.int32) - 1
     free = ~three.active & (three.mass == 0)
     free_list = jnp.nonzero(free, size=k * n, fill_value=n3)[0].astype(jnp.int32)
@@ -225,7 +226,8 @@ def exchange(cs: CoupledState, iface: Interface):
     two = two.replace(position=two.position.at[tgt].set(gpos.astype(two.position.dtype), mode="drop"),
                       velocity=two.velocity.at[tgt].set(gvel.astype(two.velocity.dtype), mode="drop"),
                       density=two.density.at[tgt].set(mean(three.density).astype(two.density.dtype), mode="drop"),
-                      active=two.active.at[jnp.where(leave, gidx, n2)].set(False, mode="drop"))
+                      active=two.active.at[jnp.where(leave, gidx, n2)].set(False, mode="drop"),
+                      mass=two.mass.at[jnp.where(leave, gidx, n2)].set(0.0, mode="drop"))  # a free slot
     gone = jnp.zeros((n2,), bool).at[jnp.where(leave, gidx, n2)].set(True, mode="drop")
     phase = jnp.where(gone, PLAIN, phase)
     links = jnp.where(gone[:, None], n3, links)
@@ -259,16 +261,27 @@ def min_real_x(cs: CoupledState):
     return jnp.min(jnp.where(real, cs.three.position[:, 0], jnp.inf))
 
 
-def width_integrated_mass(cs: CoupledState, iface: Interface):
-    """(2-D mass x b, 3-D mass, outflow mass) in kg, float64 on the host."""
+def width_integrated_mass(cs: CoupledState, iface: Interface, ret=None):
+    """(2-D mass x b, 3-D mass, outflow mass) in kg, float64 on the host. With a return
+    interface ``ret`` (:mod:`jaxsph.collapse`), a 2-D particle of the downstream reach
+    counts with its width, its nurseries (water in transit) included, its nodes not."""
     two, three = jax.device_get((cs.two, cs.three))
     phase, image = np.asarray(cs.phase), np.asarray(cs.image)
     m2 = np.asarray(two.mass, np.float64)
     m3 = np.asarray(three.mass, np.float64)
     a2, a3 = np.asarray(two.active), np.asarray(three.active)
-    m2d = float(np.sum(m2[a2 & (phase != GHOST)]) * iface.width)
+    b = np.full(m2.shape, iface.width)
+    counted = a2 & (phase != GHOST)
+    out2 = 0.0
+    if ret is not None:
+        from .collapse import NODE
+
+        b = np.where(np.asarray(two.position)[:, 0] < ret.split, iface.width, ret.width)
+        counted &= phase != NODE
+        out2 = float(np.sum(m2[~a2]) * ret.width)  # the downstream 2-D reach's outflow
+    m2d = float(np.sum((m2 * b)[counted]))
     m3d = float(np.sum(m3[a3 & ~image]))
-    out = float(np.sum(m3[~a3]))
+    out = float(np.sum(m3[~a3])) + out2
     return m2d, m3d, out
 
 

@@ -171,7 +171,9 @@ def rates(state: ParticleState, pairs, params: Params, model: Model, density_ste
     if model.walls.count:
         cols += [mm * grad_w[a] for a in range(dim)]  # sum_j m_j grad W: the kernel truncation at walls
     pair_force = jnp.stack(cols, -1)
-    force = (jax.ops.segment_sum(pair_force, i, n) - jax.ops.segment_sum(pair_force, j, n)) / m[:, None]
+    # a massless slot (a coupling node above the water) feels nothing, rather than 0/0
+    force = (jax.ops.segment_sum(pair_force, i, n) - jax.ops.segment_sum(pair_force, j, n)) \
+        / jnp.where(m > 0, m, 1.0)[:, None]
     accel_p = force[:, :dim]
     if model.walls.count:
         # Only the pressure-difference part is restored along walls; the truncation

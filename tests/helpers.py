@@ -1,7 +1,28 @@
 """Shared helpers for the physics tests."""
 import numpy as np
 
+import jax.numpy as jnp
+
 from jaxsph import eos
+from jaxsph.state import ParticleState
+
+
+def particle_set(pos, mass, active=None, cap=None, velocity=0.5, density=1000.0):
+    """A ParticleState of ``pos`` (n, D) in ``cap`` slots (the rest free: inactive, massless)."""
+    pos = np.asarray(pos, np.float64)
+    n, dim = pos.shape
+    cap = cap or n
+    p = np.zeros((cap, dim))
+    p[:n] = pos
+    m = np.zeros(cap)
+    m[:n] = mass
+    act = np.zeros(cap, bool)
+    act[:n] = True if active is None else active
+    v = np.zeros((cap, dim))
+    v[:n] = velocity
+    z = jnp.zeros((cap, dim))
+    return ParticleState(position=jnp.asarray(p), velocity=jnp.asarray(v), density=jnp.full((cap,), density),
+                         mass=jnp.asarray(m), active=jnp.asarray(act), acceleration=z, density_rate=jnp.zeros(cap))
 
 
 def layer_mean_pressure_error(ds, case, n_last, min_depth_layers=3):

@@ -6,28 +6,11 @@ import warnings
 import numpy as np
 import pytest
 
-import jax.numpy as jnp
-
 import jaxsph
 from jaxsph import coupled, coupling
-from jaxsph.state import ParticleState
+from helpers import particle_set as _set
 
 CASE = "data/cases/straight-coupled.toml"
-
-
-def _set(pos, mass, active=None, cap=None):
-    pos = np.asarray(pos, np.float64)
-    n, dim = pos.shape
-    cap = cap or n
-    p = np.zeros((cap, dim))
-    p[:n] = pos
-    m = np.zeros(cap)
-    m[:n] = mass
-    act = np.zeros(cap, bool)
-    act[:n] = True if active is None else active
-    z = jnp.zeros((cap, dim))
-    return ParticleState(position=jnp.asarray(p), velocity=z + 0.5, density=jnp.full((cap,), 1000.0),
-                         mass=jnp.asarray(m), active=jnp.asarray(act), acceleration=z, density_rate=jnp.zeros(cap))
 
 
 def test_hand_over_images_rows_then_makes_particles_and_ghosts():

@@ -1,0 +1,319 @@
+"""3-D -> 2-D coupling at a return interface x_r: the chain 2-D -> 3-D -> 2-D (paper
+section 1.3: "particles within |0.5 d| of the axis ... moved onto the axis"; the paper
+names the downstream return to 2-D as its next saving).
+
+Downstream of the width changes the 3-D particles no longer stand in rows across the
+width, so the return cannot be the inverse of :mod:`jaxsph.coupling`'s copies. The
+paper moves the 3-D particles near the axis onto it and drops the rest; that conserves
+mass only on average. Here the width-integrated mass is handed over exactly:
+
+* A 3-D particle that crosses x_r leaves the 3-D set; its mass (and its mass-weighted
+  x, z, u, w, density) goes into the *transit* of its layer (z binned by d above the
+  bed at x_r). Each layer's transit is a 2-D particle being filled, its *nursery*: a
+  slot of the 2-D set at the transit's centre of mass, moving with its mean velocity,
+  with mass transit / b (kg per m of width), not integrated. When the transit reaches
+  one 2-D particle, rho0 d^2 b, the nursery becomes an ordinary 2-D particle where it
+  stands (nothing jumps) and the remainder starts the layer's next nursery. A steady
+  flux u through a layer fills a nursery in d / u, so the 2-D particles it makes are
+  spaced d along x, as on the lattice.
+* Neighbours across x_r are given by fixed *nodes* instead of copies: 2-D ghost nodes
+  on the lattice (x_r - (i + 1/2) d, z_bed + (j + 1/2) d), i < C, carry the width
+  average of the 3-D flow there; 3-D image nodes (x_r + (i + 1/2) d, y_k, z_bed +
+  (j + 1/2) d) carry the 2-D flow. Velocity and density are Shepard interpolations
+  (the width average of the 3-D set uses the 2-D kernel in x-z over all its particles,
+  whatever their y: the 2-D kernel is the 3-D one integrated across the width), and a
+  node's mass is that of the lattice cell's wet fraction, clip(D/d - j, 0, 1), from
+  the (width-averaged) kernel-sum depth D at its x (Eqs. 10-11). Fixed nodes never
+  invalidate a Verlet list; a node above the water has no mass and acts on nothing.
+
+The 2-D list is rebuilt in a step that starts a new nursery (its slot was free); the
+3-D list never needs it. Mass (kg, width-integrated): 2-D particles (nurseries
+included) x b + 3-D particles + outflow; nodes are not counted. The return is one-way
+like the upstream interface: 2-D particles that go back upstream of x_r are counted and
+the driver warns.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import kernels
+from .coupling import PLAIN
+
+NURSERY, NODE = 3, 4  # 2-D phases in addition to coupling.PLAIN / IMAGED / GHOST
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Return:
+    """A 3-D -> 2-D interface (static; lengths in m).
+
+    x: x_r.  width: b at x_r (constant downstream of it).  rows: n = round(b/d) node rows.
+    layers: transit layers L and node layers.  columns: node columns C on either side.
+    slope: bed slope, bed_x0: x where the bed is at z = 0.  split: 2-D particles upstream
+    of it belong to the upstream 2-D reach (width b_c), the others to this one (b).
+    band2, band3: most particles of either set near x_r (compacted work arrays).
+    """
+
+    x: float
+    width: float
+    rows: int
+    layers: int
+    columns: int
+    d: float
+    rho0: float
+    slope: float
+    bed_x0: float
+    split: float
+    upstream_width: float
+    band2: int
+    band3: int
+    x_end: float = math.inf  # the channel's downstream end
+
+    @property
+    def spacing(self) -> float:
+        return self.width / self.rows
+
+    def bed(self, x):
+        return -self.slope * (x - self.bed_x0)
+
+    @property
+    def node_xz2(self) -> np.ndarray:
+        """(C L, 2) the 2-D ghost nodes upstream of x_r."""
+        i, j = np.meshgrid(np.arange(self.columns), np.arange(self.layers), indexing="ij")
+        x = self.x - (i.ravel() + 0.5) * self.d
+        return np.stack([x, self.bed(x) + (j.ravel() + 0.5) * self.d], -1)
+
+    @property
+    def node_xz3(self) -> np.ndarray:
+        """(C L, 2) x, z of the 3-D image node columns downstream of x_r (each on n rows)."""
+        i, j = np.meshgrid(np.arange(self.columns), np.arange(self.layers), indexing="ij")
+        x = self.x + (i.ravel() + 0.5) * self.d
+        return np.stack([x, self.bed(x) + (j.ravel() + 0.5) * self.d], -1)
+
+    @property
+    def node_xyz3(self) -> np.ndarray:
+        """(C L n, 3) the 3-D image nodes: column-layer major, row minor."""
+        xz = np.repeat(self.node_xz3, self.rows, 0)
+        y = np.tile((np.arange(self.rows) - 0.5 * (self.rows - 1)) * self.spacing, self.columns * self.layers)
+        return np.stack([xz[:, 0], y, xz[:, 1]], -1)
+
+    @property
+    def particle_mass(self) -> float:
+        """kg of the channel one 2-D particle stands for: rho0 d^2 b."""
+        return self.rho0 * self.d**2 * self.width
+
+
+def make_return(x: float, width: float, d: float, rho0: float, window: float, cutoff: float, max_depth: float,
+                slope: float, bed_x0: float, split: float, upstream_width: float, x_end: float) -> Return:
+    rows = max(1, int(round(width / d)))
+    layers = int(math.ceil(max_depth / d)) + 2
+    columns = int(math.ceil(window / d))
+    span = columns + 2 * math.ceil(cutoff / d) + 2  # node columns plus a kernel support each side
+    return Return(x=float(x), width=float(width), rows=rows, layers=layers, columns=columns, d=float(d),
+                  rho0=float(rho0), slope=float(slope), bed_x0=float(bed_x0), split=float(split),
+                  upstream_width=float(upstream_width),
+                  band2=int(2 * span * (layers + 2)), band3=int(2 * span * (layers + 2) * rows), x_end=float(x_end))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class ReturnState:
+    """transit: (L,) kg (width-integrated) crossed into each layer and not yet a whole 2-D
+    particle; sums: (L, 5) its mass-weighted x, z, u, w, density.  nursery: (L,) int32
+    the layers' nursery slots in the 2-D set.  node2: (C L,) int32 2-D slots of the ghost
+    nodes; node3: (C L n,) int32 3-D slots of the image nodes.  returned: () kg crossed
+    so far.  backflow: () int32, most 2-D particles seen upstream of x_r.  short: () bool,
+    no free 2-D slot for a nursery (the run stops).  overflow: () bool, a band held more
+    particles than its work array."""
+
+    transit: jnp.ndarray
+    sums: jnp.ndarray
+    nursery: jnp.ndarray
+    node2: jnp.ndarray
+    node3: jnp.ndarray
+    returned: jnp.ndarray
+    backflow: jnp.ndarray
+    short: jnp.ndarray
+    overflow: jnp.ndarray
+
+    def replace(self, **kw) -> "ReturnState":
+        return dataclasses.replace(self, **kw)
+
+
+def _free(state, k):
+    free = np.flatnonzero(~np.asarray(state.active) & (np.asarray(state.mass) == 0))
+    if free.size < k:
+        raise ValueError(f"{k} free slots needed for the return interface's nodes, {free.size} left")
+    return free[:k]
+
+
+def attach(cs, ret: Return):
+    """``cs`` (a :class:`jaxsph.coupling.CoupledState`) with the return interface's node
+    and nursery slots taken from the free slots of both sets (host side, once)."""
+    two, three = cs.two, cs.three
+    ng, nl = ret.columns * ret.layers, ret.layers
+    s2 = _free(two, ng + nl)
+    node2, nursery = s2[:ng], s2[ng:]
+    node3 = _free(three, ng * ret.rows)
+    park = np.stack([np.full(nl, ret.x), ret.bed(ret.x) + (np.arange(nl) + 0.5) * ret.d], -1)
+    dt2, dt3 = two.position.dtype, three.position.dtype
+    two = two.replace(position=two.position.at[node2].set(jnp.asarray(ret.node_xz2, dt2))
+                      .at[nursery].set(jnp.asarray(park, dt2)),
+                      velocity=two.velocity.at[s2].set(0.0), density=two.density.at[s2].set(ret.rho0),
+                      active=two.active.at[s2].set(True))
+    three = three.replace(position=three.position.at[node3].set(jnp.asarray(ret.node_xyz3, dt3)),
+                          velocity=three.velocity.at[node3].set(0.0), density=three.density.at[node3].set(ret.rho0),
+                          active=three.active.at[node3].set(True))
+    phase = cs.phase.at[node2].set(NODE).at[nursery].set(NURSERY)
+    image = cs.image.at[node3].set(True)
+    f = jnp.float32 if dt3 == jnp.float32 else dt3
+    rs = ReturnState(transit=jnp.zeros((nl,), f), sums=jnp.zeros((nl, 5), f),
+                     nursery=jnp.asarray(nursery, jnp.int32), node2=jnp.asarray(node2, jnp.int32),
+                     node3=jnp.asarray(node3, jnp.int32), returned=jnp.zeros((), f),
+                     backflow=jnp.zeros((), jnp.int32), short=jnp.zeros((), bool), overflow=jnp.zeros((), bool))
+    return cs.replace(two=two, three=three, phase=phase, image=image, ret=rs)
+
+
+def _band(active, x, lo, hi, k):
+    idx = jnp.nonzero(active & (x >= lo) & (x < hi), size=k, fill_value=x.shape[0])[0]
+    ok = idx < x.shape[0]
+    return jnp.minimum(idx, x.shape[0] - 1), ok, jnp.sum(active & (x >= lo) & (x < hi)) > k
+
+
+def _nodes(xz, pos_xz, vel_xz, rho, mass, ok, h, rho0, d, per_width, bed):
+    """Shepard velocity and density at node points ``xz`` (M, 2) from particles (their
+    x, z), and each node's wet fraction of its cell from the kernel-sum depth (Eq. 10,
+    1-D kernel along x, divided by ``per_width``: the width for a 3-D set, 1 for 2-D)."""
+    diff = xz[:, None, :] - pos_xz[None, :, :]
+    r = kernels.safe_distance(jnp.sum(diff * diff, -1))
+    vol = jnp.where(ok, mass / rho, 0.0)
+    wv = kernels.kernel(r, h, 2) * vol[None, :]
+    s = jnp.sum(wv, 1)
+    wet = s > 1e-3 * per_width  # s ~ per_width inside the water
+    inv = jnp.where(wet, 1.0 / jnp.where(wet, s, 1.0), 0.0)
+    vel = (wv @ vel_xz) * inv[:, None]
+    dens = jnp.where(wet, (wv @ rho) * inv, rho0)
+    rx = kernels.safe_distance((xz[:, :1] - pos_xz[None, :, 0]) ** 2)
+    depth = kernels.kernel(rx, h, 1) @ jnp.where(ok, mass / rho0, 0.0) / per_width
+    frac = jnp.clip((depth - (xz[:, 1] - bed - 0.5 * d)) / d, 0.0, 1.0)
+    return vel, dens, frac
+
+
+def exchange(cs, ret: Return, h, dt: float):
+    """The return interface after a step of both sets (module docstring).
+
+    Returns (state, started: () bool, a nursery slot was newly taken: rebuild the 2-D list).
+    """
+    two, three, rs = cs.two, cs.three, cs.ret
+    n2, n3 = two.capacity, three.capacity
+    L, d, b = ret.layers, ret.d, ret.width
+    xr = ret.x
+    dtype = three.position.dtype
+    mbig = ret.particle_mass
+    phase = cs.phase
+
+    # the in-transit water moves with its mean velocity
+    sums = rs.sums.at[:, 0].add(rs.sums[:, 2] * dt).at[:, 1].add(rs.sums[:, 3] * dt)
+
+    # 1. 3-D particles past x_r leave the 3-D set into their layer's transit
+    x3, z3 = three.position[:, 0], three.position[:, 2]
+    cross = three.active & ~cs.image & (x3 >= xr)
+    layer = jnp.clip(jnp.floor((z3 - ret.bed(x3)) / d), 0, L - 1).astype(jnp.int32)
+    m = jnp.where(cross, three.mass, 0.0).astype(rs.transit.dtype)
+    q = jnp.stack([x3, z3, three.velocity[:, 0], three.velocity[:, 2], three.density], -1).astype(m.dtype)
+    tgt = jnp.where(cross, layer, L)
+    transit = rs.transit.at[tgt].add(m, mode="drop")
+    sums = sums.at[tgt].add(m[:, None] * q, mode="drop")
+    returned = rs.returned + jnp.sum(m)
+    three = three.replace(active=three.active & ~cross, mass=jnp.where(cross, 0.0, three.mass),
+                          velocity=jnp.where(cross[:, None], 0.0, three.velocity))
+
+    # 2. a full nursery becomes a 2-D particle where it stands; the rest starts the next
+    full = transit >= mbig
+    free2 = ~two.active & (two.mass == 0)
+    free_list = jnp.nonzero(free2, size=L, fill_value=n2)[0].astype(jnp.int32)
+    rank = jnp.cumsum(full, dtype=jnp.int32) - 1
+    slot = free_list[jnp.clip(rank, 0, L - 1)]
+    ok = full & (slot < n2)
+    short = rs.short | jnp.any(full & ~ok)
+    mean = sums / jnp.where(transit > 0, transit, 1.0)[:, None]
+    old = rs.nursery
+    done = jnp.where(ok, old, n2)
+    m2 = jnp.asarray(ret.rho0 * d * d, two.mass.dtype)
+    set2 = lambda a, v: a.at[done].set(v.astype(a.dtype), mode="drop")
+    two = two.replace(position=set2(two.position, mean[:, :2]), velocity=set2(two.velocity, mean[:, 2:4]),
+                      density=set2(two.density, mean[:, 4]), mass=set2(two.mass, jnp.broadcast_to(m2, (L,))))
+    phase = phase.at[done].set(PLAIN, mode="drop")
+    excess = transit - mbig
+    rest = jnp.concatenate([jnp.full((L, 1), xr, mean.dtype), mean[:, 1:]], -1) * excess[:, None]
+    transit = jnp.where(ok, excess, transit)
+    sums = jnp.where(ok[:, None], rest, sums)
+    nursery = jnp.where(ok, slot, old)
+    fresh = jnp.where(ok, slot, n2)
+    phase = phase.at[fresh].set(NURSERY, mode="drop")
+    two = two.replace(active=two.active.at[fresh].set(True, mode="drop"),
+                      acceleration=two.acceleration.at[fresh].set(0.0, mode="drop"),
+                      density_rate=two.density_rate.at[fresh].set(0.0, mode="drop"))
+    started = jnp.any(ok)
+
+    # every nursery: its transit's centre of mass, mean velocity and density; mass per width
+    has = transit > 0
+    mean = sums / jnp.where(has, transit, 1.0)[:, None]
+    park = jnp.stack([jnp.full((L,), xr, dtype), ret.bed(xr) + (jnp.arange(L, dtype=dtype) + 0.5) * d], -1)
+    npos = jnp.where(has[:, None], mean[:, :2].astype(dtype), park)
+    two = two.replace(position=two.position.at[nursery].set(npos.astype(two.position.dtype)),
+                      velocity=two.velocity.at[nursery].set(jnp.where(has[:, None], mean[:, 2:4], 0.0).astype(dtype)),
+                      density=two.density.at[nursery].set(jnp.where(has, mean[:, 4], ret.rho0).astype(dtype)),
+                      mass=two.mass.at[nursery].set((transit / b).astype(two.mass.dtype)))
+
+    # 3. the nodes on either side, from the other set (both from the state before either changes)
+    reach = 2.0 * h + d
+    span = ret.columns * d + reach
+    i2, ok2, over2 = _band(two.active, two.position[:, 0], xr - reach, xr + span, ret.band2)
+    i3, ok3, over3 = _band(three.active, x3, xr - span, xr + reach, ret.band3)
+    xz3 = jnp.asarray(ret.node_xz3, dtype)
+    xz2 = jnp.asarray(ret.node_xz2, dtype)
+    v3n, r3n, f3n = _nodes(xz3, two.position[i2], two.velocity[i2], two.density[i2], two.mass[i2], ok2, h,
+                           ret.rho0, d, 1.0, ret.bed(xz3[:, 0]))
+    p3 = three.position[i3][:, jnp.array([0, 2])]
+    v3 = three.velocity[i3][:, jnp.array([0, 2])]
+    v2n, r2n, f2n = _nodes(xz2, p3, v3, three.density[i3], three.mass[i3], ok3, h, ret.rho0, d, b,
+                           ret.bed(xz2[:, 0]))
+    # (the step drifted the nodes with their velocity: back onto the lattice)
+    two = two.replace(position=two.position.at[rs.node2].set(xz2.astype(two.position.dtype)),
+                      velocity=two.velocity.at[rs.node2].set(v2n.astype(dtype)),
+                      density=two.density.at[rs.node2].set(r2n.astype(dtype)),
+                      mass=two.mass.at[rs.node2].set((ret.rho0 * d * d * f2n).astype(dtype)))
+    rep = lambda a: jnp.repeat(a, ret.rows, 0)
+    vel3 = jnp.stack([v3n[:, 0], jnp.zeros_like(v3n[:, 0]), v3n[:, 1]], -1)
+    three = three.replace(position=three.position.at[rs.node3].set(jnp.asarray(ret.node_xyz3, dtype)),
+                          velocity=three.velocity.at[rs.node3].set(rep(vel3).astype(dtype)),
+                          density=three.density.at[rs.node3].set(rep(r3n).astype(dtype)),
+                          mass=three.mass.at[rs.node3].set(rep(ret.rho0 * d * d * ret.spacing * f3n).astype(dtype)))
+
+    # 4. 2-D particles that went back upstream of x_r (the return is one-way)
+    x2 = two.position[:, 0]
+    back = two.active & (phase == PLAIN) & (x2 > ret.split) & (x2 < xr - 0.5 * d)
+    backflow = jnp.maximum(rs.backflow, jnp.sum(back, dtype=jnp.int32))
+    rs = rs.replace(transit=transit, sums=sums, nursery=nursery, returned=returned, backflow=backflow, short=short,
+                    overflow=rs.overflow | over2 | over3)
+    return cs.replace(two=two, three=three, phase=phase, ret=rs), started
+
+
+def width_of(ret: Return, x):
+    """b (m) a 2-D particle at x stands for: the upstream reach's width or this one's."""
+    return jnp.where(x < ret.split, ret.upstream_width, ret.width)
+
+
+def warn_if_backflow(backflow: int, x_r: float):
+    """Warn where 2-D particles went back upstream of the one-way return interface."""
+    if backflow > 0:
+        warnings.warn(f"return interface at x = {x_r} m: up to {backflow} 2-D particles went back upstream of it. "
+                      "The 3-D -> 2-D return is one-way: a surge travelling upstream from the 2-D reach does not "
+                      "enter the 3-D model; move the return downstream or use the full 3-D model",
+                      RuntimeWarning, stacklevel=3)
