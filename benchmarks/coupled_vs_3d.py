@@ -4,6 +4,8 @@ and the axis depth difference (max and RMSE over the wet axis) at the output tim
 
     python benchmarks/coupled_vs_3d.py                               # straight-coupled to its t_end
     python benchmarks/coupled_vs_3d.py rajar-case1 --t-end 2 --d 0.039
+    python benchmarks/coupled_vs_3d.py straight-chain                # the chain 2-D -> 3-D -> 2-D
+    python benchmarks/coupled_vs_3d.py rajar-case1 --x-return 40     # a chain of a case without one
 
 A case the coupled model cannot run yet is reported with the reason. Paste the table into
 benchmarks/RESULTS.md with the command, the machine and the date.
@@ -18,11 +20,16 @@ import time
 import numpy as np
 
 
-def compare(name: str, d: float | None, t_end: float | None):
+def compare(name: str, d: float | None, t_end: float | None, x_return: float | None = None):
     import jaxsph
     from jaxsph import coupled
 
-    case = jaxsph.load_case(name).with_overrides(d=d, t_end=t_end)
+    case = jaxsph.load_case(name)
+    if x_return is not None:
+        raw = case.raw
+        raw.setdefault("coupling", {})["x_return"] = x_return
+        case = jaxsph.cases.case_from_dict(raw, path=case.path)
+    case = case.with_overrides(d=d, t_end=t_end)
     try:
         cs_ = coupled.setup_coupled(case)
     except jaxsph.CaseError as err:
@@ -40,6 +47,9 @@ def compare(name: str, d: float | None, t_end: float | None):
           f"(with set-up and compilation: {tc:.1f} s vs {t3:.1f} s)")
     print(f"  particles at the end: coupled {int(dc.particles_2d[-1])} 2-D + {int(dc.particles_3d[-1])} 3-D "
           f"(3-D buffer {dc.attrs['buffer_slots_3d']} slots at the end), full 3-D {int(d3.active_particles[-1])}")
+    if "return_mass" in dc:
+        print(f"  returned to 2-D at x = {dc.attrs['return_x_m']} m: {float(dc.return_mass[-1]):.4g} kg "
+              f"of {float(dc.total_mass[0]):.4g} kg")
     print("  time (s)   max |coupled - 3-D| (m)   RMSE (m)   over the wet axis")
     for k in range(dc.sizes["time"]):
         a, b = dc.depth.values[k], d3.depth.values[k]
@@ -55,11 +65,12 @@ def main():
     ap.add_argument("cases", nargs="*", default=["straight-coupled"])
     ap.add_argument("--d", type=float, help="particle size (m)")
     ap.add_argument("--t-end", type=float, help="end time (s)")
+    ap.add_argument("--x-return", type=float, help="add a 3-D -> 2-D return at this x (m): the chain")
     args = ap.parse_args()
     print(f"# {time.strftime('%Y-%m-%d %H:%M')} {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores; python benchmarks/coupled_vs_3d.py {' '.join(args.cases)}")
     for name in args.cases:
-        compare(name, args.d, args.t_end)
+        compare(name, args.d, args.t_end, args.x_return)
 
 
 if __name__ == "__main__":
