@@ -20,7 +20,8 @@ import time
 import numpy as np
 
 
-def compare(name: str, d: float | None, t_end: float | None, x_return: float | None = None):
+def compare(name: str, d: float | None, t_end: float | None, x_return: float | None = None,
+            progress: bool = False):
     import jaxsph
     from jaxsph import coupled
 
@@ -36,10 +37,10 @@ def compare(name: str, d: float | None, t_end: float | None, x_return: float | N
         print(f"{name}: not runnable coupled: {err}")
         return None
     t0 = time.perf_counter()
-    dc = coupled.run_coupled(case, setup_=cs_)
+    dc = coupled.run_coupled(case, setup_=cs_, progress=progress)
     tc = time.perf_counter() - t0
     t0 = time.perf_counter()
-    d3 = jaxsph.run(case.with_overrides(dimensions=3))
+    d3 = jaxsph.run(case.with_overrides(dimensions=3), progress=progress)
     t3 = time.perf_counter() - t0
     print(f"{name}: d = {case.d} m, t_end = {float(dc.time[-1]):.3f} s, {dc.attrs['n_steps']} steps")
     print(f"  stepping wall time: coupled {dc.attrs['wall_time_s']:.2f} s, full 3-D {d3.attrs['wall_time_s']:.2f} s, "
@@ -66,11 +67,12 @@ def main():
     ap.add_argument("--d", type=float, help="particle size (m)")
     ap.add_argument("--t-end", type=float, help="end time (s)")
     ap.add_argument("--x-return", type=float, help="add a 3-D -> 2-D return at this x (m): the chain")
+    ap.add_argument("--progress", action="store_true", help="show each run's progress (stderr)")
     args = ap.parse_args()
     print(f"# {time.strftime('%Y-%m-%d %H:%M')} {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores; python benchmarks/coupled_vs_3d.py {' '.join(args.cases)}")
     for name in args.cases:
-        compare(name, args.d, args.t_end, args.x_return)
+        compare(name, args.d, args.t_end, args.x_return, args.progress)
 
 
 if __name__ == "__main__":

@@ -457,6 +457,7 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
             st = new.two if int(f_set) == 2 else new.three
             bad = np.flatnonzero(np.asarray(f2 if int(f_set) == 2 else f3))
             msg = f"{which} set: " + simulate.fault_message(f_step, cs_.dt, int(f_code), bad, st, times[-1])
+            msg += _one_way_hint(int(f_set), int(f_code), bad, st, iface, ret)
             raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("stopped: " + msg)),
                                   step=f_step, time=f_step * cs_.dt, particles=bad)
         cs, nb2, nb3 = new, nb2n, nb3n
@@ -476,6 +477,23 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
     if ret is not None:
         collapse.warn_if_backflow(int(ds.return_backflow_particles.values[-1]), ret.x)
     return (ds, cs) if return_state else ds
+
+
+def _one_way_hint(which: int, code: int, bad, state, iface: coupling.Interface, ret) -> str:
+    """Why a particle left its set's box upstream of an interface: the flow there went
+    back, which the one-way coupling cannot carry (the paper's open problem)."""
+    if not code & simulate.FAULT_OUTSIDE or len(bad) == 0:
+        return ""
+    x = np.asarray(state.position)[bad, 0]
+    if which == 3 and np.any(x < iface.x):
+        where, x_i = "3-D particles went back upstream of the interface", iface.x
+    elif which == 2 and ret is not None and np.any((x < ret.x) & (x > ret.split)):
+        where, x_i = "2-D particles went back upstream of the return interface", ret.x
+    else:
+        return ""
+    return (f". {where} at x = {x_i} m, out of their model's reach: a surge travelling upstream (subcritical flow "
+            "there) cannot cross the one-way 2-D/3-D coupling (paper section 1.3); move the interface upstream "
+            "of where the flow goes back, or use the full 3-D model")
 
 
 def _dataset(cs_: CoupledSetup, times, records, meta):

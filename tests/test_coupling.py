@@ -168,3 +168,22 @@ def test_one_way_interface_warns_when_the_flow_there_is_subcritical_or_goes_back
         coupling.warn_if_not_one_way(np.array([2.0, 0.4]), np.array([0.05, 0.08]), 0, d, 1.0)
     with pytest.warns(RuntimeWarning, match="up to 7 3-D particles went back upstream"):
         coupling.warn_if_not_one_way(np.array([2.0]), np.array([0.05]), 7, d, 1.0)
+
+
+def test_a_surge_back_through_the_interface_stops_the_run_with_the_reason():
+    """A wall 0.25 m below x_c reflects the wave: the surge runs back upstream through
+    the one-way interface, and the 3-D particles it carries leave the 3-D model's box
+    upstream of x_c. The run stops there (never silently continued), says why, and
+    keeps what it computed, whose records show the flow at x_c going back (the
+    interface Froude number falling below 1 or 3-D particles upstream of x_c)."""
+    raw = jaxsph.load_case(CASE).raw
+    raw["channel"]["width"] = [[-0.6, 0.1], [0.6, 0.1]]
+    raw["channel"]["downstream"] = "wall"
+    raw["time"]["t_end"] = 1.0
+    case = jaxsph.cases.case_from_dict(raw)
+    with pytest.raises(jaxsph.SimulationError, match="went back upstream of the interface at x = 0.35 m") as err:
+        coupled.run_coupled(case)
+    part = err.value.partial
+    assert part.attrs["status"].startswith("stopped")
+    wet = part.interface_depth.values > case.d
+    assert int(part.backflow_particles.values[-1]) > 0 or np.any(part.interface_froude.values[wet] < 1.0)
