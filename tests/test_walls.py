@@ -238,3 +238,4 @@ def test_near_wall_compaction_with_blocks_equals_full_evaluation():
         np.testing.assert_allclose(fa[2], fb[2], rtol=1e-12, atol=1e-12)  # weights
         for a, b in zip(fa[3], fb[3]):
             np.testing.assert_allclose(a * (fb[2] > 0), b * (fb[2] > 0), rtol=1e-12, atol=1e-12)
+
