@@ -36,18 +36,29 @@ def compare(name: str, d: float | None, t_end: float | None, x_return: float | N
     except jaxsph.CaseError as err:
         print(f"{name}: not runnable coupled: {err}")
         return None
-    t0 = time.perf_counter()
-    dc = coupled.run_coupled(case, setup_=cs_, progress=progress)
-    tc = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    d3 = jaxsph.run(case.with_overrides(dimensions=3), progress=progress)
-    t3 = time.perf_counter() - t0
+    def timed(fn):
+        """A run's dataset and time; a run stopped by a fault gives what it computed (said so)."""
+        t0 = time.perf_counter()
+        try:
+            ds = fn()
+        except jaxsph.SimulationError as err:
+            print(f"  stopped: {str(err)[:300]}")
+            ds = err.partial
+        return ds, time.perf_counter() - t0
+
+    dc, tc = timed(lambda: coupled.run_coupled(case, setup_=cs_, progress=progress))
+    d3, t3 = timed(lambda: jaxsph.run(case.with_overrides(dimensions=3), progress=progress))
+    n = min(dc.sizes["time"], d3.sizes["time"])
+    if n < max(dc.sizes["time"], d3.sizes["time"]):
+        print(f"  compared to t = {float(dc.time[n - 1]):.3f} s, the last output both runs reached; the wall "
+              "times are each run's own, to where it stopped")
+        dc, d3 = dc.isel(time=slice(0, n)), d3.isel(time=slice(0, n))
     print(f"{name}: d = {case.d} m, t_end = {float(dc.time[-1]):.3f} s, {dc.attrs['n_steps']} steps")
     print(f"  stepping wall time: coupled {dc.attrs['wall_time_s']:.2f} s, full 3-D {d3.attrs['wall_time_s']:.2f} s, "
           f"ratio {dc.attrs['wall_time_s'] / d3.attrs['wall_time_s']:.3f} "
           f"(with set-up and compilation: {tc:.1f} s vs {t3:.1f} s)")
     print(f"  particles at the end: coupled {int(dc.particles_2d[-1])} 2-D + {int(dc.particles_3d[-1])} 3-D "
-          f"(3-D buffer {dc.attrs['buffer_slots_3d']} slots at the end), full 3-D {int(d3.active_particles[-1])}")
+          f"(3-D buffer {dc.attrs.get('buffer_slots_3d', '?')} slots at the end), full 3-D {int(d3.active_particles[-1])}")
     if "return_mass" in dc:
         print(f"  returned to 2-D at x = {dc.attrs['return_x_m']} m: {float(dc.return_mass[-1]):.4g} kg "
               f"of {float(dc.total_mass[0]):.4g} kg")

@@ -279,7 +279,8 @@ def fault_message(step: int, dt: float, code: int, bad, state: ParticleState, t_
     pos = np.asarray(state.position)[bad[:5]]
     return (f"simulation stopped at step {step} (t = {step * dt:.6g} s): {what}; "
             f"{bad.size} particle(s), first indices {bad[:10].tolist()}, "
-            f"positions {np.array2string(pos, precision=4)}; results up to t = {t_kept:.6g} s are kept")
+            f"their positions at the end of that output interval {np.array2string(pos, precision=4)}; "
+            f"results up to t = {t_kept:.6g} s are kept")
 
 
 def make_advance(model, domain, builder, dt, n_steps: int):
