@@ -186,7 +186,7 @@ def rates(state: ParticleState, pairs, params: Params, model: Model, density_ste
     wa = walls_mod.wall_acceleration(
         wgeom, v, rho, p, model.walls, d=model.d, dim=dim, gravity=g,
         bvis=params.bvis, nu_laminar=params.nu_laminar, kappa=kappa,
-        velocity_eps=model.velocity_eps, c_s=model.c_s)
+        velocity_eps=model.velocity_eps)
     accel = accel + wa
     if model.side_walls and dim == 2:
         accel = accel + walls_mod.side_wall_friction(

@@ -369,12 +369,11 @@ def wall_density_rate(geom: WallGeometry, velocity, rho, walls: Walls):
 
 
 def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, dim, gravity,
-                      bvis, nu_laminar, kappa, velocity_eps, c_s):
+                      bvis, nu_laminar, kappa, velocity_eps):
     """Wall terms of Eq. (4) (N, D): pressure with hydrostatic continuation, and friction.
 
     gravity: (D,) the hydrostatic gravity g (m/s^2) used for the pressure continuation.
     kappa: the viscous operator constant of Eq. (4) (see :mod:`jaxsph.forces`).
-    c_s: the sound speed (m/s) of the impedance term.
     """
     if walls.count == 0:
         return jnp.zeros_like(velocity)
@@ -386,20 +385,11 @@ def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, 
     # or past a convex step edge) water separates from a wall rather than being held;
     # with p itself, front particles passing the edge of a 3-D expansion were measured to
     # be sucked through the bed (data/cases/expansion-coupled.toml, bvis = 0).
-    # Within the contact range r0 = d/4 a particle approaching at u = -v.n > 0 meets the
-    # wall pressure of the Riemann problem with its mirror state, p + rho c u (acoustic
-    # impedance; the wall of Riemann SPH, e.g. Zhang, Hu & Adams 2017), faded in by
-    # (1 - l/r0)^2: a splash landing in tension (p < 0) is stopped before the bed (see
-    # contact_acceleration). Receding or sliding particles, and any further than r0 (the
-    # lattice's first layer is at d/2), keep p. Over the whole kernel range (l < 2h) the
-    # term damped the vertical motion of a dam-break front's tip and slowed the Ritter
-    # front from 0.865 to 0.799 of 2 sqrt(gH) t (tests/test_dambreak.py): measured, so not.
-    v_n = velocity @ n.T  # (N, W)
-    impact = contact_weight(l, d) * jnp.maximum(-v_n, 0.0)
-    p_w = jnp.maximum(p[:, None] + (rho * c_s)[:, None] * impact, 0.0)
-    coef_n = (2.0 * p_w / rho[:, None]) * wi.plane - (wi.volume + l * wi.plane) * g_n  # (N, W)
-    accel = coef_n @ n + (2.0 * jnp.maximum(p, 0.0) / rho)[:, None] * geom.corner_gradient
+    p_w = jnp.maximum(p, 0.0)
+    coef_n = (2.0 * p_w / rho)[:, None] * wi.plane - (wi.volume + l * wi.plane) * g_n  # (N, W)
+    accel = coef_n @ n + (2.0 * p_w / rho)[:, None] * geom.corner_gradient
     # Friction: Eq. (4)'s viscous term over the wall continuum, nu_b from Eq. (9).
+    v_n = velocity @ n.T  # (N, W)
     speed = safe_norm(velocity, velocity_eps)[:, None]
     l_b = jnp.maximum(l, L_MIN_FRACTION * d)
     nu_w = (nu_laminar + bvis * d**2 * speed / l_b) * walls.friction
@@ -408,12 +398,9 @@ def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, 
     c_v = jnp.sum(nu_w * (beta + gamma_t / 3.0), -1)  # multiplies v
     c_n = nu_w * (gamma - gamma_t) / 3.0 * v_n  # extra along n
     accel = accel - kappa * (c_v[:, None] * velocity + c_n @ n)
-    g_abs = jnp.sqrt(jnp.sum(gravity * gravity))
-    accel = accel + contact_acceleration(l, g_abs, d) @ n
     if geom.faces is not None:  # the blocks' faces: the same friction, weighted by omega
         fn, fl, fw, fi = geom.faces
         fn = jnp.asarray(fn, velocity.dtype)
-        accel = accel + (fw * contact_acceleration(fl, g_abs, d)) @ fn
         l_b = jnp.maximum(fl, L_MIN_FRACTION * d)
         nu_f = (nu_laminar + bvis * d**2 * speed / l_b) * fw
         beta, gamma = fi.beta1 / l_b, fi.gamma1 / l_b
@@ -422,33 +409,6 @@ def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, 
         c_n = nu_f * (gamma - gamma_t) / 3.0 * (velocity @ fn.T)
         accel = accel - kappa * (c_v[:, None] * velocity + c_n @ fn)
     return accel
-
-
-CONTACT_FRACTION = 0.25  # contact range r0 = d/4: half the wall distance of the lattice's first layer
-CONTACT_STRENGTH = 10.0  # push at contact, in units of g
-
-
-def contact_acceleration(l, g_abs, d):
-    """A short-range contact push (m/s^2, along each wall's normal) for l < r0 = d/4:
-    10 g (1 - l/r0)^2, zero beyond.
-
-    Not in the paper: a safeguard of non-penetration. The continuum wall's push at
-    contact is finite and scales with the particle's pressure (2 p / rho Sigma(0) plus
-    the hydrostatic continuation, 0.5 g at l = 0). A particle of a film thinner than
-    d has p ~ 0, so it settles onto the bed plane and drifts through it at a few cm/s
-    (measured: data/cases/expansion-coupled.toml past 1.0 s, behind the bed below the
-    expansion; Rajar case 1 at d = 0.078 m, at 29 s; a faster approach is what the
-    impedance term of wall_acceleration stops). The contact push stops an approach
-    up to sqrt(2 10 g r0 / 3) (0.57 m/s at d = 0.02 m) and, with its stiffness 20 g / r0
-    (a period of 32 ms at d = 0.02 m against steps of 0.5 ms), stays stable. The
-    lattice's first layer (l = d/2) and anything further never feel it."""
-    return CONTACT_STRENGTH * g_abs * contact_weight(l, d)
-
-
-def contact_weight(l, d):
-    """(1 - l/r0)^2 for l < r0 = d/4, else 0: where the contact terms act."""
-    q = jnp.clip(1.0 - l / (CONTACT_FRACTION * d), 0.0, 1.0)
-    return q * q
 
 
 MAX_TANGENTIAL_FRACTION = 0.45

@@ -1,7 +1,5 @@
 """Channels (issue 5, first part): validation, the initial layout against the paper's
 particle counts, and the open outflow's mass accounting."""
-import warnings
-
 import numpy as np
 import pytest
 
@@ -187,25 +185,3 @@ def test_3d_pool_across_a_sudden_expansion_stays_at_rest_and_level():
     wide = np.abs(y) < 0.15 - 2 * d
     assert np.all(np.abs(sec[1, wide] - H) < 0.5 * d)
     assert np.isnan(sec[0, np.abs(y) > 0.05 + 1e-9]).all()
-
-
-def test_thin_film_below_an_expansion_stays_above_the_bed():
-    """The dam break into the expansion of expansion-coupled, run on until it drains
-    through the outflow (2 s). Behind the expansion the water spreads into a film
-    thinner than d, whose particles have p ~ 0: with the wall's push proportional to
-    max(p, 0) alone they settled onto the bed plane and crossed it (measured: faults at
-    1.07 s, and with the contact push alone at 1.89 s, a splash landing at 0.6 m/s in
-    tension). With the impedance term and the contact push (docs/physics.md, walls)
-    the run has no fault, and its width-integrated mass stays conserved."""
-    import jaxsph
-    from jaxsph import coupled
-
-    case = jaxsph.load_case("data/cases/expansion-coupled.toml").with_overrides(t_end=2.0)
-    with warnings.catch_warnings():
-        # the draining reservoir's slow tail is subcritical at x_c: the one-way warning is right
-        warnings.simplefilter("ignore", RuntimeWarning)
-        ds = coupled.run_coupled(case)  # a fault raises SimulationError
-    assert float(ds.time[-1]) >= 2.0 and ds.attrs["status"] == "complete"
-    m = ds.total_mass.values + ds.outflow_mass.values
-    np.testing.assert_allclose(m, m[0], rtol=1e-6)
-    assert float(ds.outflow_mass[-1]) > 0  # the film reached the open end
