@@ -43,3 +43,22 @@ def layer_mean_pressure_error(ds, case, n_last, min_depth_layers=3):
         ref = case.physics["rho0"] * case.physics["gravity"] * (H - z[sel])
         worst = max(worst, abs(p[sel].mean() - ref.mean()) / ref.mean())
     return worst
+
+
+def assert_interface_matches_full_3d(ds, full, x_i, d, min_passed):
+    """A coupled run ``ds`` against the full 3-D run ``full`` of the same case, at an
+    interface x_i (m): once the front is 5 d past x_i (at least ``min_passed`` outputs),
+    the change of axis depth across it (x_i -+ 1.5 d) equals the full run's own change
+    within d; and at every output the axis depth equals the full run's within d wherever
+    either is wet (deeper than d/2). The issue's bound is one d for both."""
+    x = ds.x.values
+    passed = ds.front_x.values > x_i + 5 * d
+    assert passed.sum() >= min_passed  # the wave passed the interface for several outputs
+    change = lambda dep: np.interp(x_i + 1.5 * d, x, dep) - np.interp(x_i - 1.5 * d, x, dep)
+    for k in np.flatnonzero(passed):
+        assert abs(change(ds.depth.values[k]) - change(full.depth.values[k])) < d, float(ds.time[k])
+    for k in range(ds.sizes["time"]):
+        a, b = ds.depth.values[k], full.depth.values[k]
+        wet = (a > 0.5 * d) | (b > 0.5 * d)
+        if wet.any():
+            assert np.max(np.abs(a - b)[wet]) < d, float(ds.time[k])

@@ -9,7 +9,7 @@ import pytest
 
 import jaxsph
 from jaxsph import collapse, coupled, coupling
-from helpers import particle_set
+from helpers import assert_interface_matches_full_3d, particle_set
 
 CASE = "data/cases/straight-chain.toml"
 D, B, RHO0 = 0.02, 0.1, 1000.0
@@ -134,18 +134,7 @@ def test_chain_depth_continuous_at_the_return_and_equal_to_full_3d(chain_runs):
     below x_r: the 2-D reach upstream brings the water later, as in test_coupling; the
     return adds no step)."""
     case, ds, _, full = chain_runs
-    d, xr = case.d, ds.attrs["return_x_m"]
-    x = ds.x.values
-    passed = ds.front_x.values > xr + 5 * d
-    assert passed.sum() >= 4
-    change = lambda dep: np.interp(xr + 1.5 * d, x, dep) - np.interp(xr - 1.5 * d, x, dep)
-    for k in np.flatnonzero(passed):
-        assert abs(change(ds.depth.values[k]) - change(full.depth.values[k])) < d, float(ds.time[k])
-    for k in range(ds.sizes["time"]):
-        a, b = ds.depth.values[k], full.depth.values[k]
-        wet = (a > 0.5 * d) | (b > 0.5 * d)
-        if wet.any():
-            assert np.max(np.abs(a - b)[wet]) < d, float(ds.time[k])
+    assert_interface_matches_full_3d(ds, full, ds.attrs["return_x_m"], case.d, min_passed=4)
 
 
 def test_chain_makes_no_overlapping_particles(chain_runs):

@@ -8,7 +8,7 @@ import pytest
 
 import jaxsph
 from jaxsph import coupled, coupling
-from helpers import particle_set as _set
+from helpers import assert_interface_matches_full_3d, particle_set as _set
 
 CASE = "data/cases/straight-coupled.toml"
 
@@ -93,20 +93,8 @@ def test_axis_depth_continuous_at_the_interface_and_equal_to_full_3d(straight_ru
     Measured: at most 0.67 d (0.0133 m, t = 0.55 s; the raw change is up to 1.03 d
     where the 3-D run's own is 0.37 d -- the paper's +-d/2 of SPH depth on each side)."""
     case, ds, _, full = straight_runs
-    d, xc = case.d, ds.attrs["interface_x_m"]
-    x = ds.x.values
-    passed = ds.front_x.values > xc + 5 * d
-    assert passed.sum() >= 3  # the wave passed the interface for several outputs
-    change = lambda dep: np.interp(xc + 1.5 * d, x, dep) - np.interp(xc - 1.5 * d, x, dep)
-    for k in np.flatnonzero(passed):
-        assert abs(change(ds.depth.values[k]) - change(full.depth.values[k])) < d, float(ds.time[k])
-    # against the full 3-D run, on the wet axis, at every output (measured max 0.89 d,
-    # python benchmarks/coupled_vs_3d.py --t-end 0.5; the issue's bound is one d)
-    for k in range(ds.sizes["time"]):
-        a, b = ds.depth.values[k], full.depth.values[k]
-        wet = (a > 0.5 * d) | (b > 0.5 * d)
-        if wet.any():
-            assert np.max(np.abs(a - b)[wet]) < d, float(ds.time[k])
+    # measured against the full 3-D run: max 0.89 d (python benchmarks/coupled_vs_3d.py --t-end 0.5)
+    assert_interface_matches_full_3d(ds, full, ds.attrs["interface_x_m"], case.d, min_passed=3)
 
 
 def test_created_particles_never_overlap(straight_runs):
