@@ -119,9 +119,13 @@ class Channel:
         return max(v for v in (res, tail, float(self.bed(self.x_start))) if v is not None)
 
     # --- the bounding box and the walls ------------------------------------------
-    def domain(self, dim: int, headroom: float = 1.0) -> dict:
-        """Domain intervals: x over the channel, z from the lowest bed to ``headroom``
-        times the highest surface above it, y over the widest section."""
+    def domain(self, dim: int, headroom: float = 2.0) -> dict:
+        """Domain intervals: x over the channel, z from the lowest bed to 1 + ``headroom``
+        times the highest surface above it, y over the widest section.
+
+        Why 2: a dam-break front moves at up to 2 sqrt(g H), whose kinetic energy lifts
+        water 2 H; splashes of that height (side-wall reflections meeting on the axis
+        below an expansion) were measured to leave a box of 1 + 1 times H."""
         z_lo = float(min(self.bed(self.x_start), self.bed(self.x_end)))
         z_hi = z_lo + (1.0 + headroom) * (self.top - z_lo)
         out = {"x": list(self.box_x), "z": [z_lo, z_hi]}

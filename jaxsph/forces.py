@@ -153,6 +153,11 @@ def rates(state: ParticleState, pairs, params: Params, model: Model, density_ste
     wgeom = walls_mod.wall_geometry(x, model.walls, h, dim, model.wall_capacity)
     drho = jnp.where(act, drho + walls_mod.wall_density_rate(wgeom, v, rho, model.walls), 0.0)
     rho = rho0_state + density_step * drho
+    if model.walls.count:
+        # a particle held at contact (walls.contact_velocity) is a film thinner than d:
+        # no tension there (its spreading would otherwise drive its density far below rho0)
+        contact = jnp.min(wgeom.distance, -1) < 1.5 * walls_mod.CONTACT_FRACTION * model.d
+        rho = jnp.where(contact & act, jnp.maximum(rho, model.rho0), rho)
     p = eos.pressure(rho, model.rho0, model.c_s, model.gamma)
 
     # Momentum, Eq. (4): pressure and viscous parts of one antisymmetric pair vector.

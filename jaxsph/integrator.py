@@ -38,11 +38,13 @@ def time_step(*, h: float, c_s: float, nu_max: float, accel_max: float, cfl: flo
     return float(min(limits))
 
 
-def kick_drift_kick(rates_fn: Callable, update_fn: Callable, wrap_fn: Callable, dt: float):
+def kick_drift_kick(rates_fn: Callable, update_fn: Callable, wrap_fn: Callable, dt: float,
+                    contact_fn: Callable | None = None):
     """Build ``init_fn(state, nbrs) -> state`` and ``step_fn(state, nbrs) -> (state, nbrs)``.
 
     rates_fn(state, nbrs, density_step) -> (accel, drho, rho_new); update_fn(position, nbrs, active) -> nbrs;
-    wrap_fn(position) -> position (periodic wrap, identity otherwise).
+    wrap_fn(position) -> position (periodic wrap, identity otherwise); contact_fn(position, v_half) -> v_half
+    (the walls' no-penetration limit on the drift velocity, :func:`jaxsph.walls.contact_velocity`).
     """
 
     def init_fn(state: ParticleState, nbrs) -> ParticleState:
@@ -53,6 +55,8 @@ def kick_drift_kick(rates_fn: Callable, update_fn: Callable, wrap_fn: Callable, 
         half = 0.5 * dt
         active = state.active[:, None]
         v_half = state.velocity + half * state.acceleration
+        if contact_fn is not None:
+            v_half = contact_fn(state.position, v_half)
         x = wrap_fn(state.position + dt * v_half * active)
         nbrs = update_fn(x, nbrs, state.active)
         mid = state.replace(position=x, velocity=v_half)

@@ -231,7 +231,12 @@ def make_step(model: forces.Model, domain: nb_mod.Domain, builder, dt: float):
 
     def fns(params):
         rates_fn = lambda s, nbrs, ds: forces.rates(s, nb_mod.pairs(nbrs), params, model, ds, periodic_box=box)
-        return integrator.kick_drift_kick(rates_fn, builder.update, lambda x: nb_mod.wrap(x, domain), dt)
+        contact = None
+        if model.walls.count:
+            l_c = walls_mod.CONTACT_FRACTION * model.d
+            contact = lambda x, v: walls_mod.contact_velocity(x, v, model.walls, l_contact=l_c, dt=dt)
+        return integrator.kick_drift_kick(rates_fn, builder.update, lambda x: nb_mod.wrap(x, domain), dt,
+                                          contact)
 
     def init_fn(state, nbrs, params):
         return fns(params)[0](state, nbrs)

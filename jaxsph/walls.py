@@ -411,6 +411,32 @@ def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, 
     return accel
 
 
+CONTACT_FRACTION = 0.1  # particles stop approaching a plane wall at l = 0.1 d (the friction floor)
+
+
+def contact_velocity(position, velocity, walls: Walls, *, l_contact, dt):
+    """The drift velocity (N, D) with the no-penetration condition v . n = 0 enforced
+    at contact: a particle may approach a plane wall only as far as ``l_contact`` (m)
+    within the next drift of ``dt`` (s); one already closer stops approaching, it is
+    not pushed out.
+
+    Why: the continuum's push is proportional to max(p, 0) and a film thinner than d
+    (water spreading below an expansion) has p ~ 0; its particles settle onto the
+    bed at cm/s, their wall continuity term cancelled by the film's own spreading,
+    and would cross it (docs/physics.md, walls, "Contact"). Resolved flow keeps its
+    particles about d/2 from a wall, far outside l_contact = 0.1 d, where this is
+    the identity. Only the normal component is limited; the tangential velocity and
+    friction are untouched, and the removed normal momentum is the wall's impulse.
+    """
+    if walls.count == 0:
+        return velocity
+    l = wall_distances(position, walls)  # (N, W)
+    v_n = velocity @ walls.normals.T
+    floor = jnp.minimum(0.0, (l_contact - l) / dt)  # slowest allowed approach
+    dv = jnp.maximum(v_n, floor) - v_n  # >= 0, zero unless in contact
+    return velocity + dv @ walls.normals
+
+
 MAX_TANGENTIAL_FRACTION = 0.45
 
 

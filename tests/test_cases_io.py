@@ -149,8 +149,11 @@ def test_fault_is_detected_reported_and_partial_result_kept(fault):
     if fault == "nan":
         v[k, 0] = np.nan
     elif fault == "behind_wall":
+        # the drift cannot take a particle through a plane (walls.contact_velocity): put one there
         k = int(np.argmin(x[:, 1]))
-        v[k, 1] = -1e3  # crosses the bed within one step
+        x = x.copy()
+        x[k, 1] = -0.25 * case.d
+        s.initial = s.initial.replace(position=jnp.asarray(x, s.initial.position.dtype))
     else:
         v[k, 0] = 1e3
     s.initial = s.initial.replace(velocity=jnp.asarray(v, s.initial.velocity.dtype))

@@ -141,3 +141,33 @@ def test_derivatives_finite_at_zero_velocity_and_coincident_particles(coincident
     grads = jax.grad(loss, argnums=(0, 1, 2, 3))(0.01, 0.001, 1.2, state.velocity)
     for g in jax.tree_util.tree_leaves(grads):
         assert np.all(np.isfinite(np.asarray(g)))
+
+
+def test_a_one_layer_film_spreads_over_the_bed_without_crossing_it():
+    """A puddle three particles deep collapses into a film thinner than d (docs/physics.md,
+    walls, "Contact"): its particles have p ~ 0, the continuum's push (~ max(p, 0)) cannot
+    hold them, and without the contact condition they settled to 0.079 d by 0.3 s (and, in
+    expansion-coupled, through the bed). With it: never closer than l_c = 0.1 d, no tension
+    at contact, a spreading front slower than the shallow-water bound 2 sqrt(g H) t, and
+    no energy gained (the contact is inelastic, the walls have friction)."""
+    d, H, t_end = 0.01, 0.03, 0.3
+    raw = {"name": "film", "description": "a puddle spreading into a film", "source": "test",
+           "dimensions": 3, "particles": {"d": d}, "physics": {"bvis": 0.001},
+           "time": {"t_end": t_end, "output_interval": 0.02},
+           "domain": {"x": [-0.25, 0.25], "y": [-0.25, 0.25], "z": [0.0, 0.1],
+                      "walls": ["x_lower", "x_upper", "y_lower", "y_upper", "z_lower"]},
+           "fluid": [{"x": [-0.04, 0.04], "y": [-0.04, 0.04], "z": [0.0, H]}],
+           "output": {"profile_x": [-0.25, 0.25], "profile_points": 51, "snapshots": True}}
+    ds = jaxsph.run(cases.case_from_dict(raw))
+    pos = ds.particle_position.values
+    z = pos[..., 2]
+    l_c = walls.CONTACT_FRACTION * d
+    assert z.min() >= l_c * (1 - 1e-4)  # float32 positions of ~0.05 m: round-off 4e-9 m
+    contact = z < 1.5 * l_c
+    assert contact[-1].sum() > 10  # the film reached the bed
+    assert np.all(ds.particle_density.values[contact] >= ds.attrs["rho0_kg_m3"])
+    r = np.hypot(pos[-1, :, 0], pos[-1, :, 1]).max()
+    r0 = np.hypot(pos[0, :, 0], pos[0, :, 1]).max()
+    assert r0 + 0.1 < r < r0 + 2 * math.sqrt(9.81 * H) * t_end
+    energy = ds.kinetic_energy.values + ds.potential_energy.values
+    assert energy[-1] < energy[0]

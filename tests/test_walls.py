@@ -239,3 +239,21 @@ def test_near_wall_compaction_with_blocks_equals_full_evaluation():
         for a, b in zip(fa[3], fb[3]):
             np.testing.assert_allclose(a * (fb[2] > 0), b * (fb[2] > 0), rtol=1e-12, atol=1e-12)
 
+
+
+def test_contact_velocity_limits_only_the_approach_to_a_wall():
+    """No-penetration at contact: the drift may bring a particle no closer than l_c to a
+    plane; receding, tangential and far particles keep their velocity exactly, one already
+    inside l_c stops approaching but is not pushed out."""
+    w = walls.make_walls([walls.plane_wall([0, 0, 0], [0, 0, 1])], 3, jnp.float64)
+    l_c, dt = 0.002, 1e-3
+    pos = jnp.asarray([[0, 0, 0.05], [0, 0, 0.0025], [0, 0, 0.0025], [0, 0, 0.001], [0, 0, 0.0021]])
+    vel = jnp.asarray([[1.0, 0, -3.0], [0.5, 0.2, -2.0], [0.5, 0.2, 0.3], [0.3, 0, -1.0], [0, 0, -0.05]])
+    out = np.asarray(walls.contact_velocity(pos, vel, w, l_contact=l_c, dt=dt))
+    np.testing.assert_array_equal(out[0], vel[0])  # far: more than |v| dt from l_c
+    np.testing.assert_allclose(out[1], [0.5, 0.2, -0.5], rtol=1e-12)  # stops exactly at l_c
+    np.testing.assert_array_equal(out[2], vel[2])  # receding
+    np.testing.assert_array_equal(out[3], [0.3, 0, 0])  # inside l_c: approach removed, no push
+    np.testing.assert_array_equal(out[4], vel[4])  # slow enough to stay outside l_c
+    lo = np.asarray(pos[:, 2]) + dt * out[:, 2]
+    assert np.all(lo >= min(l_c, 0.001) - 1e-15)
