@@ -189,6 +189,11 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "x_interface": (_number(), None),  # m: 2-D upstream, 3-D downstream
         "x_return": (_number(), None),  # m: optional, 3-D upstream, 2-D again downstream (jaxsph.collapse)
     },
+    "oned": {  # the 1-D Saint-Venant model (jaxsph.saint_venant, `--model 1d`)
+        "dx": (_number(1e-5, 100.0), None),  # m; default d / 2
+        "manning": (_number(0.0, 0.2), 0.0),  # s m^-1/3; 0: frictionless
+        "cfl": (_number(0.01, 0.9), 0.4),  # dt = cfl dx / (2 sqrt(g H))
+    },
     "neighbors": {
         "skin": (_number(0.0, 2.0), None),  # in h; default DEFAULT_SKIN by dimension
         "capacity_multiplier": (_number(1.0, 10.0), 1.25),
@@ -245,6 +250,7 @@ class Case:
     neighbors: dict
     channel: dict
     coupling: dict
+    oned: dict
     walls: list
     fluid: list
     description: str = ""

@@ -28,9 +28,11 @@ def _parser():
     r.add_argument("--bvis", type=float, help="eddy viscosity coefficient wall-particle (Eq. 9)")
     r.add_argument("--h-over-d", type=float, help="smoothing-length ratio h/d (1.0-2.0)")
     r.add_argument("--precision", choices=["float32", "float64"], help="floating-point precision")
-    r.add_argument("--model", choices=["2d", "3d", "coupled"],
+    r.add_argument("--model", choices=["2d", "3d", "coupled", "1d"],
                    help="channel cases: the 2-D width-averaged model, the full 3-D one, or the coupled 2-D/3-D "
-                        "model (default: the case's dimensions)")
+                        "model (default: the case's dimensions); 1d: the 1-D Saint-Venant model (any case "
+                        "whose water rests on its bed; cell size [oned] dx, default d/2)")
+    r.add_argument("--dx", type=_positive, metavar="METRES", help="1-D model: cell size (m)")
     r.add_argument("--snapshots", action="store_true", help="store particle positions/velocities at outputs")
     r.add_argument("--quiet", action="store_true", help="no progress display")
 
@@ -55,6 +57,12 @@ def _parser():
     return ap
 
 
+def saint_venant_error():
+    from .saint_venant import OneDError
+
+    return OneDError
+
+
 def _run(args) -> int:
     import jax
 
@@ -67,11 +75,19 @@ def _run(args) -> int:
     if args.snapshots:
         raw.setdefault("output", {})["snapshots"] = True
     dims = {"2d": 2, "3d": 3}.get(args.model)
+    if args.dx is not None and args.model != "1d":
+        raise cases.CaseError("--dx: only for --model 1d (the SPH models take --d)")
     case = cases.case_from_dict(raw, path=case.path).with_overrides(
         d=args.d, t_end=args.t_end, dimensions=dims, avis=args.avis, bvis=args.bvis, h_over_d=args.h_over_d)
     if case.time["precision"] == "float64":
         jax.config.update("jax_enable_x64", True)
-    if args.model == "coupled":
+    if args.model == "1d":
+        from . import saint_venant
+
+        s = saint_venant.setup(case, dx=args.dx)
+        n, what = s.grid.x.size, f"1-D Saint-Venant, dx = {s.grid.dx:.3g} m"
+        runner = lambda: saint_venant.run(case, setup_=s, progress=not args.quiet)
+    elif args.model == "coupled":
         from . import coupled
 
         s = coupled.setup_coupled(case)
@@ -83,11 +99,12 @@ def _run(args) -> int:
         n, what = int(s.initial.active.sum()), f"{case.dimensions}-D"
         runner = lambda: simulate.run(case, setup_=s, progress=not args.quiet)
     if not args.quiet:
-        print(f"jaxsph {__version__}: case '{case.name}', {what}, {n} particles, d = {case.d:g} m, "
+        size = f"{n} cells" if args.model == "1d" else f"{n} particles, d = {case.d:g} m"
+        print(f"jaxsph {__version__}: case '{case.name}', {what}, {size}, "
               f"dt = {s.dt:.3g} s, {s.n_steps} steps, {case.time['precision']}", file=sys.stderr)
     try:
         ds = runner()
-    except simulate.SimulationError as err:
+    except (simulate.SimulationError, saint_venant_error()) as err:
         print(f"error: {err}", file=sys.stderr)
         if err.partial is not None:
             io.write_netcdf(err.partial, args.out)
@@ -97,7 +114,8 @@ def _run(args) -> int:
     if not args.quiet:
         print(f"wrote {args.out}: {ds.attrs['n_steps']} steps in {ds.attrs['wall_time_s']:.1f} s "
               f"(+{ds.attrs['compile_time_s']:.1f} s compile), "
-              f"{ds.attrs['particle_steps_per_s']:.3g} particle-steps/s", file=sys.stderr)
+              + (f"{ds.attrs['cell_steps_per_s']:.3g} cell-steps/s" if args.model == "1d"
+                 else f"{ds.attrs['particle_steps_per_s']:.3g} particle-steps/s"), file=sys.stderr)
     return 0
 
 

@@ -360,8 +360,8 @@ def make_observe(setup_: Setup):
 class Progress:
     """One-line progress display on stderr: steps, simulated time, particle-steps/s, ETA."""
 
-    def __init__(self, total_steps, dt, n_particles, enabled=True, stream=None):
-        self.total, self.dt, self.n = total_steps, dt, n_particles
+    def __init__(self, total_steps, dt, n_particles, enabled=True, stream=None, unit="particle"):
+        self.total, self.dt, self.n, self.unit = total_steps, dt, n_particles, unit
         self.enabled = enabled
         self.stream = stream or sys.stderr
         self.tty = getattr(self.stream, "isatty", lambda: False)()
@@ -379,7 +379,7 @@ class Progress:
         rate = steps * self.n / el
         eta = (self.total - steps) * el / max(steps, 1)
         line = (f"step {steps}/{self.total}  t = {steps * self.dt:.4f} s  "
-                f"{rate:.3g} particle-steps/s  ETA {eta:.0f} s")
+                f"{rate:.3g} {self.unit}-steps/s  ETA {eta:.0f} s")
         end = "\n" if (final or not self.tty) else ""
         self.stream.write(("\r" if self.tty else "") + line + end)
         self.stream.flush()

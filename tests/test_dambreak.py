@@ -7,6 +7,8 @@ import pytest
 import jaxsph
 from jaxsph import analytic
 
+from helpers import ritter_metrics, stoker_metrics
+
 G = 9.81
 
 
@@ -20,23 +22,8 @@ def ritter_runs():
     return {20: _ritter(0.005), 10: _ritter(0.01)}
 
 
-def _ritter_metrics(case, ds, tstar=6.0):
-    H = case.fluid[0]["z"][1]
-    x_gate = case.fluid[0]["x"][1]
-    t = tstar * math.sqrt(H / G)
-    snap = ds.sel(time=t, method="nearest")
-    t = float(snap.time)
-    assert abs(t * math.sqrt(G / H) - tstar) < 0.1
-    c0 = math.sqrt(G * H)
-    x = ds.x.values - x_gate
-    m = (x > -c0 * t) & (x < c0 * t)
-    rmse = np.sqrt(np.mean((snap.depth.values[m] - analytic.ritter_depth(x[m], t, H)) ** 2)) / H
-    front = (float(snap.front_x) - x_gate) / (2 * c0 * t)
-    return rmse, front
-
-
 def test_ritter_profile_at_h_over_d_20(ritter_runs):
-    rmse, front = _ritter_metrics(*ritter_runs[20])
+    rmse, front = ritter_metrics(*ritter_runs[20])
     # measured 2.8 % (prototype 7.6 %); the issue's bound is 8 %
     assert rmse < 0.08
     # measured 0.865 (prototype 0.86): SPH fronts lag the ideal 2 sqrt(gH) t
@@ -44,8 +31,8 @@ def test_ritter_profile_at_h_over_d_20(ritter_runs):
 
 
 def test_ritter_converges_with_resolution(ritter_runs):
-    rmse20, front20 = _ritter_metrics(*ritter_runs[20])
-    rmse10, front10 = _ritter_metrics(*ritter_runs[10])
+    rmse20, front20 = ritter_metrics(*ritter_runs[20])
+    rmse10, front10 = ritter_metrics(*ritter_runs[10])
     assert rmse20 < rmse10
     assert front20 > front10
 
@@ -77,36 +64,6 @@ def stoker_runs():
         case = jaxsph.cases.case_from_dict(raw, path=base.path)
         out.append((case, jaxsph.run(case)))
     return out
-
-
-def stoker_metrics(case, ds):
-    """(plateau depth / h_m, mean bore speed x_b/t / s over t* in [5, 6]) of one run."""
-    h_l = case.fluid[0]["z"][1]
-    h_r = case.fluid[1]["z"][1]
-    x_gate = case.fluid[0]["x"][1]
-    h_m, u_m, s = analytic.stoker_state(h_l, h_r)
-    c_m = math.sqrt(G * h_m)
-
-    def bore_position(x, depth):
-        level = 0.5 * (h_m + h_r)
-        k = np.where((depth[:-1] >= level) & (depth[1:] < level))[0][-1]
-        return x[k] + (depth[k] - level) / (depth[k] - depth[k + 1]) * (x[k + 1] - x[k])
-
-    x = ds.x.values - x_gate
-    t = float(ds.time[-1])
-    snap = ds.isel(time=-1)
-    # plateau: between rarefaction foot and bore, 15 % margins off both ends
-    xa, xb = (u_m - c_m) * t, s * t
-    m = (x > xa + 0.15 * (xb - xa)) & (x < xb - 0.15 * (xb - xa))
-    plateau = snap.depth.values[m].mean() / h_m
-    # Bore speed as the mean speed x_bore(t)/t since the gate opened, which for the
-    # self-similar Stoker solution is s; averaged over t* in [5, 6] because the
-    # breaking bore's level crossing jitters by ~1 % between outputs.
-    tstar = ds.time.values * math.sqrt(G / h_l)
-    late = tstar >= 5.0
-    ratios = [bore_position(x, dep) / (tt * s) for dep, tt in zip(ds.depth.values[late], ds.time.values[late])]
-    assert len(ratios) >= 5
-    return plateau, float(np.mean(ratios))
 
 
 def test_stoker_plateau_and_bore_speed(stoker_runs):
