@@ -52,6 +52,14 @@ def _parser():
     g.add_argument("--out", help="report Dataset (netCDF4)")
     g.add_argument("--quiet", action="store_true")
 
+    pl = sub.add_parser("plot", help="the paper's figures from result files and observation CSVs")
+    pl.add_argument("files", nargs="+", help="results (.nc: runs of any model, or a calibration result) and "
+                                             "observations (.csv, the calibration format)")
+    pl.add_argument("--out", help="folder for the figures (default: FIRST_RESULT_figures next to it)")
+    pl.add_argument("--times", type=float, nargs="+", metavar="SECONDS",
+                    help="profile and section times (default: the depth observations' times, else 4 outputs)")
+    pl.add_argument("--format", default="png", choices=["png", "pdf"])
+
     sub.add_parser("cases", help="list the built-in cases")
     sub.add_parser("schema", help="print the case TOML reference (fields, defaults, accepted ranges)")
     return ap
@@ -151,6 +159,25 @@ def _gradient_report(args) -> int:
     return 0
 
 
+def _plot(args) -> int:
+    from pathlib import Path
+
+    from calibration.observations import ObservationError
+
+    from . import plot
+
+    first = next((Path(f) for f in args.files if f.endswith(".nc")), Path(args.files[0]))
+    out = Path(args.out) if args.out else first.with_name(first.stem + "_figures")
+    try:
+        written = plot.plot_files(args.files, out, times=args.times, fmt=args.format)
+    except (plot.PlotError, ObservationError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    for name, path in written.items():
+        print(f"{name}: {path}", file=sys.stderr)
+    return 0
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     from .cases import CaseError
@@ -171,6 +198,8 @@ def main(argv=None) -> int:
             return 0
         if args.command == "gradient-report":
             return _gradient_report(args)
+        if args.command == "plot":
+            return _plot(args)
         if args.command == "cases":
             from .cases import builtin_cases, load_case
 

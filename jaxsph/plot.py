@@ -1,0 +1,248 @@
+"""The paper's figures from result files: axis profiles at chosen times (SPH, 1-D and measurements
+on one axes), hydrographs at gauges and observation points, wave-front position against time,
+cross-sections, and a calibration's fit history (``jaxsph plot``).
+
+Figures are built on :class:`matplotlib.figure.Figure` objects (no pyplot state, no display
+needed) and written atomically (a temporary file renamed into place), PNG or PDF. Every axis
+carries its quantity and unit.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+MAX_PANELS = 6
+
+
+class PlotError(ValueError):
+    """Files or options that cannot be plotted; the message says which."""
+
+
+def _figure(n_panels: int, *, width=7.0, height=2.4):
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, 0.8 + height * n_panels), layout="constrained")
+    axes = fig.subplots(n_panels, 1, squeeze=False)[:, 0]
+    return fig, list(axes)
+
+
+def label(ds: xr.Dataset) -> str:
+    """A legend label for a result: its model and case."""
+    model = ds.attrs.get("model")
+    if not model:
+        model = f"SPH {ds.attrs.get('dimensions', '?')}-D"
+    elif "Saint-Venant" not in str(model):
+        model = f"SPH {model}"
+    return f"{model}, {ds.attrs.get('case', '')}".strip(", ")
+
+
+def is_fit(ds: xr.Dataset) -> bool:
+    return "loss" in ds and "iteration" in ds.dims
+
+
+def default_times(results, observations, n=4) -> list:
+    """Observation times of depth data (up to MAX_PANELS), else ``n`` output times of the
+    first result, evenly spread after t = 0."""
+    depth_obs = [o for o in observations if o.kind == "depth"]
+    if depth_obs:
+        t = np.unique(np.concatenate([o.time for o in depth_obs]))
+        if t.size <= MAX_PANELS:
+            return [float(v) for v in t]
+        return [float(v) for v in t[np.linspace(0, t.size - 1, MAX_PANELS).round().astype(int)]]
+    t = results[0].time.values
+    t = t[t > 0]
+    if t.size == 0:
+        return []
+    return [float(v) for v in t[np.unique(np.linspace(0, t.size - 1, n).round().astype(int))]]
+
+
+def profiles(results, observations=(), times=None):
+    """Axis depth against x, one panel per time; observations within half an output
+    interval of the time as markers."""
+    times = default_times(results, observations) if times is None else list(times)
+    if not times:
+        raise PlotError("no output time after t = 0 to plot a profile at")
+    fig, axes = _figure(len(times))
+    for ax, t in zip(axes, times):
+        for ds in results:
+            snap = ds.sel(time=t, method="nearest")
+            ax.plot(ds.x.values, snap.depth.values, label=f"{label(ds)} (t = {float(snap.time):.3g} s)")
+        half = _half_interval(results[0])
+        for obs in observations:
+            if obs.kind != "depth":
+                continue
+            m = np.abs(obs.time - t) <= half
+            if m.any():
+                ax.errorbar(obs.x[m], obs.value[m], yerr=_sigma(obs, m), fmt="o", ms=3, color="k",
+                            label=f"observed ({_name(obs)})")
+        ax.set_title(f"t = {t:.3g} s")
+        ax.set_xlabel("x along the channel axis (m)")
+        ax.set_ylabel("depth (m)")
+        ax.legend(fontsize="small")
+    return fig
+
+
+def hydrographs(results, observations=()):
+    """Depth against time at each gauge of the first result and at each observation point."""
+    first = results[0]
+    points = [(str(g), float(x)) for g, x in zip(first.gauge.values, first.gauge_x.values)]
+    for obs in observations:
+        if obs.kind == "depth":
+            for x in np.unique(obs.x):
+                if all(abs(x - px) > 1e-9 for _, px in points):
+                    points.append((f"x = {x:g} m", float(x)))
+    if not points:
+        raise PlotError("no gauges in the results and no depth observations: no hydrograph to draw")
+    points = points[:MAX_PANELS]
+    fig, axes = _figure(len(points))
+    for ax, (name, x) in zip(axes, points):
+        for ds in results:
+            if name in [str(g) for g in ds.gauge.values]:
+                series = ds.gauge_depth.sel(gauge=name).values
+            else:
+                series = ds.depth.interp(x=x).values
+            ax.plot(ds.time.values, series, label=label(ds))
+        for obs in observations:
+            m = (obs.kind == "depth") & (np.abs(obs.x - x) < 1e-9)
+            if np.any(m):
+                ax.errorbar(obs.time[m], obs.value[m], yerr=_sigma(obs, m), fmt="o", ms=3, color="k",
+                            label=f"observed ({_name(obs)})")
+        ax.set_title(name if name.startswith("x = ") else f"gauge {name} (x = {x:g} m)")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("depth (m)")
+        ax.legend(fontsize="small")
+    return fig
+
+
+def front(results, observations=()):
+    """Wave-front position against time."""
+    fig, (ax,) = _figure(1, height=3.5)
+    for ds in results:
+        ax.plot(ds.time.values, ds.front_x.values, label=label(ds))
+    for obs in observations:
+        if obs.kind == "front":
+            ax.errorbar(obs.time, obs.value, yerr=_sigma(obs, slice(None)), fmt="o", ms=3, color="k",
+                        label=f"observed ({_name(obs)})")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("front position x (m)")
+    ax.legend(fontsize="small")
+    return fig
+
+
+def sections(results, times):
+    """Depth across each cross-section, one panel per section, a line per result and time."""
+    first = results[0]
+    if first.sizes.get("section", 0) == 0:
+        raise PlotError("the results have no cross-sections (output.sections)")
+    n = min(first.sizes["section"], MAX_PANELS)
+    fig, axes = _figure(n)
+    for k, ax in enumerate(axes):
+        for ds in results:
+            if ds.sizes.get("section", 0) <= k:
+                continue
+            for t in times:
+                snap = ds.depth_section.sel(time=t, method="nearest").isel(section=k)
+                ax.plot(ds.y.values, snap.values, label=f"{label(ds)}, t = {float(snap.time):.3g} s")
+        ax.set_title(f"section x = {float(first.section_x[k]):g} m")
+        ax.set_xlabel("y across the channel from its axis (m)")
+        ax.set_ylabel("depth (m)")
+        ax.legend(fontsize="small")
+    return fig
+
+
+def fit_history(fit: xr.Dataset):
+    """Loss and each parameter against iteration of a calibration result."""
+    names = [str(p) for p in fit.parameter.values]
+    fig, axes = _figure(1 + len(names), height=2.0)
+    it = fit.iteration.values
+    axes[0].semilogy(it, fit.loss.values, "o-")
+    axes[0].set_ylabel(f"loss ({fit.loss.attrs.get('units', '1')})")
+    for ax, name in zip(axes[1:], names):
+        ax.plot(it, fit.theta.sel(parameter=name).values, "o-")
+        ax.set_ylabel(f"{name} ({_parameter_unit(name)})")
+    for ax in axes:
+        ax.set_xlabel("iteration (1)")
+    axes[0].set_title(fit.attrs.get("title", "calibration"))
+    return fig
+
+
+def _parameter_unit(name: str) -> str:
+    return {"avis": "1", "bvis": "1", "h_over_d": "1"}.get(name, "1")
+
+
+def _name(obs) -> str:
+    return os.path.basename(str(obs.source)) or "file"
+
+
+def _half_interval(ds) -> float:
+    t = ds.time.values
+    return 0.5 * float(np.min(np.diff(t))) if t.size > 1 else np.inf
+
+
+def _sigma(obs, m):
+    s = obs.sigma[m]
+    return None if not np.any(np.isfinite(s)) else np.nan_to_num(s)
+
+
+def save(fig, path: Path) -> Path:
+    """Write ``fig`` atomically: to a temporary file in the same folder, then renamed."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 is for the temporary, not the figure
+        fig.savefig(tmp, format=path.suffix.lstrip("."), dpi=120)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return path
+
+
+def plot_files(paths, out_dir, *, times=None, fmt: str = "png") -> dict:
+    """Figures from result files (``*.nc``: runs or a fit) and observation CSVs (``*.csv``,
+    the calibration format): {name: written path}."""
+    from calibration import observations as obs_mod
+
+    if fmt not in ("png", "pdf"):
+        raise PlotError(f"--format {fmt}: accepted png, pdf")
+    results, fits, observations = [], [], []
+    for p in map(Path, paths):
+        if not p.exists():
+            raise PlotError(f"{p}: no such file")
+        if p.suffix == ".csv":
+            observations.append(obs_mod.load_csv(p))
+        elif p.suffix == ".nc":
+            ds = xr.load_dataset(p)
+            if is_fit(ds):
+                fits.append(ds)
+            elif "depth" in ds:
+                results.append(ds)
+            else:
+                raise PlotError(f"{p}: neither a jaxsph result (no 'depth') nor a calibration result (no 'loss')")
+        else:
+            raise PlotError(f"{p}: accepted .nc (results) and .csv (observations)")
+    if not results and not fits:
+        raise PlotError("give at least one result file (.nc)")
+    out = Path(out_dir)
+    written = {}
+    if results:
+        times = default_times(results, observations) if times is None else list(times)
+        written["profiles"] = save(profiles(results, observations, times), out / f"profiles.{fmt}")
+        try:
+            written["hydrographs"] = save(hydrographs(results, observations), out / f"hydrographs.{fmt}")
+        except PlotError:
+            pass  # no gauge and no observation point: nothing to draw
+        written["front"] = save(front(results, observations), out / f"front.{fmt}")
+        if results[0].sizes.get("section", 0):
+            written["sections"] = save(sections(results, times), out / f"sections.{fmt}")
+    for k, fit in enumerate(fits):
+        written[f"fit_history{k or ''}"] = save(fit_history(fit), out / f"fit_history{k or ''}.{fmt}")
+    return written
