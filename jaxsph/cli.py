@@ -60,6 +60,10 @@ def _parser():
                     help="profile and section times (default: the depth observations' times, else 4 outputs)")
     pl.add_argument("--format", default="png", choices=["png", "pdf"])
 
+    v = sub.add_parser("vtk", help="particle snapshots of a result as VTK files for ParaView (.vtp + .pvd)")
+    v.add_argument("result", help="a result with snapshots (jaxsph run ... --snapshots)")
+    v.add_argument("--out", help="folder (default: RESULT_vtk next to it)")
+
     sub.add_parser("cases", help="list the built-in cases")
     sub.add_parser("schema", help="print the case TOML reference (fields, defaults, accepted ranges)")
     return ap
@@ -200,6 +204,23 @@ def main(argv=None) -> int:
             return _gradient_report(args)
         if args.command == "plot":
             return _plot(args)
+        if args.command == "vtk":
+            from pathlib import Path
+
+            from . import io, vtk
+
+            src = Path(args.result)
+            if not src.exists():
+                print(f"error: {src}: no such file", file=sys.stderr)
+                return 2
+            try:
+                pvd = vtk.write_snapshots(io.read_netcdf(src), Path(args.out) if args.out else
+                                          src.with_name(src.stem + "_vtk"))
+            except vtk.VTKError as err:
+                print(f"error: {err}", file=sys.stderr)
+                return 2
+            print(f"wrote {pvd} (open it in ParaView)", file=sys.stderr)
+            return 0
         if args.command == "cases":
             from .cases import builtin_cases, load_case
 
