@@ -399,11 +399,14 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
         cs = collapse.attach(cs, ret)
     nb3 = list3(cs)
     cs = jax.jit(init_fn)(cs, nb2, nb3, params)
-    records, times = [], []
+    records, times, snaps = [], [], []
+    want_snaps = bool(case.output["snapshots"])
 
     def record(c, step):
         records.append(jax.device_get(observe(c, params)))
         times.append(step * cs_.dt)
+        if want_snaps:
+            snaps.append(snapshot(c, ret))
 
     record(cs, 0)
     t_compile = _time.perf_counter()
@@ -446,11 +449,11 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
                     else "more particles near it than its work arrays hold")
             msg = (f"return interface at x = {ret.x} m: {what}; results after t = {times[-1]:.6g} s would be "
                    "wrong")
-            raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("stopped: " + msg)))
+            raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("stopped: " + msg), snaps))
         if bool(new.overflow):
             msg = (f"coupling interface at x = {iface.x} m: more than {iface.buffer} 2-D particles in its band "
                    "(the interface buffer); results after t = {:.6g} s would be wrong".format(times[-1]))
-            raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("stopped: " + msg)))
+            raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("stopped: " + msg), snaps))
         f_step = int(f_step)
         if f_step >= 0:
             which = "2-D" if int(f_set) == 2 else "3-D"
@@ -458,7 +461,7 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
             bad = np.flatnonzero(np.asarray(f2 if int(f_set) == 2 else f3))
             msg = f"{which} set: " + simulate.fault_message(f_step, cs_.dt, int(f_code), bad, st, times[-1])
             msg += _one_way_hint(int(f_set), int(f_code), bad, st, iface, ret)
-            raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("stopped: " + msg)),
+            raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("stopped: " + msg), snaps),
                                   step=f_step, time=f_step * cs_.dt, particles=bad)
         cs, nb2, nb3 = new, nb2n, nb3n
         step += cs_.output_every
@@ -470,7 +473,7 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
             compiled = lower(cs, nb2, nb3, step)
         prog.update(step)
     prog.update(step, final=True)
-    ds = _dataset(cs_, times, records, meta())
+    ds = _dataset(cs_, times, records, meta(), snaps)
     ds.attrs["buffer_slots_3d"] = int(cs.three.capacity)
     coupling.warn_if_not_one_way(ds.interface_froude.values, ds.interface_depth.values,
                                  int(ds.backflow_particles.values[-1]), cs_.case.d, iface.x)
@@ -496,8 +499,45 @@ def _one_way_hint(which: int, code: int, bad, state, iface: coupling.Interface, 
             "of where the flow goes back, or use the full 3-D model")
 
 
-def _dataset(cs_: CoupledSetup, times, records, meta):
-    ds = io.make_dataset(cs_.three, times, records, [], meta)
+def snapshot(cs: coupling.CoupledState, ret=None) -> dict:
+    """The real particles of both sets at one output (numpy): 2-D ones at y = 0 (not the
+    ghosts, nodes or nurseries, which are the other set's water), 3-D ones (not the images);
+    ``set`` says which, ``mass`` is per unit width for a 2-D particle, kg for a 3-D one."""
+    two, three = jax.device_get(cs.two), jax.device_get(cs.three)
+    phase = np.asarray(cs.phase)
+    real2 = np.asarray(two.active) & (phase != coupling.GHOST)
+    if ret is not None:
+        real2 &= (phase != collapse.NODE) & (phase != collapse.NURSERY)
+    real3 = np.asarray(three.active) & ~np.asarray(cs.image)
+    n2 = real2.size
+    lift = lambda a: np.stack([a[:, 0], np.zeros(n2, a.dtype), a[:, 1]], -1)
+    return {"position": np.concatenate([lift(np.asarray(two.position)), np.asarray(three.position)]),
+            "velocity": np.concatenate([lift(np.asarray(two.velocity)), np.asarray(three.velocity)]),
+            "density": np.concatenate([np.asarray(two.density), np.asarray(three.density)]),
+            "active": np.concatenate([real2, real3]),
+            "mass": np.concatenate([np.asarray(two.mass), np.asarray(three.mass)]),
+            "set": np.concatenate([np.full(n2, 2, np.int8), np.full(real3.size, 3, np.int8)])}
+
+
+def _padded(snaps):
+    """Snapshots padded to one particle count (the 3-D buffer may have grown): inactive slots."""
+    n = max(s["active"].size for s in snaps)
+    out = []
+    for s in snaps:
+        k = n - s["active"].size
+        out.append({key: np.concatenate([v, np.zeros((k,) + v.shape[1:], v.dtype)]) for key, v in s.items()})
+    return out
+
+
+def _dataset(cs_: CoupledSetup, times, records, meta, snaps=()):
+    snaps = _padded(snaps) if snaps else []
+    ds = io.make_dataset(cs_.three, times, records, snaps, meta)
+    if snaps:
+        ds["particle_mass"] = (("time", "particle"), np.stack([s["mass"] for s in snaps]),
+                               {"units": "kg (3-D) or kg m-1 (2-D)", "long_name": "particle mass"})
+        ds["particle_set"] = (("time", "particle"), np.stack([s["set"] for s in snaps]),
+                              {"long_name": "model of the particle", "flag_values": np.array([2, 3], np.int8),
+                               "flag_meanings": "width_averaged_2d full_3d"})
     ds.attrs["model"] = "coupled 2-D/3-D"
     for name, (units, long_name) in _EXTRA.items():
         ds[name] = ("time", np.stack([np.asarray(r[name]) for r in records]), {"units": units, "long_name": long_name})

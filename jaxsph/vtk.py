@@ -123,11 +123,19 @@ def write_snapshots(ds: xr.Dataset, folder, *, name: str | None = None) -> Path:
             vel3[:, 0], vel3[:, 2] = vel[:, 0], vel[:, 1]
         else:
             pts[:], vel3[:] = pos, vel
+        if sets is not None:  # a coupled run: each set's column depth on its own (2-D: per unit width)
+            depth = np.zeros(pos.shape[0])
+            for k_set, cols in ((2, [0, 2]), (3, [0, 1, 2])):
+                sel = st == k_set
+                if sel.any():
+                    depth[sel] = column_depth(pos[sel][:, cols], m[sel], np.ones(sel.sum(), bool), d=d, rho0=rho0)
+        else:
+            depth = column_depth(pos, m, np.ones(pos.shape[0], bool), d=d, rho0=rho0)
         data = {
             "velocity": vel3,
             "pressure": np.asarray(eos.pressure(rho.astype(np.float64), rho0, c_s, gamma), np.float32),
             "density": rho.astype(np.float32),
-            "depth": column_depth(pos, m, np.ones(pos.shape[0], bool), d=d, rho0=rho0).astype(np.float32),
+            "depth": depth.astype(np.float32),
             "set": st,
         }
         fname = f"{name}_{k:04d}.vtp"

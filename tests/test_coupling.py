@@ -62,6 +62,9 @@ def test_interface_buffer_overflow_is_flagged():
 @pytest.fixture(scope="module")
 def straight_runs():
     case = jaxsph.load_case(CASE).with_overrides(t_end=0.5)
+    raw = case.raw
+    raw.setdefault("output", {})["snapshots"] = True  # both sets' particles, for test_snapshots_...
+    case = jaxsph.cases.case_from_dict(raw, path=case.path)
     # a 3-D buffer started far too small (100 slots for ~200 in use): it must grow, between
     # chunks or by re-running the chunk that ran out, without changing the physics below
     small = coupled.setup_coupled(case, initial_capacity3=100)
@@ -181,3 +184,28 @@ def test_a_surge_back_through_the_interface_is_reported():
             assert any(issubclass(w.category, RuntimeWarning) and "one-way" in str(w.message) for w in caught)
     wet = ds.interface_depth.values > case.d
     assert int(ds.backflow_particles.values[-1]) > 0 or np.any(ds.interface_froude.values[wet] < 1.0)
+
+
+def test_snapshots_hold_both_sets_and_go_to_paraview(straight_runs, tmp_path):
+    """A coupled run's snapshots: every real particle of both sets once (2-D ones at y = 0,
+    not ghosts; 3-D ones, not images), marked by set, padded over the 3-D buffer's growth;
+    the VTK files carry the sets and each set's column depth."""
+    from jaxsph import vtk
+
+    _, ds, _, _ = straight_runs
+    act = ds.particle_active.values.astype(bool)
+    sets = ds.particle_set.values
+    np.testing.assert_array_equal((act & (sets == 2)).sum(1), ds.particles_2d.values)
+    np.testing.assert_array_equal((act & (sets == 3)).sum(1), ds.particles_3d.values)
+    two = act & (sets == 2)
+    assert np.all(ds.particle_position.values[..., 1][two] == 0)
+    mass = ds.particle_mass.values
+    m = (np.where(two, mass, 0).sum(1) * ds.attrs["interface_width_m"]
+         + np.where(act & (sets == 3), mass, 0).sum(1))
+    np.testing.assert_allclose(m, ds.total_mass.values, rtol=1e-6)
+    pvd = vtk.write_snapshots(ds, tmp_path)
+    last = sorted(tmp_path.glob("*.vtp"))[-1]
+    text = last.read_text()
+    assert 'Name="set"' in text and f'NumberOfPoints="{int(act[-1].sum())}"' in text
+    assert pvd.exists()
+
