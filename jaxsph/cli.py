@@ -34,6 +34,10 @@ def _parser():
                         "whose water rests on its bed; cell size [oned] dx, default d/2)")
     r.add_argument("--dx", type=_positive, metavar="METRES", help="1-D model: cell size (m)")
     r.add_argument("--snapshots", action="store_true", help="store particle positions/velocities at outputs")
+    r.add_argument("--checkpoint-every", type=int, metavar="N",
+                   help="write a restart file OUT.restart.npz every N output intervals (and on interruption)")
+    r.add_argument("--resume", action="store_true",
+                   help="continue from OUT.restart.npz (written by --checkpoint-every or an interruption)")
     r.add_argument("--quiet", action="store_true", help="no progress display")
 
     c = sub.add_parser("calibrate", help="fit avis, bvis, h/d to observations (a calibration job)")
@@ -87,6 +91,8 @@ def _run(args) -> int:
     if args.snapshots:
         raw.setdefault("output", {})["snapshots"] = True
     dims = {"2d": 2, "3d": 3}.get(args.model)
+    if (args.checkpoint_every is not None or args.resume) and args.model in ("1d", "coupled"):
+        raise cases.CaseError("--checkpoint-every/--resume: the 2-D and 3-D SPH models only, so far")
     if args.dx is not None and args.model != "1d":
         raise cases.CaseError("--dx: only for --model 1d (the SPH models take --d)")
     case = cases.case_from_dict(raw, path=case.path).with_overrides(
@@ -107,15 +113,36 @@ def _run(args) -> int:
             f"coupled 2-D/3-D (interface x = {s.iface.x:g} m, {s.iface.rows} rows across)"
         runner = lambda: coupled.run_coupled(case, setup_=s, progress=not args.quiet)
     else:
+        from . import restart
+
         s = simulate.setup(case)
         n, what = int(s.initial.active.sum()), f"{case.dimensions}-D"
-        runner = lambda: simulate.run(case, setup_=s, progress=not args.quiet)
+        ck = None
+        if args.checkpoint_every is not None or args.resume:
+            ck = restart.Checkpoint(f"{args.out}.restart.npz", every=args.checkpoint_every or 10)
+        runner = lambda: simulate.run(case, setup_=s, progress=not args.quiet, checkpoint=ck, resume=args.resume)
     if not args.quiet:
         size = f"{n} cells" if args.model == "1d" else f"{n} particles, d = {case.d:g} m"
         print(f"jaxsph {__version__}: case '{case.name}', {what}, {size}, "
               f"dt = {s.dt:.3g} s, {s.n_steps} steps, {case.time['precision']}", file=sys.stderr)
+    import signal
+    import threading
+
+    from .restart import RestartError
+
+    def _terminate(signum, frame):  # SIGTERM (a batch system's stop) ends the run like Ctrl-C
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminate)
     try:
         ds = runner()
+    except RestartError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:  # a model without interruption handling: nothing valid to write
+        print("interrupted", file=sys.stderr)
+        return 130
     except (simulate.SimulationError, saint_venant_error()) as err:
         print(f"error: {err}", file=sys.stderr)
         if err.partial is not None:

@@ -10,6 +10,7 @@ a particle outside the domain -> stop with a diagnostic, keeping what was comput
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
 import time as _time
 from typing import Callable
@@ -386,13 +387,19 @@ class Progress:
 
 
 def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: bool = False,
-        setup_: Setup | None = None, snapshots: bool | None = None, return_state: bool = False):
+        setup_: Setup | None = None, snapshots: bool | None = None, return_state: bool = False,
+        checkpoint=None, resume: bool = False):
     """Run a case to its end time; returns the result ``xarray.Dataset``
     (and the final :class:`ParticleState` with ``return_state=True``).
 
-    Raises :class:`SimulationError` on a blow-up, with the outputs so far in ``.partial``.
+    checkpoint: a :class:`jaxsph.restart.Checkpoint` (restart file every N outputs and on
+    interruption); with ``resume=True`` the run continues from that file when it exists,
+    and gives the uninterrupted run's result bit for bit.
+
+    Raises :class:`SimulationError` on a blow-up or an interruption (KeyboardInterrupt), with
+    the outputs so far in ``.partial``.
     """
-    from . import io
+    from . import io, restart
 
     if isinstance(case, str):
         case = cases_mod.load_case(case)
@@ -416,49 +423,83 @@ def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: b
             snap_list.append(jax.device_get({"position": st.position, "velocity": st.velocity,
                                              "density": st.density, "active": st.active}))
 
-    record(state, 0)
+    step = 0
+    wall = 0.0
+    reallocations = 0
+    if resume and checkpoint is None:
+        raise ValueError("resume=True needs checkpoint= (the restart file to continue from)")
+    if resume and os.path.exists(checkpoint.path):
+        if not hasattr(s.builder, "_list"):
+            raise ValueError("resume: only the 'cells' neighbour builder can be restored from a restart file")
+        state, nbrs, step, times, records, snap_list, wall, reallocations = restart.load(
+            checkpoint.path, state_template=state, builder=s.builder, case_toml=case.to_toml(),
+            params=params.as_dict())
+    else:
+        record(state, 0)
+
+    def save_checkpoint():
+        if checkpoint is not None:
+            restart.save(checkpoint.path, state=state, nbrs=nbrs, step=step, times=times, records=records,
+                         snapshots=snap_list, wall=wall, reallocations=reallocations,
+                         case_toml=case.to_toml(), params=params.as_dict())
     # Compile outside the timed loop: wall_time_s measures stepping only.
     t_compile = _time.perf_counter()
     compiled = advance.lower(state, nbrs, params, jnp.asarray(0, jnp.int32)).compile()
     compile_s = _time.perf_counter() - t_compile
     n_active = int(np.sum(np.asarray(s.initial.active)))
     prog = Progress(s.n_steps, s.dt, n_active, enabled=progress)
-    wall = 0.0
-    reallocations = 0
-    step = 0
     meta = lambda: {"wall_time_s": wall, "compile_time_s": compile_s, "n_steps": step,
                     "reallocations": reallocations}
-    for chunk in range(s.n_outputs):
-        start_state, start_nbrs = state, nbrs
-        for attempt in range(MAX_REALLOCATIONS + 1):
-            t0 = _time.perf_counter()
-            out = compiled(start_state, start_nbrs, params, jnp.asarray(step, jnp.int32))
-            jax.block_until_ready(out)
-            wall += _time.perf_counter() - t0
-            new_state, new_nbrs, f_step, f_code, f_mask = out
-            if not nb_mod.overflowed(new_nbrs):
-                break
-            if attempt >= 1 and int(f_step) >= 0:
-                # A fault that survives a re-allocation is real (NaN positions also
-                # overflow the cell list); report it instead of growing the buffer.
-                break
-            # Overflow: the chunk's pairs were incomplete. Re-size from the chunk start and redo it.
-            reallocations += 1
-            start_nbrs = s.builder.reallocate(start_nbrs, extra_capacity=int(2 ** attempt))
-            compiled = advance.lower(start_state, start_nbrs, params,
-                                     jnp.asarray(step, jnp.int32)).compile()
-        else:
-            raise SimulationError(f"neighbour buffer still overflowing after {MAX_REALLOCATIONS} re-allocations")
-        f_step = int(f_step)
-        if f_step >= 0:
-            bad = np.flatnonzero(np.asarray(f_mask))
-            msg = fault_message(f_step, s.dt, int(f_code), bad, new_state, times[-1])
-            partial = io.make_dataset(s, times, records, snap_list, {**meta(), "status": "stopped: " + msg})
-            raise SimulationError(msg, partial=partial, step=f_step, time=f_step * s.dt, particles=bad)
-        state, nbrs = new_state, new_nbrs
-        step += s.output_every
-        record(state, step)
-        prog.update(step)
+    try:
+        for chunk in range(step // s.output_every, s.n_outputs):
+            state, nbrs, compiled, wall, reallocations = _chunk(
+                s, compiled, advance, state, nbrs, params, step, wall, reallocations, times, records, snap_list, meta)
+            step += s.output_every
+            record(state, step)
+            if checkpoint is not None and (chunk + 1) % checkpoint.every == 0:
+                save_checkpoint()
+            prog.update(step)
+    except KeyboardInterrupt:
+        save_checkpoint()
+        msg = (f"interrupted at t = {times[-1]:.6g} s (step {step}); results up to there are kept"
+               + (f", restart file {checkpoint.path}" if checkpoint is not None else ""))
+        raise SimulationError(msg, partial=io.make_dataset(s, times, records, snap_list,
+                                                           {**meta(), "status": "interrupted: " + msg}),
+                              step=step, time=step * s.dt) from None
     prog.update(step, final=True)
     ds = io.make_dataset(s, times, records, snap_list, meta())
     return (ds, state) if return_state else ds
+
+
+def _chunk(s, compiled, advance, state, nbrs, params, step, wall, reallocations, times, records, snap_list, meta):
+    """One output interval: the compiled chunk, re-run with a larger neighbour buffer on
+    overflow, its fault record turned into a :class:`SimulationError`."""
+    from . import io
+
+    start_state, start_nbrs = state, nbrs
+    for attempt in range(MAX_REALLOCATIONS + 1):
+        t0 = _time.perf_counter()
+        out = compiled(start_state, start_nbrs, params, jnp.asarray(step, jnp.int32))
+        jax.block_until_ready(out)
+        wall += _time.perf_counter() - t0
+        new_state, new_nbrs, f_step, f_code, f_mask = out
+        if not nb_mod.overflowed(new_nbrs):
+            break
+        if attempt >= 1 and int(f_step) >= 0:
+            # A fault that survives a re-allocation is real (NaN positions also
+            # overflow the cell list); report it instead of growing the buffer.
+            break
+        # Overflow: the chunk's pairs were incomplete. Re-size from the chunk start and redo it.
+        reallocations += 1
+        start_nbrs = s.builder.reallocate(start_nbrs, extra_capacity=int(2 ** attempt))
+        compiled = advance.lower(start_state, start_nbrs, params,
+                                 jnp.asarray(step, jnp.int32)).compile()
+    else:
+        raise SimulationError(f"neighbour buffer still overflowing after {MAX_REALLOCATIONS} re-allocations")
+    f_step = int(f_step)
+    if f_step >= 0:
+        bad = np.flatnonzero(np.asarray(f_mask))
+        msg = fault_message(f_step, s.dt, int(f_code), bad, new_state, times[-1])
+        partial = io.make_dataset(s, times, records, snap_list, {**meta(), "status": "stopped: " + msg})
+        raise SimulationError(msg, partial=partial, step=f_step, time=f_step * s.dt, particles=bad)
+    return new_state, new_nbrs, compiled, wall, reallocations

@@ -1,0 +1,72 @@
+"""Long runs: restart checkpoints, --resume, and interruption leaving valid output."""
+import numpy as np
+import pytest
+
+import jaxsph
+from jaxsph import cli, io, restart, simulate
+
+
+def _interrupt_after(monkeypatch, n_chunks):
+    """Make the n-th output interval raise KeyboardInterrupt (what Ctrl-C / SIGTERM does)."""
+    real, calls = simulate._chunk, {"n": 0}
+
+    def chunk(*args, **kw):
+        calls["n"] += 1
+        if calls["n"] > n_chunks:
+            raise KeyboardInterrupt
+        return real(*args, **kw)
+
+    monkeypatch.setattr(simulate, "_chunk", chunk)
+
+
+def test_interrupted_run_resumes_to_the_uninterrupted_result_bit_for_bit(tmp_path, monkeypatch):
+    """A dam break (chaotic at particle scale, so any difference in the pairs' order would
+    grow): interrupted after 5 of its outputs, resumed from the restart file, equal to the run
+    that was never interrupted in every variable, exactly."""
+    case = jaxsph.load_case("ritter").with_overrides(d=0.02, t_end=0.3)
+    whole = jaxsph.run(case)
+    ck = restart.Checkpoint(tmp_path / "r.ckpt.npz", every=4)
+    with monkeypatch.context() as m:
+        _interrupt_after(m, 5)
+        with pytest.raises(jaxsph.SimulationError, match="interrupted") as info:
+            jaxsph.run(case, checkpoint=ck)
+    part = info.value.partial
+    assert part.attrs["status"].startswith("interrupted") and part.sizes["time"] == 6
+    assert ck.path.exists()
+    resumed = jaxsph.run(case, checkpoint=ck, resume=True)
+    for name in ("depth", "gauge_depth", "front_x", "total_mass", "kinetic_energy", "max_speed"):
+        np.testing.assert_array_equal(resumed[name].values, whole[name].values, err_msg=name)
+    np.testing.assert_array_equal(resumed.time.values, whole.time.values)
+    assert resumed.attrs["n_steps"] == whole.attrs["n_steps"]
+
+
+def test_restart_file_of_another_case_is_refused(tmp_path):
+    case = jaxsph.load_case("hydrostatic").with_overrides(t_end=0.04)
+    raw = case.raw
+    raw["time"]["output_interval"] = 0.01
+    case = jaxsph.cases.case_from_dict(raw, path=case.path)
+    ck = restart.Checkpoint(tmp_path / "h.npz", every=1)
+    jaxsph.run(case, checkpoint=ck)
+    assert ck.path.exists()
+    with pytest.raises(restart.RestartError, match="another case"):
+        jaxsph.run(case.with_overrides(t_end=0.05), checkpoint=ck, resume=True)
+    with pytest.raises(restart.RestartError, match="other parameters"):
+        jaxsph.run(case, jaxsph.simulate.params_from_case(case.with_overrides(bvis=0.002)), checkpoint=ck,
+                   resume=True)
+    with pytest.raises(ValueError, match="every"):
+        restart.Checkpoint(tmp_path / "x.npz", every=0)
+
+
+def test_cli_checkpoint_and_resume(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "r.nc"
+    args = ["run", "hydrostatic", "--out", str(out), "--t-end", "0.2", "--d", "0.02", "--checkpoint-every", "1",
+            "--quiet"]
+    with monkeypatch.context() as m:
+        _interrupt_after(m, 2)
+        assert cli.main(args) == 3  # interrupted: the partial result is written, and the restart file
+    assert "interrupted" in capsys.readouterr().err
+    part = io.read_netcdf(out)
+    assert part.attrs["status"].startswith("interrupted")
+    assert (tmp_path / "r.nc.restart.npz").exists()
+    assert cli.main(args + ["--resume"]) == 0
+    assert io.read_netcdf(out).attrs["status"] == "complete"
