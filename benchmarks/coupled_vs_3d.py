@@ -1,6 +1,8 @@
 """The coupled 2-D/3-D model against the full 3-D model of the same case, side by side in
 one process (issue 5; the paper's Table 3): stepping wall time and its ratio, particles,
-and the axis depth difference (max and RMSE over the wet axis) at the output times.
+and the axis depth difference (max and RMSE over the wet axis) at the output times; with the 1-D
+Saint-Venant model of the same case (the paper's reference) and, with --save DIR, the three results
+as netCDF for `jaxsph plot`.
 
     python benchmarks/coupled_vs_3d.py                               # straight-coupled to its t_end
     python benchmarks/coupled_vs_3d.py rajar-case1 --t-end 2 --d 0.039
@@ -21,7 +23,7 @@ import numpy as np
 
 
 def compare(name: str, d: float | None, t_end: float | None, x_return: float | None = None,
-            progress: bool = False):
+            progress: bool = False, save: str | None = None):
     import jaxsph
     from jaxsph import coupled
 
@@ -62,13 +64,26 @@ def compare(name: str, d: float | None, t_end: float | None, x_return: float | N
     if "return_mass" in dc:
         print(f"  returned to 2-D at x = {dc.attrs['return_x_m']} m: {float(dc.return_mass[-1]):.4g} kg "
               f"of {float(dc.total_mass[0]):.4g} kg")
-    print("  time (s)   max |coupled - 3-D| (m)   RMSE (m)   over the wet axis")
+    from jaxsph import saint_venant
+
+    d1 = saint_venant.run(case)  # the paper's comparison model, same case, dx = d/2
+    print(f"  1-D Saint-Venant (dx = {d1.attrs['cell_size_m']:.3g} m, {d1.attrs['cells']} cells): "
+          f"{d1.attrs['wall_time_s']:.2f} s")
+    print("  time (s)   max |coupled - 3-D| (m)   RMSE (m)   over the wet axis;   RMSE |3-D - 1-D|, |coupled - 1-D| (m)")
     for k in range(dc.sizes["time"]):
         a, b = dc.depth.values[k], d3.depth.values[k]
         wet = (a > 0.5 * case.d) | (b > 0.5 * case.d)
         if wet.any():
             diff = (a - b)[wet]
-            print(f"  {float(dc.time[k]):8.3f}   {np.max(np.abs(diff)):10.4f}   {np.sqrt(np.mean(diff**2)):10.4f}")
+            one = d1.depth.interp(x=dc.x.values).sel(time=float(dc.time[k]), method="nearest").values
+            r3, rc = (np.sqrt(np.mean((v - one)[wet] ** 2)) for v in (b, a))
+            print(f"  {float(dc.time[k]):8.3f}   {np.max(np.abs(diff)):10.4f}   {np.sqrt(np.mean(diff**2)):10.4f}"
+                  f"   {r3:10.4f}   {rc:10.4f}")
+    if save:
+        from jaxsph import io
+
+        for tag, ds in (("coupled", dc), ("3d", d3), ("1d", d1)):
+            print(f"  wrote {io.write_netcdf(ds, os.path.join(save, f'{name}_{tag}.nc'))}")
     return dc, d3
 
 
@@ -79,11 +94,12 @@ def main():
     ap.add_argument("--t-end", type=float, help="end time (s)")
     ap.add_argument("--x-return", type=float, help="add a 3-D -> 2-D return at this x (m): the chain")
     ap.add_argument("--progress", action="store_true", help="show each run's progress (stderr)")
+    ap.add_argument("--save", metavar="DIR", help="write the three results (netCDF) there, for `jaxsph plot`")
     args = ap.parse_args()
     print(f"# {time.strftime('%Y-%m-%d %H:%M')} {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores; python benchmarks/coupled_vs_3d.py {' '.join(args.cases)}")
     for name in args.cases:
-        compare(name, args.d, args.t_end, args.x_return, args.progress)
+        compare(name, args.d, args.t_end, args.x_return, args.progress, args.save)
 
 
 if __name__ == "__main__":
