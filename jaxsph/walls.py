@@ -257,22 +257,26 @@ def _block_terms(position, l, walls: Walls, h, dim: int):
     fn = bg.face_normals
     wn = np.asarray(walls.normals)
     # the corner of a plane wall (the bed, an end wall) with a face: weighted by omega
-    for a in range(len(wn)):
-        for f in range(len(fn)):
-            if abs(float(wn[a] @ fn[f])) < ORTHOGONAL_TOL:
-                dq_a, dq_f = corner_volume_gradient(l[:, a], jnp.maximum(bg.face_distance[:, f], 0.0), h, dim)
-                w = bg.face_weight[:, f]
-                grad = grad + w[:, None] * (dq_a[:, None] * walls.normals[a]
-                                            + dq_f[:, None] * jnp.asarray(fn[f], position.dtype))
+    pairs = [(a, f) for a in range(len(wn)) for f in range(len(fn)) if abs(float(wn[a] @ fn[f])) < ORTHOGONAL_TOL]
+    if pairs:  # all in one evaluation (N, P), as in _tabulated
+        ia, jf = (np.array(v) for v in zip(*pairs))
+        dq_a, dq_f = corner_volume_gradient(l[:, ia], jnp.maximum(bg.face_distance[:, jf], 0.0), h, dim)
+        w = bg.face_weight[:, jf]
+        fnj = jnp.asarray(np.stack([fn[f] for f in jf]), position.dtype)
+        grad = grad + (w * dq_a) @ walls.normals[ia] + (w * dq_f) @ fnj
     return grad, (fn, bg.face_distance, bg.face_weight, bg.face_integrals)
 
 
 def _tabulated(l, walls: Walls, h, dim: int):
     """Wall integrals and corner gradient of particles at distances ``l`` (K, W)."""
     grad = jnp.zeros(l.shape[:1] + (dim,), l.dtype)
-    for a, b in corner_pairs(walls):
-        dq_a, dq_b = corner_volume_gradient(l[:, a], l[:, b], h, dim)
-        grad = grad + dq_a[:, None] * walls.normals[a] + dq_b[:, None] * walls.normals[b]
+    pairs = corner_pairs(walls)
+    if pairs:
+        # all corners in one evaluation (N, P): one set of table gathers in the traced graph,
+        # not one per corner (8 in a 3-D box), which was most of the step's trace and compile time
+        ia, ib = (np.array(v) for v in zip(*pairs))
+        dq_a, dq_b = corner_volume_gradient(l[:, ia], l[:, ib], h, dim)
+        grad = grad + dq_a @ walls.normals[ia] + dq_b @ walls.normals[ib]
     return wall_integrals(l, h, dim), grad
 
 

@@ -41,15 +41,13 @@ def test_interrupted_run_resumes_to_the_uninterrupted_result_bit_for_bit(tmp_pat
 
 
 def test_restart_file_of_another_case_is_refused(tmp_path):
-    case = jaxsph.load_case("hydrostatic").with_overrides(t_end=0.04)
-    raw = case.raw
-    raw["time"]["output_interval"] = 0.01
-    case = jaxsph.cases.case_from_dict(raw, path=case.path)
+    # the CLI test's run (the same compiled chunk: the XLA cache serves both)
+    case = jaxsph.load_case("hydrostatic").with_overrides(t_end=0.2, d=0.02)
     ck = restart.Checkpoint(tmp_path / "h.npz", every=1)
     jaxsph.run(case, checkpoint=ck)
     assert ck.path.exists()
     with pytest.raises(restart.RestartError, match="another case"):
-        jaxsph.run(case.with_overrides(t_end=0.05), checkpoint=ck, resume=True)
+        jaxsph.run(case.with_overrides(t_end=0.25), checkpoint=ck, resume=True)
     with pytest.raises(restart.RestartError, match="other parameters"):
         jaxsph.run(case, jaxsph.simulate.params_from_case(case.with_overrides(bvis=0.002)), checkpoint=ck,
                    resume=True)

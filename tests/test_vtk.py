@@ -27,10 +27,9 @@ def _read_vtp(path):
 
 
 def test_snapshots_of_a_resting_column_decode_to_its_particles(tmp_path, capsys):
-    case = jaxsph.load_case("hydrostatic").with_overrides(t_end=0.02)
+    case = jaxsph.load_case("hydrostatic").with_overrides(t_end=0.2, d=0.02)  # as tests/test_restart.py's
     raw = case.raw
     raw["output"] = {**raw.get("output", {}), "snapshots": True}
-    raw["time"]["output_interval"] = 0.01
     ds = jaxsph.run(jaxsph.cases.case_from_dict(raw))
     path = io.write_netcdf(ds, tmp_path / "r.nc")
     assert cli.main(["vtk", str(path), "--out", str(tmp_path / "v")]) == 0
