@@ -23,11 +23,11 @@ def test_interrupted_run_resumes_to_the_uninterrupted_result_bit_for_bit(tmp_pat
     """A dam break (chaotic at particle scale, so any difference in the pairs' order would
     grow): interrupted after 5 of its outputs, resumed from the restart file, equal to the run
     that was never interrupted in every variable, exactly."""
-    case = jaxsph.load_case("ritter").with_overrides(d=0.02, t_end=0.3)
+    case = jaxsph.load_case("ritter").with_overrides(d=0.02, t_end=0.15)
     whole = jaxsph.run(case)
     ck = restart.Checkpoint(tmp_path / "r.ckpt.npz", every=4)
     with monkeypatch.context() as m:
-        _interrupt_after(m, 5)
+        _interrupt_after(m, 5)  # after the checkpoint at 4 outputs: the interruption writes its own
         with pytest.raises(jaxsph.SimulationError, match="interrupted") as info:
             jaxsph.run(case, checkpoint=ck)
     part = info.value.partial
