@@ -1,7 +1,5 @@
 """The 1-D Saint-Venant model (jaxsph.saint_venant): Ritter and Stoker with the SPH tests'
 tolerances, a lake at rest across width and bed steps, mass, friction, derivatives, CLI."""
-import math
-
 import jax
 import jax.numpy as jnp
 import numpy as np
