@@ -163,15 +163,11 @@ def fit_history(fit: xr.Dataset):
     axes[0].set_ylabel(f"loss ({fit.loss.attrs.get('units', '1')})")
     for ax, name in zip(axes[1:], names):
         ax.plot(it, fit.theta.sel(parameter=name).values, "o-")
-        ax.set_ylabel(f"{name} ({_parameter_unit(name)})")
+        ax.set_ylabel(f"{name} (1)")  # avis, bvis, h/d are dimensionless
     for ax in axes:
         ax.set_xlabel("iteration (1)")
     axes[0].set_title(fit.attrs.get("title", "calibration"))
     return fig
-
-
-def _parameter_unit(name: str) -> str:
-    return {"avis": "1", "bvis": "1", "h_over_d": "1"}.get(name, "1")
 
 
 def _name(obs) -> str:

@@ -222,9 +222,8 @@ def _velocity(h, q_per_width, dry):
     return jnp.sqrt(2.0) * h * q_per_width / jnp.sqrt(h4 + jnp.maximum(h4, dry**4))
 
 
-def make_step(s: Setup):
-    """Pure ``step(state, manning) -> state`` of one time step (forward Euler with the
-    first-order fluxes); ``manning`` (s m^-1/3) may be traced (differentiable)."""
+def _make_update(s: Setup):
+    """``update(state, manning) -> (state, Courant number of the input state)``."""
     gr = s.grid
     dt, dx, g = s.dt, gr.dx, s.g
     dtype = s.initial.area.dtype
@@ -240,9 +239,11 @@ def make_step(s: Setup):
         zl = jnp.concatenate([z[:1], z, z[-1:]])
         return hl, ul, bl, zl
 
-    def step(st: State, n_m) -> State:
+    def update(st: State, n_m):
+        """(the next state, the Courant number max(|u| + 2c) dt/dx of this one)."""
         h = st.area / b
         u = _velocity(h, st.discharge / b, dry)
+        courant = jnp.max(jnp.abs(u) + 2.0 * jnp.sqrt(g * h)) * dt / dx
         hg, ug, bg, zg = ghosts(h, u)
         hL, hR, uL, uR = hg[:-1], hg[1:], ug[:-1], ug[1:]
         bL, bR, zL, zR = bg[:-1], bg[1:], zg[:-1], zg[1:]
@@ -267,27 +268,28 @@ def make_step(s: Setup):
         q = jnp.where(area / b > dry, q, 0.0)
         out = st.outflow + dt * (jnp.where(gr.downstream_wall, 0.0, mass[-1])
                                  - jnp.where(gr.upstream_wall, 0.0, mass[0]))
-        return State(area, q, out)
+        return State(area, q, out), courant
 
-    return step
+    return update
+
+
+def make_step(s: Setup):
+    """Pure ``step(state, manning) -> state`` of one time step (forward Euler with the
+    first-order fluxes); ``manning`` (s m^-1/3) may be traced (differentiable)."""
+    update = _make_update(s)
+    return lambda st, n_m: update(st, n_m)[0]
 
 
 def make_advance(s: Setup, n_steps: int):
-    """Jitted ``advance(state, manning) -> (state, max Courant number over the steps)``."""
-    step = make_step(s)
-    b = jnp.asarray(s.grid.width, s.initial.area.dtype)
-    dry = DRY_DEPTH_FRACTION * s.h_max
-
-    def courant(st):
-        h = st.area / b
-        u = _velocity(h, st.discharge / b, dry)
-        return jnp.max(jnp.abs(u) + 2.0 * jnp.sqrt(s.g * h)) * s.dt / s.grid.dx
+    """Jitted ``advance(state, manning) -> (state, max Courant number over the steps)``
+    (each step's, from the velocities it computes anyway)."""
+    update = _make_update(s)
 
     def advance(st, manning):
         def body(carry, _):
             c, cmax = carry
-            c = step(c, manning)
-            return (c, jnp.maximum(cmax, courant(c))), None
+            c, courant = update(c, manning)
+            return (c, jnp.maximum(cmax, courant)), None
 
         (st, cmax), _ = jax.lax.scan(body, (st, jnp.zeros((), st.area.dtype)), None, length=n_steps)
         return st, cmax

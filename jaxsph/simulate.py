@@ -413,7 +413,7 @@ def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: b
     nbrs = s.builder.allocate(s.initial.position)
     if nb_mod.overflowed(nbrs):  # only a builder that sizes below the initial pairs: the accelerations need them all
         nbrs = s.builder.reallocate(nbrs, extra_capacity=1)
-    state = jax.jit(init_fn)(s.initial, nbrs, params)
+    state = s.initial
     records, times, snap_list = [], [], []
 
     def record(st, step):
@@ -435,6 +435,7 @@ def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: b
             checkpoint.path, state_template=state, builder=s.builder, case_toml=case.to_toml(),
             params=params.as_dict())
     else:
+        state = jax.jit(init_fn)(state, nbrs, params)  # a resumed state has its accelerations already
         record(state, 0)
 
     def save_checkpoint():
