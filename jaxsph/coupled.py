@@ -7,13 +7,17 @@ h and sound speed), each has its own neighbour list, and one jitted ``advance`` 
 chunk of coupled steps under ``lax.scan``; overflow, faults and progress are handled as
 in :func:`jaxsph.simulate.run`.
 
-The 3-D buffer starts with room for a few bands of images and grows between chunks (by
-half its size, or a few bands, up to n = round(b/d) slots per 2-D particle): before a
-chunk when its free slots run low, or by re-running a chunk that ran out (as for a
-neighbour overflow; slot indices are kept, so the run is the one a large buffer gives).
-Every per-slot cost of the 3-D set (wall tables, the neighbour sort) so scales with the
-particles it holds, not with the whole event's. Its neighbour list is sized on a dense
-lattice of as many particles as slots.
+The 3-D buffer follows its content, because the step costs by slots, used or not (an
+empty 3-D buffer sized for the whole reach made the coupled Rajar step cost three 2-D
+steps): it starts with what the first output interval needs, and between chunks it is
+resized (:func:`jaxsph.coupling.resize_three`: particles first, outflowed slots taken
+back) to twice the next interval's estimated need (:func:`slots_wanted`: the particles
+there plus n images for every 2-D particle that can reach the image window by then) when
+that exceeds it, and down to 1.25 times the need once the reach drains, where the saving
+outweighs the recompilation (:func:`shrink_pays`). Sizes come from a ladder of steps of at
+most 1.5 (:func:`bucket`), so few programs are compiled. A chunk that still runs out of
+free slots is re-run from its start with a larger buffer (as for a neighbour overflow).
+Its neighbour list is sized on a dense lattice of as many particles as slots.
 """
 from __future__ import annotations
 
@@ -49,15 +53,51 @@ class CoupledSetup:
         return self.output_every * self.n_outputs
 
 
-GROWTH_PARTICLES = 4  # the 3-D buffer starts with, and grows by, images for 4 bands of 2-D particles
+def bucket(n: int) -> int:
+    """The 3-D buffer size for ``n`` slots: the next of 64, 96, 128, 192, 256, 384, ...
+    (steps of at most 1.5x), so that a buffer that follows its content compiles few
+    distinct programs."""
+    size = 64
+    while size < n:
+        size = size * 3 // 2 if size & (size - 1) == 0 else size * 4 // 3
+    return size
+
+
+def celerity(case: cases_mod.Case) -> float:
+    """sqrt(g H) (m/s) of the case's highest water."""
+    return math.sqrt(case.physics["gravity"] * case.max_fluid_height)
+
+
+def slot_margin(iface: coupling.Interface) -> int:
+    """Spare 3-D slots on top of the estimated need (images of an eighth of a band, at least 4 columns)."""
+    return iface.rows * max(4, iface.buffer // 8)
+
+
+def slots_wanted(two, phase, live3: int, iface: coupling.Interface, horizon_s: float, celerity: float) -> int:
+    """3-D slots the next ``horizon_s`` seconds need (host side): the ``live3`` particles and
+    images there now, plus n images for every 2-D particle that can enter the image window
+    by then, plus :func:`slot_margin`. A particle can reach it at 1.5x (its velocity towards
+    it + ``celerity``, the long-wave speed sqrt(g H) (m/s)): water at rest is set moving by
+    a wave (a dam break's front accelerates to 2 sqrt(g H))."""
+    x = np.asarray(two.position)[:, 0]
+    u = np.maximum(np.asarray(two.velocity)[:, 0], 0.0) + celerity
+    lo, hi = iface.x - iface.window, iface.x + iface.window
+    coming = np.asarray(two.active) & (np.asarray(phase) == coupling.PLAIN) & (x < hi) & (x + 1.5 * u * horizon_s >= lo)
+    return int(live3) + iface.rows * int(np.sum(coming)) + slot_margin(iface)
+
+
+def shrink_pays(cap: int, new_cap: int, other_slots: int, remaining_s: float, compile_s: float) -> bool:
+    """Whether a smaller 3-D buffer saves more stepping time than its compilation costs
+    (twice over): the step's cost taken as proportional to the slots of both sets."""
+    return (cap - new_cap) / (cap + other_slots) * remaining_s > 2.0 * compile_s
 
 
 def setup_coupled(case: cases_mod.Case, params: Params | None = None, *,
                   initial_capacity3: int | None = None) -> CoupledSetup:
     """The two sets, the interface and the time step of a coupled run of ``case``.
 
-    initial_capacity3: slots of the 3-D buffer at the start (default: the 3-D particles
-    at t = 0 plus images for GROWTH_PARTICLES bands); it grows as needed.
+    initial_capacity3: slots of the 3-D buffer at the start (default: what the first
+    output interval needs, :func:`slots_wanted`); the run resizes it to its content.
     """
     xi = case.coupling["x_interface"]
     if xi is None:
@@ -112,8 +152,12 @@ def setup_coupled(case: cases_mod.Case, params: Params | None = None, *,
         b_max = max(bs for x0, x1, bs in part3.reaches())
         lattice = (xr - xi + 2 * iface.window) / d * math.ceil(case.max_fluid_height / d) * math.ceil(b_max / d)
         most = min(most, n3_init + nodes3 + int(1.2 * lattice))
-    start = n3_init + nodes3 + iface.rows * GROWTH_PARTICLES * iface.buffer if initial_capacity3 is None \
-        else max(n3_init + nodes3, int(initial_capacity3))
+    if initial_capacity3 is None:
+        phase = np.full(s2.initial.capacity, coupling.PLAIN)
+        start = bucket(slots_wanted(s2.initial, phase, n3_init + nodes3, iface, s2.output_every * s2.dt,
+                                    celerity(case)))
+    else:
+        start = max(n3_init + nodes3, int(initial_capacity3))
     s3 = simulate.setup(case3, params, channel=part3, dt=s2.dt, capacity=min(most, start))
     s3.model = _with_wall_capacity(s3.model, s3.initial.capacity)
     return CoupledSetup(case=case3, params=params, two=s2, three=s3, iface=iface, dt=s2.dt,
@@ -170,10 +214,18 @@ def make_coupled_step(cs_: CoupledSetup):
     def init_fn(cs, nb2, nb3, params):
         return cs.replace(two=init2(cs.two, nb2, params), three=init3(cs.three, nb3, params))
 
-    def step_fn(cs, nb2, nb3, params):
-        two, nb2 = step2(cs.two, nb2, params)
-        three, nb3 = step3(cs.three, nb3, params)
-        cs, new = coupling.exchange(cs.replace(two=two, three=three), iface)
+    def step_fn(cs, nb2, nb3, params, moving=True):
+        """One coupled step; ``moving`` False: the zero-length step (the rates at the state,
+        nothing moves, no exchange; :func:`jaxsph.simulate.scan_steps`)."""
+        two, nb2 = step2(cs.two, nb2, params, moving)
+        three, nb3 = step3(cs.three, nb3, params, moving)
+        cs = cs.replace(two=two, three=three)
+        if moving is True:
+            return interfaces(cs, nb2, nb3, params)
+        return jax.lax.cond(moving, interfaces, lambda c, b2, b3, p: (c, b2, b3), cs, nb2, nb3, params)
+
+    def interfaces(cs, nb2, nb3, params):
+        cs, new = coupling.exchange(cs, iface)
         x3 = cs.three.position
         nb3 = nb3.set(reference_position=jnp.where(new[:, None], x3, nb3.reference_position))
         # a new image closer than cutoff + skin to a 3-D particle needs its pairs now
@@ -194,26 +246,25 @@ def make_advance(cs_: CoupledSetup, n_steps: int):
     _, step_fn = make_coupled_step(cs_)
     m2, d2, m3, d3 = cs_.two.model, cs_.two.domain, cs_.three.model, cs_.three.domain
 
-    def advance(cs, nb2, nb3, params, step0):
-        def body(carry, k):
+    def advance(cs, nb2, nb3, params, step0, start=False):
+        def step(carry, k, moving):
             c, b2, b3, f_step, f_code, f_set, f2, f3 = carry
-            c, b2, b3 = step_fn(c, b2, b3, params)
+            c, b2, b3 = step_fn(c, b2, b3, params, moving)
             code2, bad2 = simulate.fault_check(c.two, m2, d2)
             code3, bad3 = simulate.fault_check(c.three, m3, d3)
             code = code2 | code3
             first = (f_step < 0) & (code > 0)
-            f_step = jnp.where(first, step0 + k + 1, f_step)
+            f_step = jnp.where(first, step0 + k, f_step)
             f_code = jnp.where(first, code, f_code)
             f_set = jnp.where(first, jnp.where(code2 > 0, 2, 3), f_set)
             f2 = jnp.where(first, bad2, f2)
             f3 = jnp.where(first, bad3, f3)
-            return (c, b2, b3, f_step, f_code, f_set, f2, f3), None
+            return c, b2, b3, f_step, f_code, f_set, f2, f3
 
         z = lambda n: jnp.zeros((n,), bool)
         init = (cs, nb2, nb3, jnp.asarray(-1, jnp.int32), jnp.asarray(0, jnp.int32), jnp.asarray(0, jnp.int32),
                 z(cs.two.capacity), z(cs.three.capacity))
-        out, _ = jax.lax.scan(body, init, jnp.arange(n_steps, dtype=jnp.int32))
-        return out
+        return simulate.scan_steps(step, init, n_steps, jnp.asarray(start, bool))
 
     return jax.jit(advance)
 
@@ -289,7 +340,7 @@ def make_observe(cs_: CoupledSetup):
             "front_x": front,
             "depth_section": jnp.where(inside, sec, jnp.nan) if n_sec else sec,
             "total_mass": jnp.sum(m2) + jnp.sum(m3),
-            "outflow_mass": jnp.sum(jnp.where(three.active, 0.0, three.mass)) + out2,
+            "outflow_mass": jnp.sum(jnp.where(three.active, 0.0, three.mass)) + out2 + cs.outflow3,
             "kinetic_energy": ke,
             "potential_energy": pe,
             "active_particles": jnp.sum(whole2.astype(jnp.int32)) + jnp.sum(real3.astype(jnp.int32)),
@@ -372,7 +423,6 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
     cs_ = setup_ or setup_coupled(case, params)
     params = cs_.params
     s2, s3, iface, ret = cs_.two, cs_.three, cs_.iface, cs_.ret
-    init_fn, _ = make_coupled_step(cs_)
     advance = make_advance(cs_, cs_.output_every)
     observe = make_observe(cs_)
 
@@ -382,23 +432,29 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
 
     def list3(c, extra=0):
         hint = dense_block(c.three.capacity, iface, s3.domain, s3.model.d, case.max_fluid_height)
-        nb = s3.builder.allocate(jnp.asarray(hint, s3.dtype), extra_capacity=extra)
-        return jax.jit(s3.builder.rebuild)(c.three.position, nb, c.three.active)
+        return s3.builder.allocate(c.three.position, extra_capacity=extra, active=c.three.active,
+                                   sized_for=jnp.asarray(hint, s3.dtype))
 
-    def grow(c):
+    horizon = cs_.output_every * cs_.dt
+
+    def resize(c, capacity):
+        """The 3-D buffer at ``capacity`` slots (coupling.resize_three), its model, list and program."""
         nonlocal advance
-        cap = c.three.capacity
-        new_cap = min(cs_.max_capacity3, cap + max(cap // 2, iface.rows * GROWTH_PARTICLES * iface.buffer))
-        c = coupling.grow_three(c, new_cap, park, s3.model.rho0)
-        cs_.three.model = _with_wall_capacity(cs_.three.model, new_cap)
+        capacity = min(cs_.max_capacity3, capacity)
+        c = coupling.resize_three(c, capacity, park, s3.model.rho0)
+        cs_.three.model = _with_wall_capacity(cs_.three.model, capacity)
         advance = make_advance(cs_, cs_.output_every)
         return c, list3(c)
+
+    c_wave = celerity(case)
+
+    def wanted(c):
+        return slots_wanted(c.two, c.phase, int(jnp.sum(c.three.active)), iface, horizon, c_wave)
 
     cs = coupling.init_state(s2.initial, s3.initial, iface)
     if ret is not None:
         cs = collapse.attach(cs, ret)
-    nb3 = list3(cs)
-    cs = jax.jit(init_fn)(cs, nb2, nb3, params)
+    nb3 = list3(cs)  # the first chunk sets the initial rates (simulate.scan_steps)
     records, times, snaps = [], [], []
     want_snaps = bool(case.output["snapshots"])
 
@@ -410,18 +466,20 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
 
     record(cs, 0)
     t_compile = _time.perf_counter()
-    lower = lambda c, b2, b3, st: advance.lower(c, b2, b3, params, jnp.asarray(st, jnp.int32)).compile()
+    lower = lambda c, b2, b3, st: advance.lower(c, b2, b3, params, jnp.asarray(st, jnp.int32),
+                                                jnp.asarray(st == 0)).compile()
     compiled = lower(cs, nb2, nb3, 0)
     compile_s = _time.perf_counter() - t_compile
     prog = simulate.Progress(cs_.n_steps, cs_.dt, int(np.sum(np.asarray(s2.initial.active))), enabled=progress)
-    wall, reallocations, step = 0.0, 0, 0
+    wall, reallocations, resizes, step = 0.0, 0, 0, 0
     meta = lambda status="complete": {"wall_time_s": wall, "compile_time_s": compile_s, "n_steps": step,
-                                      "reallocations": reallocations, "status": status}
+                                      "reallocations": reallocations, "buffer_resizes_3d": resizes,
+                                      "status": status}
     for _ in range(cs_.n_outputs):
         c0, b20, b30 = cs, nb2, nb3
         for attempt in range(simulate.MAX_REALLOCATIONS + 1):
             t0 = _time.perf_counter()
-            out = compiled(c0, b20, b30, params, jnp.asarray(step, jnp.int32))
+            out = compiled(c0, b20, b30, params, jnp.asarray(step, jnp.int32), jnp.asarray(step == 0))
             jax.block_until_ready(out)
             wall += _time.perf_counter() - t0
             new, nb2n, nb3n, f_step, f_code, f_set, f2, f3 = out
@@ -431,7 +489,8 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
                 break
             reallocations += 1
             if short:  # the 3-D buffer ran out of free slots: a larger one, the chunk again
-                c0, b30 = grow(c0)
+                c0, b30 = resize(c0, bucket(max(3 * c0.three.capacity // 2, 5 * wanted(c0) // 4)))
+                resizes += 1
             if o2 and ret is None:
                 b20 = s2.builder.reallocate(b20, extra_capacity=int(2 ** attempt))
             elif o2:  # where the list was built, its free slots spread as in _hint2
@@ -466,10 +525,21 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
         cs, nb2, nb3 = new, nb2n, nb3n
         step += cs_.output_every
         record(cs, step)
-        free = int(jnp.sum(~cs.three.active & (cs.three.mass == 0)))
-        if free < iface.rows * GROWTH_PARTICLES * iface.buffer and cs.three.capacity < cs_.max_capacity3:
-            cs, nb3 = grow(cs)  # before it runs out
-            reallocations += 1
+        # the 3-D buffer follows its content (the step costs by slots, used or not): larger
+        # before the next interval's water arrives (twice what it needs: a growing flow keeps
+        # growing), smaller once the reach drains, where that saves more than a compilation
+        want, cap = wanted(cs), cs.three.capacity
+        remaining = (cs_.n_steps - step) * wall / max(step, 1)
+        new_cap = cap
+        if want > cap:
+            new_cap = min(cs_.max_capacity3, bucket(2 * want))
+        elif 2 * cap > 5 * want:
+            small = bucket(5 * want // 4)
+            if shrink_pays(cap, small, cs.two.capacity, remaining, compile_s):
+                new_cap = small
+        if new_cap != cap:
+            cs, nb3 = resize(cs, new_cap)
+            resizes += 1
             compiled = lower(cs, nb2, nb3, step)
         prog.update(step)
     prog.update(step, final=True)
@@ -550,6 +620,6 @@ def _dataset(cs_: CoupledSetup, times, records, meta, snaps=()):
     iface = cs_.iface
     ds.attrs.update({"interface_x_m": iface.x,
                      "interface_width_m": iface.width, "interface_rows": iface.rows,
-                     "interface_band_m": iface.window,
+                     "interface_band_m": iface.window, "buffer_resizes_3d": int(meta.get("buffer_resizes_3d", 0)),
                      "n_particles": int(records[0]["particles_2d"]) + int(records[0]["particles_3d"])})
     return ds

@@ -111,7 +111,9 @@ class CoupledState:
     any step (0 for a one-way interface that works).  overflow: () bool, a band held
     more 2-D particles than the interface's buffer (the run is then wrong: reported).
     short: () bool, the 3-D buffer had too few free slots for the images wanted (the
-    driver grows the buffer and runs the chunk again).
+    driver grows the buffer and runs the chunk again).  outflow3: () kg, the mass of
+    3-D particles that left through the outflow and whose slots a resize took back
+    (:func:`resize_three`; the others still hold theirs, inactive).
     """
 
     two: ParticleState
@@ -123,6 +125,7 @@ class CoupledState:
     backflow: jnp.ndarray
     overflow: jnp.ndarray
     short: jnp.ndarray
+    outflow3: jnp.ndarray
     ret: object = None  # jaxsph.collapse.ReturnState of a chain 2-D -> 3-D -> 2-D, else None
 
     def replace(self, **kw) -> "CoupledState":
@@ -134,7 +137,8 @@ def init_state(two: ParticleState, three: ParticleState, iface: Interface) -> Co
     return CoupledState(two=two, three=three, phase=jnp.full((n2,), PLAIN, jnp.int32),
                         links=jnp.full((n2, iface.rows), n3, jnp.int32), image=jnp.zeros((n3,), bool),
                         handed=jnp.zeros((), jnp.int32), backflow=jnp.zeros((), jnp.int32),
-                        overflow=jnp.zeros((), bool), short=jnp.zeros((), bool))
+                        overflow=jnp.zeros((), bool), short=jnp.zeros((), bool),
+                        outflow3=jnp.zeros((), three.mass.dtype))
 
 
 def _imaged(phase, links, k, n2, n3):
@@ -239,20 +243,41 @@ def exchange(cs: CoupledState, iface: Interface):
     return out, new
 
 
-def grow_three(cs: CoupledState, capacity: int, park, rho0: float) -> CoupledState:
-    """The state with the 3-D buffer padded to ``capacity`` slots (free: inactive,
-    massless, parked at ``park`` (D,)); slot indices are kept, the 'none' link follows."""
-    three = cs.three
-    n3 = three.capacity
-    extra = capacity - n3
-    if extra <= 0:
-        return cs
-    pad = lambda a, v: jnp.concatenate([a, jnp.broadcast_to(jnp.asarray(v, a.dtype), (extra,) + a.shape[1:])])
-    three = three.replace(position=pad(three.position, park), velocity=pad(three.velocity, 0.0),
-                          density=pad(three.density, rho0), mass=pad(three.mass, 0.0), active=pad(three.active, False),
-                          acceleration=pad(three.acceleration, 0.0), density_rate=pad(three.density_rate, 0.0))
-    return cs.replace(three=three, image=pad(cs.image, False),
-                      links=jnp.where(cs.links == n3, capacity, cs.links), short=jnp.zeros((), bool))
+def resize_three(cs: CoupledState, capacity: int, park, rho0: float) -> CoupledState:
+    """The state with the 3-D set in a buffer of ``capacity`` slots (host side, between
+    chunks): its particles and images (the active slots) first, in their order, then free
+    slots (inactive, massless, at rest at ``park`` (D,)). The slots of particles that left
+    through the outflow are taken back, their mass added to ``outflow3``; the links (and
+    a chain's nodes) follow their slots, 'none' becomes ``capacity``. Slot order is no
+    physics: the pairs are summed in another order, equal to round-off."""
+    three = jax.device_get(cs.three)
+    n3 = three.position.shape[0]
+    act = np.asarray(three.active)
+    keep = np.flatnonzero(act)
+    if keep.size > capacity:
+        raise ValueError(f"3-D buffer of {capacity} slots: {keep.size} particles and images are in use")
+    mass = np.asarray(three.mass)
+    gone = float(np.sum(mass[~act], dtype=np.float64))
+    new_of = np.full(n3 + 1, capacity, np.int64)  # old slot (n3: 'none') -> new slot
+    new_of[keep] = np.arange(keep.size)
+    extra = capacity - keep.size
+
+    def put(a, fill):
+        a = np.asarray(a)
+        tail = np.broadcast_to(np.asarray(fill, a.dtype), (extra,) + a.shape[1:])
+        return jnp.asarray(np.concatenate([a[keep], tail]))
+
+    three = three.replace(position=put(three.position, park), velocity=put(three.velocity, 0.0),
+                          density=put(three.density, rho0), mass=put(three.mass, 0.0),
+                          active=put(three.active, False), acceleration=put(three.acceleration, 0.0),
+                          density_rate=put(three.density_rate, 0.0))
+    remap = lambda idx: jnp.asarray(new_of[np.asarray(idx)].astype(np.int32))
+    ret = cs.ret
+    if ret is not None:
+        ret = ret.replace(node3=remap(ret.node3))
+    return cs.replace(three=three, image=put(cs.image, False), links=remap(cs.links), ret=ret,
+                      short=jnp.zeros((), bool),
+                      outflow3=jnp.asarray(float(cs.outflow3) + gone, cs.outflow3.dtype))
 
 
 def min_real_x(cs: CoupledState):
@@ -281,7 +306,7 @@ def width_integrated_mass(cs: CoupledState, iface: Interface, ret=None):
         out2 = float(np.sum(m2[~a2]) * ret.width)  # the downstream 2-D reach's outflow
     m2d = float(np.sum((m2 * b)[counted]))
     m3d = float(np.sum(m3[a3 & ~image]))
-    out = float(np.sum(m3[~a3])) + out2
+    out = float(np.sum(m3[~a3])) + out2 + float(cs.outflow3)
     return m2d, m3d, out
 
 

@@ -22,6 +22,8 @@ from __future__ import annotations
 import math
 from typing import Callable
 
+import jax.numpy as jnp
+
 from .state import ParticleState
 
 
@@ -51,16 +53,21 @@ def kick_drift_kick(rates_fn: Callable, update_fn: Callable, wrap_fn: Callable, 
         a, dr, _ = rates_fn(state, nbrs, 0.0)
         return state.replace(acceleration=a, density_rate=dr)
 
-    def step_fn(state: ParticleState, nbrs):
-        half = 0.5 * dt
+    def step_fn(state: ParticleState, nbrs, moving=True):
+        """One step; with ``moving`` False (traced bool) a step of length zero: nothing
+        moves and the rates are those of ``init_fn`` at the state -- so a scan can start
+        a run with it and need no separately compiled force evaluation."""
+        step = dt if moving is True else jnp.where(moving, dt, 0.0)
+        half = 0.5 * step
         active = state.active[:, None]
         v_half = state.velocity + half * state.acceleration
         if contact_fn is not None:
-            v_half = contact_fn(state.position, v_half)
-        x = wrap_fn(state.position + dt * v_half * active)
+            limited = contact_fn(state.position, v_half)
+            v_half = limited if moving is True else jnp.where(moving, limited, v_half)
+        x = wrap_fn(state.position + step * v_half * active)
         nbrs = update_fn(x, nbrs, state.active)
         mid = state.replace(position=x, velocity=v_half)
-        a, dr, rho = rates_fn(mid, nbrs, dt)
+        a, dr, rho = rates_fn(mid, nbrs, step)
         new = mid.replace(velocity=v_half + half * a, density=rho, acceleration=a, density_rate=dr)
         return new, nbrs
 

@@ -14,6 +14,7 @@ chunks of steps, which then re-allocates and re-runs the chunk.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
 
@@ -197,10 +198,17 @@ class CellListNeighbors:
         return np.array([o for o in itertools.product((-1, 0, 1), repeat=self.dim - 1)
                          if next((c for c in o if c != 0), 0) > 0], np.int32).reshape(-1, self.dim - 1)
 
-    def _strip_capacities(self, position):
+    def _strip_capacities(self, position, active=None):
         """Host side: the longest own strip (a cell and the k next along the last
-        axis) and the longest strip of 2k + 1 cells, for ``position``."""
-        cid = np.asarray(self._flat(self._cell_coords(jnp.asarray(position))))
+        axis) and the longest strip of 2k + 1 cells, for ``position`` (of its ``active``)."""
+        # numpy, as _cell_coords does it: eager jnp ops would compile a program per shape
+        x = np.asarray(position)
+        c = np.floor((x - np.asarray(self.domain.lower, x.dtype)) / np.asarray(self._cell, x.dtype)).astype(np.int64)
+        grid = np.asarray(self._grid)
+        c = np.where(np.asarray(self.domain.periodic), np.mod(c, grid), np.clip(c, 0, grid - 1))
+        cid = self._flat(c)
+        if active is not None:
+            cid = cid[np.asarray(active)]
         k = self.z_slices
         count = np.bincount(cid, minlength=math.prod(self._grid)).reshape(-1, self._grid[-1])
         csum = np.pad(np.cumsum(count, 1), ((0, 0), (k + 1, k)))  # csum[:, c + k + 1] = sum of cells <= c
@@ -299,16 +307,44 @@ class CellListNeighbors:
                                       partition.OrderedSparse, self._cell[0], None, self._update_fn)
 
     # --- the builder interface ---------------------------------------------------
-    def allocate(self, position, extra_capacity: int = 0):
-        """Host side: size the strip and pair buffers for ``position`` (N, D) with head-room."""
+    @functools.cached_property
+    def _build_jit(self):
+        return jax.jit(self._build, static_argnums=(1, 2))
+
+    def allocate(self, position, extra_capacity: int = 0, *, active=None, sized_for=None):
+        """Host side: size the strip and pair buffers for ``position`` (N, D) with head-room.
+
+        sized_for: (M, D) positions, M <= N, to size the buffers for instead (e.g. a dense
+        lattice of as many particles as slots, for a buffer that fills during the run); the
+        list then holds the pairs of ``position``, of its ``active`` (N,) slots (None: all).
+
+        One build, at the largest pair count the strips allow, is cut to the sized buffer:
+        its pairs are packed at the front, so this is the list a build at that size gives,
+        for one compilation instead of two.
+        """
         position = jnp.asarray(position)
         n = position.shape[0]
+        everyone = jnp.ones((n,), bool)
+        sizing, sizing_active = position, everyone
+        if sized_for is not None:  # padded to N rows (inactive), so that both builds share one compilation
+            hint = np.asarray(sized_for)
+            if hint.ndim != 2 or hint.shape[1] != position.shape[1] or not 0 < hint.shape[0] <= n:
+                raise ValueError(f"sized_for has shape {hint.shape}: accepted (M, {position.shape[1]}), "
+                                 f"0 < M <= {n}")
+            sizing = jnp.asarray(np.concatenate([hint, np.repeat(hint[:1], n - hint.shape[0], 0)]), position.dtype)
+            sizing_active = jnp.arange(n) < hint.shape[0]
         cell_capacity = tuple(int(math.ceil(c * self.capacity_multiplier)) + int(extra_capacity)
-                              for c in self._strip_capacities(position))
+                              for c in self._strip_capacities(sizing, sizing_active))
         cand = n * (cell_capacity[0] + len(self._strip_offsets()) * cell_capacity[1])
-        _, occupancy, _ = jax.jit(self._build, static_argnums=(1, 2))(position, cell_capacity, cand)
+        idx, occupancy, over = self._build_jit(sizing, cell_capacity, cand, sizing_active)
         max_occupancy = max(int(int(occupancy) * self.capacity_multiplier) + n * int(extra_capacity), 1)
-        idx, occupancy, over = jax.jit(self._build, static_argnums=(1, 2))(position, cell_capacity, max_occupancy)
+        if sized_for is not None or active is not None:
+            act = everyone if active is None else jnp.asarray(active, bool)
+            idx, occupancy, over = self._build_jit(position, cell_capacity, cand, act)
+        idx = np.asarray(idx)[:, :max_occupancy]  # on the host: no compilation per buffer size
+        if idx.shape[1] < max_occupancy:
+            idx = np.pad(idx, ((0, 0), (0, max_occupancy - idx.shape[1])), constant_values=n)
+        idx = jnp.asarray(idx)
         return self._list(position, idx, occupancy, over, cell_capacity, max_occupancy)
 
     def reallocate(self, neighbors, extra_capacity: int = 0):

@@ -242,8 +242,8 @@ def make_step(model: forces.Model, domain: nb_mod.Domain, builder, dt: float):
     def init_fn(state, nbrs, params):
         return fns(params)[0](state, nbrs)
 
-    def step_fn(state, nbrs, params):
-        state, nbrs = fns(params)[1](state, nbrs)
+    def step_fn(state, nbrs, params, moving=True):
+        state, nbrs = fns(params)[1](state, nbrs, moving)
         if model.outflow_x is not None:
             state = outflow(state, model.outflow_x)
         return state, nbrs
@@ -289,29 +289,45 @@ def fault_message(step: int, dt: float, code: int, bad, state: ParticleState, t_
             f"results up to t = {t_kept:.6g} s are kept")
 
 
+def scan_steps(step_fn, carry, n_steps: int, start):
+    """``lax.scan`` of ``n_steps`` steps of ``step_fn(carry, k, moving) -> carry`` (k: the
+    step's index in the chunk, from 1), led by the zero-length step of
+    :func:`jaxsph.integrator.kick_drift_kick` where ``start`` (traced bool) is set: a run's
+    first chunk computes its initial rates there, so one compiled program holds the only
+    force evaluation (a separate initial one was a second compilation of it). Elsewhere
+    that leading pass is skipped (``lax.cond``), so a chunk costs n_steps steps."""
+    def body(c, k):
+        lead = k == 0
+        return jax.lax.cond(lead & ~start, lambda c: c, lambda c: step_fn(c, k, ~lead), c), None
+
+    out, _ = jax.lax.scan(body, carry, jnp.arange(n_steps + 1, dtype=jnp.int32))
+    return out
+
+
 def make_advance(model, domain, builder, dt, n_steps: int):
-    """Jitted ``advance(state, nbrs, params, step0)`` running ``n_steps`` steps.
+    """Jitted ``advance(state, nbrs, params, step0, start=False)`` running ``n_steps``
+    steps; ``start`` first sets the state's rates (the initial state of a run).
 
     Returns (state, nbrs, fault_step, fault_code, fault_mask); fault_step is -1 when
-    every step was sound, else the global index of the first faulty step.
+    every step was sound, else the global index of the first faulty step (step0 for a
+    fault in the initial state).
     """
     _, step_fn = make_step(model, domain, builder, dt)
 
-    def advance(state, nbrs, params, step0):
-        def body(carry, k):
+    def advance(state, nbrs, params, step0, start=False):
+        def step(carry, k, moving):
             s, nb, f_step, f_code, f_mask = carry
-            s, nb = step_fn(s, nb, params)
+            s, nb = step_fn(s, nb, params, moving)
             code, bad = fault_check(s, model, domain)
             first = (f_step < 0) & (code > 0)
-            f_step = jnp.where(first, step0 + k + 1, f_step)
+            f_step = jnp.where(first, step0 + k, f_step)
             f_code = jnp.where(first, code, f_code)
             f_mask = jnp.where(first, bad, f_mask)
-            return (s, nb, f_step, f_code, f_mask), None
+            return s, nb, f_step, f_code, f_mask
 
         init = (state, nbrs, jnp.asarray(-1, jnp.int32), jnp.asarray(0, jnp.int32),
                 jnp.zeros(state.active.shape, bool))
-        out, _ = jax.lax.scan(body, init, jnp.arange(n_steps, dtype=jnp.int32))
-        return out
+        return scan_steps(step, init, n_steps, jnp.asarray(start, bool))
 
     return jax.jit(advance)
 
@@ -406,7 +422,6 @@ def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: b
     s = setup_ or setup(case, params)
     params = s.params
     snaps = case.output["snapshots"] if snapshots is None else snapshots
-    init_fn, _ = make_step(s.model, s.domain, s.builder, s.dt)
     advance = make_advance(s.model, s.domain, s.builder, s.dt, s.output_every)
     observe = make_observe(s)
 
@@ -435,8 +450,7 @@ def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: b
             checkpoint.path, state_template=state, builder=s.builder, case_toml=case.to_toml(),
             params=params.as_dict())
     else:
-        state = jax.jit(init_fn)(state, nbrs, params)  # a resumed state has its accelerations already
-        record(state, 0)
+        record(state, 0)  # its rates are set by the first chunk (a resumed state has them)
 
     def save_checkpoint():
         if checkpoint is not None:
@@ -445,7 +459,7 @@ def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: b
                          case_toml=case.to_toml(), params=params.as_dict())
     # Compile outside the timed loop: wall_time_s measures stepping only.
     t_compile = _time.perf_counter()
-    compiled = advance.lower(state, nbrs, params, jnp.asarray(0, jnp.int32)).compile()
+    compiled = advance.lower(state, nbrs, params, jnp.asarray(0, jnp.int32), jnp.asarray(True)).compile()
     compile_s = _time.perf_counter() - t_compile
     n_active = int(np.sum(np.asarray(s.initial.active)))
     prog = Progress(s.n_steps, s.dt, n_active, enabled=progress)
@@ -480,7 +494,7 @@ def _chunk(s, compiled, advance, state, nbrs, params, step, wall, reallocations,
     start_state, start_nbrs = state, nbrs
     for attempt in range(MAX_REALLOCATIONS + 1):
         t0 = _time.perf_counter()
-        out = compiled(start_state, start_nbrs, params, jnp.asarray(step, jnp.int32))
+        out = compiled(start_state, start_nbrs, params, jnp.asarray(step, jnp.int32), jnp.asarray(step == 0))
         jax.block_until_ready(out)
         wall += _time.perf_counter() - t0
         new_state, new_nbrs, f_step, f_code, f_mask = out
@@ -493,8 +507,8 @@ def _chunk(s, compiled, advance, state, nbrs, params, step, wall, reallocations,
         # Overflow: the chunk's pairs were incomplete. Re-size from the chunk start and redo it.
         reallocations += 1
         start_nbrs = s.builder.reallocate(start_nbrs, extra_capacity=int(2 ** attempt))
-        compiled = advance.lower(start_state, start_nbrs, params,
-                                 jnp.asarray(step, jnp.int32)).compile()
+        compiled = advance.lower(start_state, start_nbrs, params, jnp.asarray(step, jnp.int32),
+                                 jnp.asarray(step == 0)).compile()
     else:
         raise SimulationError(f"neighbour buffer still overflowing after {MAX_REALLOCATIONS} re-allocations")
     f_step = int(f_step)

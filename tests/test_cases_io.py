@@ -161,9 +161,12 @@ def test_fault_is_detected_reported_and_partial_result_kept(fault):
         jaxsph.run(case, setup_=s)
     err = info.value
     assert k in err.particles.tolist()
-    assert err.step == 1
+    # a NaN or a particle behind a wall is in the initial state (step 0, checked with its
+    # initial rates); the fast particle leaves the box in the first step
+    first = 1 if fault == "outside" else 0
+    assert err.step == first
     words = {"nan": "non-finite", "behind_wall": "behind a wall", "outside": "outside"}[fault]
-    assert words in str(err) and "step 1" in str(err)
+    assert words in str(err) and f"step {first} " in str(err)
     assert err.partial is not None and err.partial.sizes["time"] == 1
     assert err.partial.attrs["status"].startswith("stopped")
 

@@ -3,6 +3,7 @@ accounting, and a dam break through an interface in a straight channel against t
 full 3-D run of the same case."""
 import warnings
 
+import jax
 import numpy as np
 import pytest
 
@@ -50,6 +51,55 @@ def test_hand_over_images_rows_then_makes_particles_and_ghosts():
     assert not np.asarray(cs3.three.active)[links[1]].any()
     assert np.all(np.asarray(cs3.three.mass)[links[1]] == 0.0)  # free again, not outflow
     assert not bool(cs3.overflow)
+
+
+def test_resize_keeps_particles_images_links_and_mass():
+    """Shrinking the 3-D buffer (coupling.resize_three): the particles and images stay, in
+    their order, the links follow them, an outflowed slot's mass moves to outflow3, and the
+    width-integrated mass is unchanged."""
+    d, b = 0.02, 0.1
+    iface = coupling.Interface(x=1.0, width=b, rows=5, window=0.1, buffer=8)
+    m2 = 1000.0 * d * d
+    two = _set([[0.5, 0.05], [0.95, 0.03], [1.001, 0.01]], m2)
+    cs, _ = coupling.exchange(coupling.init_state(two, _set(np.zeros((0, 3)), 0.0, cap=40), iface), iface)
+    # one copy leaves through the outflow (inactive, keeps its mass); scatter the rest
+    # over the buffer so that the resize has to move them
+    links = np.asarray(cs.links)
+    gone = links[2, 0]
+    three = cs.three.replace(active=cs.three.active.at[gone].set(False))
+    order = np.random.default_rng(0).permutation(40)
+    inv = np.argsort(order)
+    perm = lambda a: a[order]
+    three = jax.tree_util.tree_map(perm, three)
+    cs = cs.replace(three=three, image=perm(cs.image), links=np.where(links < 40, inv[np.minimum(links, 39)], 40))
+    before = coupling.width_integrated_mass(cs, iface)
+    small = coupling.resize_three(cs, 16, np.array([1.5, 0.0, 0.5]), 1000.0)
+    assert small.three.capacity == 16
+    kept = np.flatnonzero(np.asarray(cs.three.active))
+    np.testing.assert_array_equal(np.asarray(small.three.position)[:kept.size], np.asarray(cs.three.position)[kept])
+    assert np.asarray(small.three.active).sum() == kept.size and not np.asarray(small.three.mass)[kept.size:].any()
+    old_links, new_links = np.asarray(cs.links), np.asarray(small.links)
+    for k in (1, 2):  # the imaged particle and the ghost: their slots moved with them
+        ok = np.asarray(cs.three.active)[np.minimum(old_links[k], 39)] & (old_links[k] < 40)
+        np.testing.assert_array_equal(np.asarray(small.three.position)[new_links[k][ok]],
+                                      np.asarray(cs.three.position)[old_links[k][ok]])
+        assert np.all(new_links[k][~ok] == 16)  # the outflowed copy: 'none'
+    np.testing.assert_array_equal(np.asarray(small.image)[:kept.size], np.asarray(cs.image)[kept])
+    assert float(small.outflow3) == pytest.approx(m2 * b / 5, rel=1e-12)
+    np.testing.assert_allclose(coupling.width_integrated_mass(small, iface), before, rtol=1e-12)
+    with pytest.raises(ValueError, match="in use"):
+        coupling.resize_three(cs, kept.size - 1, np.zeros(3), 1000.0)
+
+
+def test_buffer_sizes_step_by_at_most_one_and_a_half():
+    sizes = [coupled.bucket(n) for n in range(1, 20000)]
+    ladder = sorted(set(sizes))
+    assert ladder[:6] == [64, 96, 128, 192, 256, 384]
+    assert all(s >= n for n, s in zip(range(1, 20000), sizes))
+    assert max(b / a for a, b in zip(ladder, ladder[1:])) <= 1.5
+    # a shrink is worth its compilation only with enough run left
+    assert coupled.shrink_pays(4096, 1024, 2048, remaining_s=600.0, compile_s=20.0)
+    assert not coupled.shrink_pays(4096, 1024, 2048, remaining_s=60.0, compile_s=20.0)
 
 
 def test_interface_buffer_overflow_is_flagged():
@@ -142,8 +192,14 @@ def test_cli_runs_the_coupled_model(tmp_path):
 
 def test_3d_buffer_grew_as_particles_were_handed_over(straight_runs):
     case, ds, state, _ = straight_runs
-    assert ds.attrs["buffer_slots_3d"] > 100 and ds.attrs["neighbor_reallocations"] >= 1
+    assert ds.attrs["buffer_slots_3d"] > 100 and ds.attrs["buffer_resizes_3d"] >= 1
     assert state.three.capacity == ds.attrs["buffer_slots_3d"]
+    # sized by its content: what is in use plus the next interval's estimated need, within
+    # the resize rule (grown to twice the need, rounded up to a buffer size: at most 3x)
+    cs_ = coupled.setup_coupled(case)
+    want = coupled.slots_wanted(state.two, state.phase, int(np.sum(np.asarray(state.three.active))), cs_.iface,
+                                cs_.output_every * cs_.dt, coupled.celerity(case))
+    assert want <= state.three.capacity <= 3 * want
     # every link points at a slot of the grown buffer or is 'none' (= its capacity)
     links = np.asarray(state.links)
     assert links.max() <= state.three.capacity
