@@ -475,7 +475,7 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
     meta = lambda status="complete": {"wall_time_s": wall, "compile_time_s": compile_s, "n_steps": step,
                                       "reallocations": reallocations, "buffer_resizes_3d": resizes,
                                       "status": status}
-    for _ in range(cs_.n_outputs):
+    for chunk in range(cs_.n_outputs):
         c0, b20, b30 = cs, nb2, nb3
         for attempt in range(simulate.MAX_REALLOCATIONS + 1):
             t0 = _time.perf_counter()
@@ -531,7 +531,9 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
         want, cap = wanted(cs), cs.three.capacity
         remaining = (cs_.n_steps - step) * wall / max(step, 1)
         new_cap = cap
-        if want > cap:
+        if chunk == cs_.n_outputs - 1:
+            pass  # the run is over
+        elif want > cap:
             new_cap = min(cs_.max_capacity3, bucket(2 * want))
         elif 2 * cap > 5 * want:
             small = bucket(5 * want // 4)

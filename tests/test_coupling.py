@@ -194,12 +194,13 @@ def test_3d_buffer_grew_as_particles_were_handed_over(straight_runs):
     case, ds, state, _ = straight_runs
     assert ds.attrs["buffer_slots_3d"] > 100 and ds.attrs["buffer_resizes_3d"] >= 1
     assert state.three.capacity == ds.attrs["buffer_slots_3d"]
-    # sized by its content: what is in use plus the next interval's estimated need, within
-    # the resize rule (grown to twice the need, rounded up to a buffer size: at most 3x)
+    # sized by its content: what is in use plus the next interval's estimated need; grown to
+    # twice the need, rounded up to a buffer size, so at most 3x (the need only grew here)
     cs_ = coupled.setup_coupled(case)
-    want = coupled.slots_wanted(state.two, state.phase, int(np.sum(np.asarray(state.three.active))), cs_.iface,
-                                cs_.output_every * cs_.dt, coupled.celerity(case))
-    assert want <= state.three.capacity <= 3 * want
+    live = int(np.sum(np.asarray(state.three.active)))
+    want = coupled.slots_wanted(state.two, state.phase, live, cs_.iface, cs_.output_every * cs_.dt,
+                                coupled.celerity(case))
+    assert live < state.three.capacity <= 3 * want
     # every link points at a slot of the grown buffer or is 'none' (= its capacity)
     links = np.asarray(state.links)
     assert links.max() <= state.three.capacity
@@ -228,10 +229,12 @@ def test_a_surge_back_through_the_interface_is_reported():
     raw["channel"]["downstream"] = "wall"
     raw["time"]["t_end"] = 1.0
     case = jaxsph.cases.case_from_dict(raw)
+    # the buffer this run grows to (a resize is a compilation: not what this test is about)
+    setup_ = coupled.setup_coupled(case, initial_capacity3=768)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            ds = coupled.run_coupled(case)
+            ds = coupled.run_coupled(case, setup_=setup_)
         except jaxsph.SimulationError as err:
             assert "went back upstream of the interface at x = 0.35 m" in str(err)
             ds = err.partial
