@@ -91,8 +91,9 @@ def _run(args) -> int:
     if args.snapshots:
         raw.setdefault("output", {})["snapshots"] = True
     dims = {"2d": 2, "3d": 3}.get(args.model)
-    if (args.checkpoint_every is not None or args.resume) and args.model in ("1d", "coupled"):
-        raise cases.CaseError("--checkpoint-every/--resume: the 2-D and 3-D SPH models only, so far")
+    if (args.checkpoint_every is not None or args.resume) and args.model == "1d":
+        raise cases.CaseError("--checkpoint-every/--resume: the SPH models (2d, 3d, coupled); a 1-D run takes "
+                              "seconds")
     if args.dx is not None and args.model != "1d":
         raise cases.CaseError("--dx: only for --model 1d (the SPH models take --d)")
     case = cases.case_from_dict(raw, path=case.path).with_overrides(
@@ -105,22 +106,25 @@ def _run(args) -> int:
         s = saint_venant.setup(case, dx=args.dx)
         n, what = s.grid.x.size, f"1-D Saint-Venant, dx = {s.grid.dx:.3g} m"
         runner = lambda: saint_venant.run(case, setup_=s, progress=not args.quiet)
-    elif args.model == "coupled":
-        from . import coupled
-
-        s = coupled.setup_coupled(case)
-        n, what = int(s.two.initial.active.sum()) + int(s.three.initial.active.sum()), \
-            f"coupled 2-D/3-D (interface x = {s.iface.x:g} m, {s.iface.rows} rows across)"
-        runner = lambda: coupled.run_coupled(case, setup_=s, progress=not args.quiet)
     else:
         from . import restart
 
-        s = simulate.setup(case)
-        n, what = int(s.initial.active.sum()), f"{case.dimensions}-D"
         ck = None
         if args.checkpoint_every is not None or args.resume:
             ck = restart.Checkpoint(f"{args.out}.restart.npz", every=args.checkpoint_every or 10)
-        runner = lambda: simulate.run(case, setup_=s, progress=not args.quiet, checkpoint=ck, resume=args.resume)
+        if args.model == "coupled":
+            from . import coupled
+
+            s = coupled.setup_coupled(case)
+            n, what = int(s.two.initial.active.sum()) + int(s.three.initial.active.sum()), \
+                f"coupled 2-D/3-D (interface x = {s.iface.x:g} m, {s.iface.rows} rows across)"
+            runner = lambda: coupled.run_coupled(case, setup_=s, progress=not args.quiet, checkpoint=ck,
+                                                 resume=args.resume)
+        else:
+            s = simulate.setup(case)
+            n, what = int(s.initial.active.sum()), f"{case.dimensions}-D"
+            runner = lambda: simulate.run(case, setup_=s, progress=not args.quiet, checkpoint=ck,
+                                          resume=args.resume)
     if not args.quiet:
         size = f"{n} cells" if args.model == "1d" else f"{n} particles, d = {case.d:g} m"
         print(f"jaxsph {__version__}: case '{case.name}', {what}, {size}, "

@@ -14,7 +14,8 @@ resized (:func:`jaxsph.coupling.resize_three`: particles first, outflowed slots 
 back) to twice the next interval's estimated need (:func:`slots_wanted`: the particles
 there plus n images for every 2-D particle that can reach the image window by then) when
 that exceeds it, and down to 1.25 times the need once the reach drains, where the saving
-outweighs the recompilation (:func:`shrink_pays`). Sizes come from a ladder of steps of at
+outweighs the recompilation (:func:`shrink_pays`, a count of slot-steps: the same run
+resizes at the same steps every time). Sizes come from a ladder of steps of at
 most 1.5 (:func:`bucket`), so few programs are compiled. A chunk that still runs out of
 free slots is re-run from its start with a larger buffer (as for a neighbour overflow).
 Its neighbour list is sized on a dense lattice of as many particles as slots.
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import time as _time
 
 import jax
@@ -86,10 +88,15 @@ def slots_wanted(two, phase, live3: int, iface: coupling.Interface, horizon_s: f
     return int(live3) + iface.rows * int(np.sum(coming)) + slot_margin(iface)
 
 
-def shrink_pays(cap: int, new_cap: int, other_slots: int, remaining_s: float, compile_s: float) -> bool:
-    """Whether a smaller 3-D buffer saves more stepping time than its compilation costs
-    (twice over): the step's cost taken as proportional to the slots of both sets."""
-    return (cap - new_cap) / (cap + other_slots) * remaining_s > 2.0 * compile_s
+SHRINK_SLOT_STEPS = 2e7  # about two compilations of a Rajar coupled step (~20 s) at ~2 us per slot-step
+
+
+def shrink_pays(cap: int, new_cap: int, remaining_steps: int) -> bool:
+    """Whether a smaller 3-D buffer saves more than its compilation costs: at least
+    SHRINK_SLOT_STEPS slot-steps (a step costs about in proportion to its slots; measured on
+    Rajar case 1 at d = 0.078 m, 2 us per slot-step and 19 s per compilation). A count, not
+    a measured time, so that the same run resizes at the same steps every time."""
+    return (cap - new_cap) * remaining_steps > SHRINK_SLOT_STEPS
 
 
 def setup_coupled(case: cases_mod.Case, params: Params | None = None, *,
@@ -415,9 +422,17 @@ _EXTRA = {
 
 
 def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, progress: bool = False,
-                setup_: CoupledSetup | None = None, return_state: bool = False):
+                setup_: CoupledSetup | None = None, return_state: bool = False, checkpoint=None,
+                resume: bool = False):
     """Run a channel case with the coupled 2-D/3-D model; returns the result Dataset
-    (the layout of :func:`jaxsph.simulate.run`'s, plus the interface variables)."""
+    (the layout of :func:`jaxsph.simulate.run`'s, plus the interface variables).
+
+    checkpoint, resume: restart files as in :func:`jaxsph.simulate.run` (both sets, both
+    neighbour lists, the 3-D buffer at its size then); a resumed run is the uninterrupted
+    one bit for bit. Raises :class:`SimulationError` on a fault or an interruption, with the
+    outputs so far in ``.partial``."""
+    from . import restart
+
     if isinstance(case, str):
         case = cases_mod.load_case(case)
     cs_ = setup_ or setup_coupled(case, params)
@@ -464,86 +479,115 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
         if want_snaps:
             snaps.append(snapshot(c, ret))
 
-    record(cs, 0)
+    wall, reallocations, resizes, step = 0.0, 0, 0, 0
+    if resume and checkpoint is None:
+        raise ValueError("resume=True needs checkpoint= (the restart file to continue from)")
+    if resume and os.path.exists(checkpoint.path):
+        if not (hasattr(s2.builder, "_list") and hasattr(s3.builder, "_list")):
+            raise ValueError("resume: only the 'cells' neighbour builder can be restored from a restart file")
+        c, nbs, step, times[:], records[:], snaps[:], wall, reallocations = restart.load(
+            checkpoint.path, state_template=cs, builder={"nb2": s2.builder, "nb3": s3.builder},
+            case_toml=case.to_toml(), params=params.as_dict())
+        resizes = restart.load_counters(checkpoint.path).get("resizes", 0)
+        cs, nb2, nb3 = c, nbs["nb2"], nbs["nb3"]
+        cs_.three.model = _with_wall_capacity(cs_.three.model, cs.three.capacity)
+        advance = make_advance(cs_, cs_.output_every)
+    else:
+        record(cs, 0)
+
+    def save_checkpoint():
+        if checkpoint is not None:
+            restart.save(checkpoint.path, state=cs, nbrs={"nb2": nb2, "nb3": nb3}, step=step, times=times,
+                         records=records, snapshots=_padded(snaps) if snaps else [], wall=wall,
+                         reallocations=reallocations, case_toml=case.to_toml(), params=params.as_dict(),
+                         counters={"resizes": resizes})
+
     t_compile = _time.perf_counter()
     lower = lambda c, b2, b3, st: advance.lower(c, b2, b3, params, jnp.asarray(st, jnp.int32),
                                                 jnp.asarray(st == 0)).compile()
-    compiled = lower(cs, nb2, nb3, 0)
+    compiled = lower(cs, nb2, nb3, step)
     compile_s = _time.perf_counter() - t_compile
     prog = simulate.Progress(cs_.n_steps, cs_.dt, int(np.sum(np.asarray(s2.initial.active))), enabled=progress)
-    wall, reallocations, resizes, step = 0.0, 0, 0, 0
     meta = lambda status="complete": {"wall_time_s": wall, "compile_time_s": compile_s, "n_steps": step,
                                       "reallocations": reallocations, "buffer_resizes_3d": resizes,
                                       "status": status}
-    for chunk in range(cs_.n_outputs):
-        c0, b20, b30 = cs, nb2, nb3
-        for attempt in range(simulate.MAX_REALLOCATIONS + 1):
-            t0 = _time.perf_counter()
-            out = compiled(c0, b20, b30, params, jnp.asarray(step, jnp.int32), jnp.asarray(step == 0))
-            jax.block_until_ready(out)
-            wall += _time.perf_counter() - t0
-            new, nb2n, nb3n, f_step, f_code, f_set, f2, f3 = out
-            o2, o3 = nb_mod.overflowed(nb2n), nb_mod.overflowed(nb3n)
-            short = bool(new.short) and c0.three.capacity < cs_.max_capacity3
-            if not (o2 or o3 or short) or (attempt >= 1 and int(f_step) >= 0):
-                break
-            reallocations += 1
-            if short:  # the 3-D buffer ran out of free slots: a larger one, the chunk again
-                c0, b30 = resize(c0, bucket(max(3 * c0.three.capacity // 2, 5 * wanted(c0) // 4)))
+    try:
+        for chunk in range(step // cs_.output_every, cs_.n_outputs):
+            c0, b20, b30 = cs, nb2, nb3
+            for attempt in range(simulate.MAX_REALLOCATIONS + 1):
+                t0 = _time.perf_counter()
+                out = compiled(c0, b20, b30, params, jnp.asarray(step, jnp.int32), jnp.asarray(step == 0))
+                jax.block_until_ready(out)
+                wall += _time.perf_counter() - t0
+                new, nb2n, nb3n, f_step, f_code, f_set, f2, f3 = out
+                o2, o3 = nb_mod.overflowed(nb2n), nb_mod.overflowed(nb3n)
+                short = bool(new.short) and c0.three.capacity < cs_.max_capacity3
+                if not (o2 or o3 or short) or (attempt >= 1 and int(f_step) >= 0):
+                    break
+                reallocations += 1
+                if short:  # the 3-D buffer ran out of free slots: a larger one, the chunk again
+                    c0, b30 = resize(c0, bucket(max(3 * c0.three.capacity // 2, 5 * wanted(c0) // 4)))
+                    resizes += 1
+                if o2 and ret is None:
+                    b20 = s2.builder.reallocate(b20, extra_capacity=int(2 ** attempt))
+                elif o2:  # where the list was built, its free slots spread as in _hint2
+                    hint = np.where(np.asarray(c0.two.active)[:, None], np.asarray(b20.reference_position),
+                                    _hint2(c0.two, ret))
+                    b20 = s2.builder.allocate(jnp.asarray(hint, s2.dtype), extra_capacity=int(2 ** attempt))
+                if o3:
+                    b30 = list3(c0, extra=int(2 ** (attempt + 1)))
+                compiled = lower(c0, b20, b30, step)
+            else:
+                raise SimulationError(f"neighbour buffer still overflowing after {simulate.MAX_REALLOCATIONS} "
+                                      "re-allocations")
+            if ret is not None and (bool(new.ret.short) or bool(new.ret.overflow)):
+                what = (f"no free 2-D slot for a new 2-D particle ({s2.initial.capacity} slots)" if bool(new.ret.short)
+                        else "more particles near it than its work arrays hold")
+                msg = (f"return interface at x = {ret.x} m: {what}; results after t = {times[-1]:.6g} s would be "
+                       "wrong")
+                raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("stopped: " + msg), snaps))
+            if bool(new.overflow):
+                msg = (f"coupling interface at x = {iface.x} m: more than {iface.buffer} 2-D particles in its band "
+                       "(the interface buffer); results after t = {:.6g} s would be wrong".format(times[-1]))
+                raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("stopped: " + msg), snaps))
+            f_step = int(f_step)
+            if f_step >= 0:
+                which = "2-D" if int(f_set) == 2 else "3-D"
+                st = new.two if int(f_set) == 2 else new.three
+                bad = np.flatnonzero(np.asarray(f2 if int(f_set) == 2 else f3))
+                msg = f"{which} set: " + simulate.fault_message(f_step, cs_.dt, int(f_code), bad, st, times[-1])
+                msg += _one_way_hint(int(f_set), int(f_code), bad, st, iface, ret)
+                raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("stopped: " + msg), snaps),
+                                      step=f_step, time=f_step * cs_.dt, particles=bad)
+            cs, nb2, nb3 = new, nb2n, nb3n
+            step += cs_.output_every
+            record(cs, step)
+            # the 3-D buffer follows its content (the step costs by slots, used or not): larger
+            # before the next interval's water arrives (twice what it needs: a growing flow keeps
+            # growing), smaller once the reach drains, where that saves more than a compilation
+            want, cap = wanted(cs), cs.three.capacity
+            new_cap = cap
+            if chunk == cs_.n_outputs - 1:
+                pass  # the run is over
+            elif want > cap:
+                new_cap = min(cs_.max_capacity3, bucket(2 * want))
+            elif 2 * cap > 5 * want:
+                small = bucket(5 * want // 4)
+                if shrink_pays(cap, small, cs_.n_steps - step):
+                    new_cap = small
+            if new_cap != cap:
+                cs, nb3 = resize(cs, new_cap)
                 resizes += 1
-            if o2 and ret is None:
-                b20 = s2.builder.reallocate(b20, extra_capacity=int(2 ** attempt))
-            elif o2:  # where the list was built, its free slots spread as in _hint2
-                hint = np.where(np.asarray(c0.two.active)[:, None], np.asarray(b20.reference_position),
-                                _hint2(c0.two, ret))
-                b20 = s2.builder.allocate(jnp.asarray(hint, s2.dtype), extra_capacity=int(2 ** attempt))
-            if o3:
-                b30 = list3(c0, extra=int(2 ** (attempt + 1)))
-            compiled = lower(c0, b20, b30, step)
-        else:
-            raise SimulationError(f"neighbour buffer still overflowing after {simulate.MAX_REALLOCATIONS} "
-                                  "re-allocations")
-        if ret is not None and (bool(new.ret.short) or bool(new.ret.overflow)):
-            what = (f"no free 2-D slot for a new 2-D particle ({s2.initial.capacity} slots)" if bool(new.ret.short)
-                    else "more particles near it than its work arrays hold")
-            msg = (f"return interface at x = {ret.x} m: {what}; results after t = {times[-1]:.6g} s would be "
-                   "wrong")
-            raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("stopped: " + msg), snaps))
-        if bool(new.overflow):
-            msg = (f"coupling interface at x = {iface.x} m: more than {iface.buffer} 2-D particles in its band "
-                   "(the interface buffer); results after t = {:.6g} s would be wrong".format(times[-1]))
-            raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("stopped: " + msg), snaps))
-        f_step = int(f_step)
-        if f_step >= 0:
-            which = "2-D" if int(f_set) == 2 else "3-D"
-            st = new.two if int(f_set) == 2 else new.three
-            bad = np.flatnonzero(np.asarray(f2 if int(f_set) == 2 else f3))
-            msg = f"{which} set: " + simulate.fault_message(f_step, cs_.dt, int(f_code), bad, st, times[-1])
-            msg += _one_way_hint(int(f_set), int(f_code), bad, st, iface, ret)
-            raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("stopped: " + msg), snaps),
-                                  step=f_step, time=f_step * cs_.dt, particles=bad)
-        cs, nb2, nb3 = new, nb2n, nb3n
-        step += cs_.output_every
-        record(cs, step)
-        # the 3-D buffer follows its content (the step costs by slots, used or not): larger
-        # before the next interval's water arrives (twice what it needs: a growing flow keeps
-        # growing), smaller once the reach drains, where that saves more than a compilation
-        want, cap = wanted(cs), cs.three.capacity
-        remaining = (cs_.n_steps - step) * wall / max(step, 1)
-        new_cap = cap
-        if chunk == cs_.n_outputs - 1:
-            pass  # the run is over
-        elif want > cap:
-            new_cap = min(cs_.max_capacity3, bucket(2 * want))
-        elif 2 * cap > 5 * want:
-            small = bucket(5 * want // 4)
-            if shrink_pays(cap, small, cs.two.capacity, remaining, compile_s):
-                new_cap = small
-        if new_cap != cap:
-            cs, nb3 = resize(cs, new_cap)
-            resizes += 1
-            compiled = lower(cs, nb2, nb3, step)
-        prog.update(step)
+                compiled = lower(cs, nb2, nb3, step)
+            prog.update(step)
+            if checkpoint is not None and (chunk + 1) % checkpoint.every == 0:
+                save_checkpoint()
+    except KeyboardInterrupt:
+        save_checkpoint()
+        msg = (f"interrupted at t = {times[-1]:.6g} s (step {step}); results up to there are kept"
+               + (f", restart file {checkpoint.path}" if checkpoint is not None else ""))
+        raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("interrupted: " + msg), snaps),
+                              step=step, time=step * cs_.dt) from None
     prog.update(step, final=True)
     ds = _dataset(cs_, times, records, meta(), snaps)
     ds.attrs["buffer_slots_3d"] = int(cs.three.capacity)
@@ -552,6 +596,7 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
     if ret is not None:
         collapse.warn_if_backflow(int(ds.return_backflow_particles.values[-1]), ret.x)
     return (ds, cs) if return_state else ds
+
 
 
 def _one_way_hint(which: int, code: int, bad, state, iface: coupling.Interface, ret) -> str:

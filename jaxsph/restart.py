@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-FORMAT = 1
+FORMAT = 2  # 2: state leaves by pytree path (also a coupled run's), several neighbour lists
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,22 +39,64 @@ def _stack(items, key):
     return np.stack([np.asarray(it[key]) for it in items])
 
 
+def _tree_arrays(prefix: str, tree) -> dict:
+    """The leaves of a pytree (a ParticleState, a CoupledState) by their paths."""
+    import jax
+
+    return {prefix + jax.tree_util.keystr(path): np.asarray(leaf)
+            for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]}
+
+
+def _tree_from(z, prefix: str, template):
+    """A pytree of ``template``'s structure and dtypes with the stored leaves (their stored
+    shapes: a coupled run's 3-D buffer may have been resized)."""
+    import jax
+    import jax.numpy as jnp
+
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
+    try:
+        new = [jnp.asarray(z[prefix + jax.tree_util.keystr(path)], jnp.asarray(leaf).dtype) for path, leaf in leaves]
+    except KeyError as err:
+        raise RestartError(f"restart file lacks {err}: written by another model or version") from None
+    return jax.tree_util.tree_unflatten(treedef, new)
+
+
+def _nb_arrays(prefix: str, nbrs) -> dict:
+    return {f"{prefix}_idx": np.asarray(nbrs.idx), f"{prefix}_reference_position": np.asarray(nbrs.reference_position),
+            f"{prefix}_error": np.asarray(nbrs.error.code),
+            f"{prefix}_cell_list_capacity": np.asarray(nbrs.cell_list_capacity, np.int64),
+            f"{prefix}_max_occupancy": np.asarray(nbrs.max_occupancy, np.int64)}
+
+
+def _nb_from(z, prefix: str, builder, dtype):
+    from jax_md import partition
+    import jax.numpy as jnp
+
+    err = partition.PartitionError(jnp.asarray(z[f"{prefix}_error"]))
+    cap = tuple(int(c) for c in np.atleast_1d(z[f"{prefix}_cell_list_capacity"]))
+    return builder._list(jnp.asarray(z[f"{prefix}_reference_position"], dtype), jnp.asarray(z[f"{prefix}_idx"]),
+                         jnp.zeros((), jnp.int32), jnp.zeros((), bool), cap, int(z[f"{prefix}_max_occupancy"]), err)
+
+
 def save(path, *, state, nbrs, step: int, times, records, snapshots, wall: float, reallocations: int,
-         case_toml: str, params: dict):
-    """Write a checkpoint atomically (a temporary file renamed into place)."""
+         case_toml: str, params: dict, counters: dict | None = None):
+    """Write a checkpoint atomically (a temporary file renamed into place).
+
+    state: the run's state pytree (a ParticleState, or a coupled run's CoupledState); nbrs: its
+    neighbour list, or a dict of them by name; counters: further integers to restore."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    arrays = {f"state_{f.name}": np.asarray(getattr(state, f.name)) for f in dataclasses.fields(state)}
+    arrays = _tree_arrays("state", state)
+    for name, nb in (nbrs if isinstance(nbrs, dict) else {"nb": nbrs}).items():
+        arrays.update(_nb_arrays(name, nb))
     arrays.update({
-        "nb_idx": np.asarray(nbrs.idx), "nb_reference_position": np.asarray(nbrs.reference_position),
-        "nb_error": np.asarray(nbrs.error.code),
-        "nb_cell_list_capacity": np.asarray(nbrs.cell_list_capacity, np.int64),
-        "nb_max_occupancy": np.asarray(nbrs.max_occupancy, np.int64),
         "step": np.asarray(step, np.int64), "times": np.asarray(times, float),
         "wall": np.asarray(wall, float), "reallocations": np.asarray(reallocations, np.int64),
         "format": np.asarray(FORMAT), "case_toml": np.asarray(case_toml),
         "params": np.asarray(repr(sorted(params.items()))),
     })
+    for key, value in (counters or {}).items():
+        arrays[f"count_{key}"] = np.asarray(value, np.int64)
     for key in records[0]:
         arrays[f"rec_{key}"] = _stack(records, key)
     if snapshots:
@@ -73,10 +115,9 @@ def save(path, *, state, nbrs, step: int, times, records, snapshots, wall: float
 
 def load(path, *, state_template, builder, case_toml: str, params: dict):
     """(state, nbrs, step, times, records, snapshots, wall, reallocations) of a checkpoint
-    written by :func:`save` for the same case and parameters."""
-    from jax_md import partition
-    import jax.numpy as jnp
-
+    written by :func:`save` for the same case and parameters. ``builder``: the neighbour
+    builder, or a dict of them by the names ``save`` was given (nbrs is then a dict too).
+    The counters: :func:`load_counters`."""
     path = Path(path)
     try:
         z = np.load(path, allow_pickle=False)
@@ -88,16 +129,23 @@ def load(path, *, state_template, builder, case_toml: str, params: dict):
         raise RestartError(f"{path}: written for another case definition; resume with the case it was written for")
     if str(z["params"]) != repr(sorted(params.items())):
         raise RestartError(f"{path}: written with other parameters ({z['params']}); resume with the same ones")
-    fields = {f.name: jnp.asarray(z[f"state_{f.name}"], getattr(state_template, f.name).dtype)
-              for f in dataclasses.fields(state_template)}
-    state = state_template.replace(**fields)
-    err = partition.PartitionError(jnp.asarray(z["nb_error"]))
-    cap = tuple(int(c) for c in np.atleast_1d(z["nb_cell_list_capacity"]))
-    nbrs = builder._list(jnp.asarray(z["nb_reference_position"], state.position.dtype), jnp.asarray(z["nb_idx"]),
-                         jnp.zeros((), jnp.int32), jnp.zeros((), bool), cap, int(z["nb_max_occupancy"]), err)
+    state = _tree_from(z, "state", state_template)
+    import jax
+
+    dtype = next(leaf.dtype for leaf in jax.tree_util.tree_leaves(state) if leaf.dtype.kind == "f")
+    if isinstance(builder, dict):
+        nbrs = {name: _nb_from(z, name, b, dtype) for name, b in builder.items()}
+    else:
+        nbrs = _nb_from(z, "nb", builder, dtype)
     times = [float(t) for t in z["times"]]
     keys = [k[4:] for k in z.files if k.startswith("rec_")]
     records = [{k: z[f"rec_{k}"][i] for k in keys} for i in range(len(times))]
     skeys = [k[5:] for k in z.files if k.startswith("snap_")]
     snaps = [{k: z[f"snap_{k}"][i] for k in skeys} for i in range(len(times))] if skeys else []
     return state, nbrs, int(z["step"]), times, records, snaps, float(z["wall"]), int(z["reallocations"])
+
+
+def load_counters(path) -> dict:
+    """The ``counters`` a checkpoint was saved with."""
+    with np.load(path, allow_pickle=False) as z:
+        return {k[6:]: int(z[k]) for k in z.files if k.startswith("count_")}

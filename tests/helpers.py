@@ -113,3 +113,23 @@ def stoker_metrics(case, ds):
     ratios = [bore_position(x, dep) / (tt * s) for dep, tt in zip(ds.depth.values[late], ds.time.values[late])]
     assert len(ratios) >= 5
     return plateau, float(np.mean(ratios))
+
+
+def execute_example(name: str, figures: int, monkeypatch):
+    """Execute examples/NAME.ipynb at its small resolution (``JAXSPH_EXAMPLES_QUICK=1``, issue 6:
+    each notebook runs in the test suite) and check that no cell failed and that it shows at
+    least ``figures`` figures. One notebook per test file, so that the parallel runner
+    (``--dist loadfile``) spreads them over its workers."""
+    from pathlib import Path
+
+    import nbformat
+    from nbclient import NotebookClient
+
+    examples = Path(__file__).resolve().parent.parent / "examples"
+    nb = nbformat.read(examples / f"{name}.ipynb", as_version=4)
+    monkeypatch.setenv("JAXSPH_EXAMPLES_QUICK", "1")  # the kernel inherits the environment
+    NotebookClient(nb, timeout=900, kernel_name="python3",
+                   resources={"metadata": {"path": str(examples)}}).execute()  # raises on a cell's error
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    assert not [o for o in outputs if o.get("output_type") == "error"]
+    assert len([o for o in outputs if "image/png" in o.get("data", {})]) >= figures

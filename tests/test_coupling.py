@@ -98,8 +98,8 @@ def test_buffer_sizes_step_by_at_most_one_and_a_half():
     assert all(s >= n for n, s in zip(range(1, 20000), sizes))
     assert max(b / a for a, b in zip(ladder, ladder[1:])) <= 1.5
     # a shrink is worth its compilation only with enough run left
-    assert coupled.shrink_pays(4096, 1024, 2048, remaining_s=600.0, compile_s=20.0)
-    assert not coupled.shrink_pays(4096, 1024, 2048, remaining_s=60.0, compile_s=20.0)
+    assert coupled.shrink_pays(4096, 1024, remaining_steps=20000)
+    assert not coupled.shrink_pays(4096, 1024, remaining_steps=2000)
 
 
 def test_interface_buffer_overflow_is_flagged():

@@ -68,3 +68,34 @@ def test_cli_checkpoint_and_resume(tmp_path, monkeypatch, capsys):
     assert (tmp_path / "r.nc.restart.npz").exists()
     assert cli.main(args + ["--resume"]) == 0
     assert io.read_netcdf(out).attrs["status"] == "complete"
+
+
+def test_coupled_run_resumes_to_the_uninterrupted_result_bit_for_bit(tmp_path, monkeypatch):
+    """The coupled model's restart file: both sets, both neighbour lists, the interface's
+    bookkeeping and the 3-D buffer at the size it had been resized to (the resize rule counts
+    slot-steps, not seconds, so the resumed run resizes where the uninterrupted one did)."""
+    from jaxsph import coupled
+
+    case = jaxsph.load_case("data/cases/straight-coupled.toml").with_overrides(t_end=0.3)
+    whole = coupled.run_coupled(case)
+    ck = restart.Checkpoint(tmp_path / "c.npz", every=2)
+    real, calls = simulate.Progress.update, {"n": 0}
+
+    def update(self, steps, final=False):  # Ctrl-C after the 3rd output interval
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(self, steps, final)
+
+    with monkeypatch.context() as m:
+        m.setattr(simulate.Progress, "update", update)
+        with pytest.raises(jaxsph.SimulationError, match="interrupted") as info:
+            coupled.run_coupled(case, checkpoint=ck)
+    assert info.value.partial.sizes["time"] == 4 and ck.path.exists()
+    resumed = coupled.run_coupled(case, checkpoint=ck, resume=True)
+    for name in ("depth", "mass_2d", "mass_3d", "interface_mass", "front_x", "kinetic_energy", "particles_3d"):
+        np.testing.assert_array_equal(resumed[name].values, whole[name].values, err_msg=name)
+    assert resumed.attrs["buffer_slots_3d"] == whole.attrs["buffer_slots_3d"]
+    assert resumed.attrs["buffer_resizes_3d"] == whole.attrs["buffer_resizes_3d"] >= 1
+    with pytest.raises(restart.RestartError, match="another (case|model)"):  # a coupled file is no 3-D run's
+        jaxsph.run(case.with_overrides(dimensions=3), checkpoint=ck, resume=True)

@@ -1,0 +1,6 @@
+"""examples/coupled_rajar.ipynb runs (at its small resolution) and shows its figures."""
+from helpers import execute_example
+
+
+def test_notebook_executes_and_shows_its_figures(monkeypatch):
+    execute_example("coupled_rajar", 2, monkeypatch)
