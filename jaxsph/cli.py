@@ -217,6 +217,10 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     from .cases import CaseError
 
+    if args.command in ("run", "calibrate", "gradient-report"):
+        from . import xla_cache
+
+        xla_cache.enable()  # the same programs come back: the same case again, a fit's workers
     try:
         if args.command == "run":
             return _run(args)

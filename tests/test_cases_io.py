@@ -1,6 +1,7 @@
 """Case validation, netCDF round trip and atomic writes, fault detection, CLI."""
 import math
 import os
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -188,3 +189,36 @@ def test_cli_reports_bad_input_without_traceback(tmp_path, capsys):
     msg = capsys.readouterr().err
     assert "physics.h_over_d" in msg and "Traceback" not in msg
     assert not (tmp_path / "r.nc").exists()
+
+
+def test_the_command_line_keeps_compiled_programs_on_disk(tmp_path, monkeypatch):
+    """xla_cache.enable (called by `jaxsph run/calibrate/gradient-report`): JAXSPH_CACHE_DIR or
+    the user cache folder, 'off' to disable, and a JAX_COMPILATION_CACHE_DIR of the user's kept."""
+    import jax
+    from jax.experimental.compilation_cache import compilation_cache
+
+    from jaxsph import xla_cache
+
+    mine = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    if mine:
+        assert xla_cache.enable() == Path(mine)  # the user's (here: the test session's) own cache wins
+    old = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
+    for name in ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS",
+                 "JAX_COMPILATION_CACHE_MAX_SIZE"):
+        monkeypatch.setenv(name, "")  # restored after the test
+        monkeypatch.delenv(name)
+    monkeypatch.setenv("JAXSPH_CACHE_DIR", "off")
+    assert xla_cache.enable() is None
+    monkeypatch.setenv("JAXSPH_CACHE_DIR", str(tmp_path / "xla"))
+    try:
+        assert xla_cache.enable() == tmp_path / "xla" and (tmp_path / "xla").is_dir()
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "xla")
+        assert os.environ["JAX_COMPILATION_CACHE_DIR"] == str(tmp_path / "xla")  # worker processes inherit it
+        monkeypatch.delenv("JAXSPH_CACHE_DIR")
+        monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "home-cache"))
+        monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR")
+        assert xla_cache.enable() == tmp_path / "home-cache" / "jaxsph" / "xla"
+    finally:
+        jax.config.update("jax_compilation_cache_dir", old[0])
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", old[1])
+        compilation_cache.reset_cache()
