@@ -464,7 +464,7 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
     c_wave = celerity(case)
 
     def wanted(c):
-        return slots_wanted(c.two, c.phase, int(jnp.sum(c.three.active)), iface, horizon, c_wave)
+        return slots_wanted(c.two, c.phase, int(np.sum(np.asarray(c.three.active))), iface, horizon, c_wave)
 
     cs = coupling.init_state(s2.initial, s3.initial, iface)
     if ret is not None:
@@ -584,8 +584,7 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
                 save_checkpoint()
     except KeyboardInterrupt:
         save_checkpoint()
-        msg = (f"interrupted at t = {times[-1]:.6g} s (step {step}); results up to there are kept"
-               + (f", restart file {checkpoint.path}" if checkpoint is not None else ""))
+        msg = restart.interrupted_message(times[-1], step, checkpoint)
         raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("interrupted: " + msg), snaps),
                               step=step, time=step * cs_.dt) from None
     prog.update(step, final=True)

@@ -170,15 +170,17 @@ class CellListNeighbors:
         return len(self.domain.lower)
 
     # --- pieces of the build (pure functions of positions) ------------------------
-    def _cell_coords(self, position):
-        lo = jnp.asarray(self.domain.lower, position.dtype)
-        cell = jnp.asarray(self._cell, position.dtype)
-        c = jnp.floor((position - lo) / cell).astype(jnp.int32)
-        grid = jnp.asarray(self._grid, jnp.int32)
-        per = jnp.asarray(self.domain.periodic)
+    def _cell_coords(self, position, xp=jnp):
+        """Cell of each position (N, D) int32; ``xp=np`` on the host (eager jnp ops would
+        compile a program per shape)."""
+        lo = xp.asarray(self.domain.lower, position.dtype)
+        cell = xp.asarray(self._cell, position.dtype)
+        c = xp.floor((position - lo) / cell).astype(xp.int32)
+        grid = xp.asarray(self._grid, xp.int32)
+        per = xp.asarray(self.domain.periodic)
         # clamping is monotone and moves no pair of particles more than one cell apart,
         # so particles beyond a non-periodic face (a fault the driver reports) are still paired right
-        return jnp.where(per, jnp.mod(c, grid), jnp.clip(c, 0, grid - 1))
+        return xp.where(per, xp.mod(c, grid), xp.clip(c, 0, grid - 1))
 
     def _min_image(self, dr):
         if not self.domain.any_periodic:
@@ -201,12 +203,7 @@ class CellListNeighbors:
     def _strip_capacities(self, position, active=None):
         """Host side: the longest own strip (a cell and the k next along the last
         axis) and the longest strip of 2k + 1 cells, for ``position`` (of its ``active``)."""
-        # numpy, as _cell_coords does it: eager jnp ops would compile a program per shape
-        x = np.asarray(position)
-        c = np.floor((x - np.asarray(self.domain.lower, x.dtype)) / np.asarray(self._cell, x.dtype)).astype(np.int64)
-        grid = np.asarray(self._grid)
-        c = np.where(np.asarray(self.domain.periodic), np.mod(c, grid), np.clip(c, 0, grid - 1))
-        cid = self._flat(c)
+        cid = self._flat(self._cell_coords(np.asarray(position), xp=np).astype(np.int64))
         if active is not None:
             cid = cid[np.asarray(active)]
         k = self.z_slices
@@ -324,8 +321,8 @@ class CellListNeighbors:
         """
         position = jnp.asarray(position)
         n = position.shape[0]
-        everyone = jnp.ones((n,), bool)
-        sizing, sizing_active = position, everyone
+        act = jnp.ones((n,), bool) if active is None else jnp.asarray(active, bool)
+        sizing, sizing_active = position, act
         if sized_for is not None:  # padded to N rows (inactive), so that both builds share one compilation
             hint = np.asarray(sized_for)
             if hint.ndim != 2 or hint.shape[1] != position.shape[1] or not 0 < hint.shape[0] <= n:
@@ -338,8 +335,7 @@ class CellListNeighbors:
         cand = n * (cell_capacity[0] + len(self._strip_offsets()) * cell_capacity[1])
         idx, occupancy, over = self._build_jit(sizing, cell_capacity, cand, sizing_active)
         max_occupancy = max(int(int(occupancy) * self.capacity_multiplier) + n * int(extra_capacity), 1)
-        if sized_for is not None or active is not None:
-            act = everyone if active is None else jnp.asarray(active, bool)
+        if sized_for is not None:
             idx, occupancy, over = self._build_jit(position, cell_capacity, cand, act)
         idx = np.asarray(idx)[:, :max_occupancy]  # on the host: no compilation per buffer size
         if idx.shape[1] < max_occupancy:

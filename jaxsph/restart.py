@@ -31,6 +31,12 @@ class Checkpoint:
             raise ValueError(f"Checkpoint.every = {self.every!r}: accepted an integer >= 1 (output intervals)")
 
 
+def interrupted_message(t_kept: float, step: int, checkpoint) -> str:
+    """What an interrupted run says (and records as its status)."""
+    return (f"interrupted at t = {t_kept:.6g} s (step {step}); results up to there are kept"
+            + (f", restart file {checkpoint.path}" if checkpoint is not None else ""))
+
+
 class RestartError(ValueError):
     """A restart file that does not belong to this run or cannot be read."""
 

@@ -476,8 +476,7 @@ def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: b
             prog.update(step)
     except KeyboardInterrupt:
         save_checkpoint()
-        msg = (f"interrupted at t = {times[-1]:.6g} s (step {step}); results up to there are kept"
-               + (f", restart file {checkpoint.path}" if checkpoint is not None else ""))
+        msg = restart.interrupted_message(times[-1], step, checkpoint)
         raise SimulationError(msg, partial=io.make_dataset(s, times, records, snap_list,
                                                            {**meta(), "status": "interrupted: " + msg}),
                               step=step, time=step * s.dt) from None
