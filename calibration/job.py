@@ -11,7 +11,7 @@ Job file::
     d = 0.02                         # optional overrides of the case
     t_end = 1.0
     [parameters]
-    bvis = { lower = 1e-5, upper = 0.01, start = 0.002 }
+    bvis = { lower = 1e-5, upper = 0.01, start = 0.002 }   # or start = "1d": the 1-D model's fit
     [estimator]
     kind = "ensemble-difference"     # or "forward"
     members = 8
@@ -95,6 +95,7 @@ class Job:
     optimizer: dict
     noise: object
     parallel: dict
+    first_guess: bool = False  # bvis starts at the 1-D model's fit (calibration.first_guess)
 
     @property
     def name(self):
@@ -108,8 +109,9 @@ def job_from_dict(raw: dict, base_dir: Path | None = None) -> Job:
     for key in ("cases", "parameters"):
         if key not in raw:
             raise JobError(f"missing required field '{key}'")
+    spec, first_guess = _first_guess_spec(raw["parameters"])
     try:
-        space = space_from_dict(raw["parameters"])
+        space = space_from_dict(spec)
     except ValueError as err:
         raise JobError(str(err)) from None
     est = _check_table("estimator", raw.get("estimator", {}), _EST)
@@ -162,7 +164,47 @@ def job_from_dict(raw: dict, base_dir: Path | None = None) -> Job:
         noise = EnsembleNoise(float(obs_cfg.get("noise_floor", 0.001)))
     else:
         noise = FixedNoise(float(obs_cfg.get("noise_floor", 0.005)))
-    return Job(raw, problems, estimator, dict(opt), noise, dict(par))
+    return Job(raw, problems, estimator, dict(opt), noise, dict(par), first_guess)
+
+
+def _first_guess_spec(spec):
+    """The [parameters] table with ``start = "1d"`` taken out (the start is then computed)."""
+    if not isinstance(spec, dict):
+        raise JobError("[parameters] must be a table")
+    out, first = {}, False
+    for name, entry in spec.items():
+        if isinstance(entry, dict) and isinstance(entry.get("start"), str):
+            if entry["start"] != "1d":
+                raise JobError(f"parameters.{name}.start = {entry['start']!r}: accepted a number or \"1d\"")
+            if name != "bvis":
+                raise JobError(f"parameters.{name}.start = \"1d\": the 1-D model fits bvis only "
+                               "(it has no avis or h/d)")
+            if not float(entry.get("lower", 0.0)) > 0:
+                raise JobError(f"parameters.bvis.lower = {entry.get('lower')}: start = \"1d\" searches in "
+                               "log bvis, accepted lower > 0")
+            entry = {k: v for k, v in entry.items() if k != "start"}
+            first = True
+        out[name] = entry
+    return out, first
+
+
+def job_start(job: Job, *, progress: bool = True):
+    """The start vector of a job: the [parameters] starts, with bvis from the 1-D model's fit
+    where the job asks for it (``start = "1d"``); returns (start, FirstGuess or None)."""
+    space = job.problems[0].space
+    start = space.start.copy()
+    if not job.first_guess:
+        return start, None
+    from .first_guess import oned_first_guess
+
+    k = space.names.index("bvis")
+    p = space.parameters[k]
+    floor = getattr(job.noise, "floor", getattr(job.noise, "sigma", 0.001))
+    fg = oned_first_guess(job.problems, lower=p.lower, upper=p.upper, sigma_floor=floor, progress=progress)
+    # strictly inside the box (the optimisers' transform is open at the bounds)
+    margin = 1e-3 * (p.upper - p.lower)
+    start[k] = min(max(fg.bvis, p.lower + margin), p.upper - margin)
+    return start, fg
 
 
 def executor_for(job: Job):
@@ -190,10 +232,12 @@ def load_job(path) -> Job:
 
 
 # --- results ----------------------------------------------------------------
-def _history_dataset(job: Job, history: list, result: FitResult | None) -> xr.Dataset:
+def _history_dataset(job: Job, history: list, result: FitResult | None, first=None) -> xr.Dataset:
+    extra = {} if first is None else {"first_guess_model": "1-D Saint-Venant, Eq. (9) wall-friction law",
+                                      "first_guess_bvis": first.bvis, "first_guess_loss_1d": first.loss}
     return fit_dataset(job.problems, history, result, title=f"jaxsph calibration: {job.name}",
                        attrs={"job_toml": _dump(job.raw), "estimator": repr(job.estimator),
-                              "optimizer": repr(job.optimizer), "noise_model": repr(job.noise)})
+                              "optimizer": repr(job.optimizer), "noise_model": repr(job.noise), **extra})
 
 
 def _dump(raw):
@@ -219,14 +263,17 @@ def run_job(job: Job, out, *, resume: bool = False, progress: bool = True) -> Fi
     history = _read_history(out) if resume and out.exists() else []
     log = list(history)
 
+    # deterministic (the 1-D model is), so a resumed job recomputes the same start
+    start, first = job_start(job, progress=progress)
+
     def callback(it):
         log.append(it)
-        io_mod.write_netcdf(_history_dataset(job, log, None), out)
+        io_mod.write_netcdf(_history_dataset(job, log, None, first), out)
 
     opt = job.optimizer
     kind = opt.get("kind", "levenberg-marquardt")
     runner = Runner(job.problems, executor_for(job))
-    common = dict(noise=job.noise, runner=runner, progress=progress, callback=callback)
+    common = dict(noise=job.noise, runner=runner, progress=progress, callback=callback, start=start)
     try:
         if kind == "nelder-mead":
             members = getattr(job.estimator, "members", 8)
@@ -244,5 +291,5 @@ def run_job(job: Job, out, *, resume: bool = False, progress: bool = True) -> Fi
                                tol=float(opt.get("tol", 1e-4)), **multi, **common)
     finally:
         runner.executor.close()
-    io_mod.write_netcdf(_history_dataset(job, result.history, result), out)
+    io_mod.write_netcdf(_history_dataset(job, result.history, result, first), out)
     return result

@@ -176,9 +176,10 @@ def _gradient_report(args) -> int:
     except job_mod.JobError as err:
         print(f"error in job: {err}", file=sys.stderr)
         return 2
+    theta, _ = job_mod.job_start(job, progress=not args.quiet)
     executor = job_mod.executor_for(job)
     try:
-        results = report.gradient_quality(job.problems[0], args.windows, members=args.members,
+        results = report.gradient_quality(job.problems[0], args.windows, theta=theta, members=args.members,
                                           ref_step=args.ref_step, executor=executor, progress=not args.quiet)
     finally:
         executor.close()

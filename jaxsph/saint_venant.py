@@ -4,8 +4,11 @@ width b(x) and bed z_b(x), run from the same case files as the SPH models.
     dA/dt + dQ/dx = 0
     dQ/dt + d(Q^2/A + g b h^2/2)/dx = g h^2/2 db/dx - g A dz_b/dx - g A S_f
 
-with A = b h the wetted area (m^2), Q the discharge (m^3/s), a rectangular section, and
-Manning friction S_f = n^2 Q |Q| / (A^2 R^(4/3)), R = A / (b + 2h) (optional, n = 0 by default).
+with A = b h the wetted area (m^2), Q the discharge (m^3/s), a rectangular section, and a
+friction law (jaxsph.friction): Manning's, S_f = n^2 Q |Q| / (A^2 R^(4/3)), R = A / (b + 2h)
+(n = 0, frictionless, by default), or the SPH models' own wall friction, Eq. (9) summed over
+the particle lattice (``[oned] friction = "sph-2d"`` or ``"sph-3d"``, with the case's bvis,
+h/d and d), which makes the 1-D model a cheap first guess of bvis (calibration.first_guess).
 
 Finite volumes, first order, with the HLL flux (Einfeldt speeds; the dry-front speeds
 u - c, u + 2c of the Riemann problem against a dry state) and the hydrostatic
@@ -19,7 +22,7 @@ conserved to round-off, and depths stay >= 0 under the Courant limit. The time s
 each output checks the Courant number actually reached and stops the run beyond 1.
 
 Friction is implicit in Q (unconditionally stable for thin films). Jitted; the whole run is
-differentiable in the Manning n and the initial depths.
+differentiable in the friction coefficient (n or bvis) and the initial depths.
 """
 from __future__ import annotations
 
@@ -31,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import cases as cases_mod
+from . import cases as cases_mod, friction as friction_mod
 
 DRY_DEPTH_FRACTION = 1e-6  # a cell shallower than this fraction of the largest depth is dry (u = 0)
 FRONT_DEPTH_FRACTION = 1e-3  # front_x: the downstream-most face of a cell deeper than this fraction of H
@@ -67,7 +70,7 @@ class Setup(NamedTuple):
     dt: float
     output_every: int
     n_outputs: int
-    manning: float
+    friction: object  # a jaxsph.friction law (static), its coefficient the default of the runs
     g: float
     rho0: float
     h_max: float
@@ -151,8 +154,21 @@ def grid_and_depth(case: cases_mod.Case, dx: float):
     return grid, h, case.dimensions == 2
 
 
-def setup(case: cases_mod.Case | str, *, dx: float | None = None) -> Setup:
-    """The 1-D model of a case. dx (m): cell size; default the case's ``[oned] dx``, else d / 2."""
+def friction_law(case: cases_mod.Case):
+    """The case's ``[oned] friction`` as a :mod:`jaxsph.friction` law."""
+    opts, ph = case.oned, case.physics
+    if opts["friction"] == "manning":
+        return friction_mod.Manning(float(opts["manning"]))
+    if opts["manning"]:
+        raise cases_mod.CaseError(f"oned.manning = {opts['manning']} with oned.friction = {opts['friction']!r}: "
+                                  "the SPH friction law takes physics.bvis; give one of them")
+    return friction_mod.eddy_viscosity(ph["bvis"], h_over_d=ph["h_over_d"], d=case.d,
+                                       model=opts["friction"][-2:], side_walls=bool(ph["side_walls"]))
+
+
+def setup(case: cases_mod.Case | str, *, dx: float | None = None, friction=None) -> Setup:
+    """The 1-D model of a case. dx (m): cell size; default the case's ``[oned] dx``, else d / 2.
+    friction: a :mod:`jaxsph.friction` law; default the case's ``[oned] friction``."""
     from . import simulate
 
     if isinstance(case, str):
@@ -181,7 +197,7 @@ def setup(case: cases_mod.Case | str, *, dx: float | None = None) -> Setup:
                                            else (grid.faces[0], grid.faces[-1]))
     names, gxy = cases_mod.gauge_positions(case)
     sx, sy, inside = simulate.section_grid(case)
-    return Setup(case, grid, init, float(dt), output_every, n_outputs, float(opts["manning"]), float(g),
+    return Setup(case, grid, init, float(dt), output_every, n_outputs, friction or friction_law(case), float(g),
                  float(case.physics["rho0"]), h_max, np.linspace(lo, hi, case.output["profile_points"]),
                  names, np.asarray(gxy)[:, 0] if len(names) else np.zeros(0), sx, sy, inside, per_width)
 
@@ -223,7 +239,7 @@ def _velocity(h, q_per_width, dry):
 
 
 def _make_update(s: Setup):
-    """``update(state, manning) -> (state, Courant number of the input state)``."""
+    """``update(state, coefficient) -> (state, Courant number of the input state)``."""
     gr = s.grid
     dt, dx, g = s.dt, gr.dx, s.g
     dtype = s.initial.area.dtype
@@ -239,7 +255,7 @@ def _make_update(s: Setup):
         zl = jnp.concatenate([z[:1], z, z[-1:]])
         return hl, ul, bl, zl
 
-    def update(st: State, n_m):
+    def update(st: State, coefficient):
         """(the next state, the Courant number max(|u| + 2c) dt/dx of this one)."""
         h = st.area / b
         u = _velocity(h, st.discharge / b, dry)
@@ -259,11 +275,10 @@ def _make_update(s: Setup):
         area = st.area - dt / dx * (mass[1:] - mass[:-1])
         q = st.discharge - dt / dx * (mom_left_cell[1:] - mom_right_cell[:-1])
         area = jnp.maximum(area, 0.0)  # round-off below zero in a drying cell
-        # Manning friction, implicit in Q: dQ/dt = -k Q with k = g n^2 |u| / R^(4/3)
+        # friction, implicit in Q: dQ/dt = -k Q with k from the law at the new depth and speed
         hn = area / b
         un = jnp.abs(_velocity(hn, q / b, dry))
-        radius = area / (b + 2.0 * hn)
-        k = g * n_m**2 * un / jnp.maximum(radius, dry) ** (4.0 / 3.0)
+        k = s.friction.rate(coefficient, hn, un, b, g, dry)
         q = q / (1.0 + dt * k)
         q = jnp.where(area / b > dry, q, 0.0)
         out = st.outflow + dt * (jnp.where(gr.downstream_wall, 0.0, mass[-1])
@@ -274,21 +289,22 @@ def _make_update(s: Setup):
 
 
 def make_step(s: Setup):
-    """Pure ``step(state, manning) -> state`` of one time step (forward Euler with the
-    first-order fluxes); ``manning`` (s m^-1/3) may be traced (differentiable)."""
+    """Pure ``step(state, coefficient) -> state`` of one time step (forward Euler with the
+    first-order fluxes); ``coefficient``, the friction law's (Manning n in s m^-1/3, or bvis),
+    may be traced (differentiable)."""
     update = _make_update(s)
-    return lambda st, n_m: update(st, n_m)[0]
+    return lambda st, coefficient: update(st, coefficient)[0]
 
 
 def make_advance(s: Setup, n_steps: int):
-    """Jitted ``advance(state, manning) -> (state, max Courant number over the steps)``
+    """Jitted ``advance(state, coefficient) -> (state, max Courant number over the steps)``
     (each step's, from the velocities it computes anyway)."""
     update = _make_update(s)
 
-    def advance(st, manning):
+    def advance(st, coefficient):
         def body(carry, _):
             c, cmax = carry
-            c, courant = update(c, manning)
+            c, courant = update(c, coefficient)
             return (c, jnp.maximum(cmax, courant)), None
 
         (st, cmax), _ = jax.lax.scan(body, (st, jnp.zeros((), st.area.dtype)), None, length=n_steps)
@@ -353,14 +369,14 @@ def run(case: cases_mod.Case | str, *, dx: float | None = None, progress: bool =
     state = s.initial
     records, times = [jax.device_get(observe(state))], [0.0]
     t0 = _time.perf_counter()
-    manning = jnp.asarray(s.manning, state.area.dtype)
-    compiled = advance.lower(state, manning).compile()
+    coefficient = jnp.asarray(s.friction.coefficient, state.area.dtype)
+    compiled = advance.lower(state, coefficient).compile()
     compile_s = _time.perf_counter() - t0
     prog = simulate.Progress(s.n_steps, s.dt, s.grid.x.size, enabled=progress, unit="cell")
     wall, step, worst = 0.0, 0, 0.0
     for _ in range(s.n_outputs):
         t0 = _time.perf_counter()
-        new, cmax = compiled(state, manning)
+        new, cmax = compiled(state, coefficient)
         jax.block_until_ready(new)
         wall += _time.perf_counter() - t0
         cmax = float(cmax)
@@ -437,7 +453,12 @@ def make_dataset(s: Setup, times, records, wall, compile_s, n_steps, courant, st
         "dimensions": 1,
         "cell_size_m": s.grid.dx,
         "cells": int(s.grid.x.size),
-        "manning_n": s.manning,  # s m-1/3
+        "friction_law": s.friction.kind,
+        "friction_coefficient": float(s.friction.coefficient),
+        "friction_coefficient_units": s.friction.units,
+        **({"manning_n": float(s.friction.coefficient)} if s.friction.kind == "manning" else
+           {"friction_model": s.friction.model, "bvis": float(s.friction.coefficient),
+            "h_over_d": s.friction.h_over_d}),
         "rho0_kg_m3": s.rho0,
         "dt_s": s.dt,
         "max_courant_number": float(courant),

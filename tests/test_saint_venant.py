@@ -90,7 +90,7 @@ def test_manning_friction_decays_a_uniform_flow_as_the_ode_predicts():
     step = jax.jit(sv.make_step(s))
     n = int(round(1.0 / s.dt))
     for _ in range(n):
-        st = step(st, s.manning)
+        st = step(st, s.friction.coefficient)
     g, R = 9.81, 2.0 * h / (2.0 + 2 * h)
     k = g * 0.03**2 / R ** (4 / 3)
     u_exact = u0 / (1 + k * u0 * n * s.dt)
