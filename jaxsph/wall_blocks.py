@@ -103,54 +103,74 @@ class BlockGeometry:
         self.face_weight = face_weight
 
 
-def block_geometry(position, blocks, h, dim: int) -> BlockGeometry:
-    dtype = position.dtype
-    grad = jnp.zeros_like(position)
-    total = jnp.zeros(position.shape[:1], dtype)
-    from .walls import wall_integrals
-
-    normals, dists, weights, integrals = [], [], [], []
-    for b in blocks:
-        lf, lcap = _dist(position, b.face), _dist(position, b.cap)
-        nf, ncap = (jnp.asarray(p[0], dtype) for p in (b.face, b.cap))
-        vol = jnp.zeros(position.shape[:1], dtype)
+def _plan(blocks):
+    """The static layout of :func:`block_geometry` (numpy): every quadrant and half-space
+    term of every block, and every face, as rows of planes with their block and sign, so
+    that the tables are evaluated once on (N, terms) arrays instead of once per term (the
+    traced graph of a channel with four blocks was ~10^4 operations, most of its compile time)."""
+    quad, half, faces = [], [], []  # (plane a, plane c, sign, block), (plane, sign, block), (normal, offset, block)
+    for k, b in enumerate(blocks):
         for sign, end in ((1.0, b.hi), (-1.0, b.lo)):
             if end is None:
                 if sign > 0:  # the block runs to +inf: the half-spaces behind face and cap
-                    for s2, l_, n_ in ((1.0, lf, nf), (-1.0, lcap, ncap)):
-                        v, dv = signed_half(l_, h, dim)
-                        vol = vol + s2 * v
-                        grad = grad - s2 * dv[:, None] * n_
+                    half += [(b.face, 1.0, k), (b.cap, -1.0, k)]
                 continue  # a block from -inf: its x < x_k quadrant is empty
-            le, ne = _dist(position, end), jnp.asarray(end[0], dtype)
-            for s2, l_, n_ in ((1.0, lf, nf), (-1.0, lcap, ncap)):
-                v, da, dc = signed_quadrant(l_, le, h, dim)
-                s = sign * s2
-                vol = vol + s * v
-                grad = grad - s * (da[:, None] * n_ + dc[:, None] * ne)
-        vol = jnp.maximum(vol, 0.0)
-        total = total + vol
-        faces = [(np.asarray(b.face[0], float), lf)]
+            quad += [(b.face, end, sign, k), (b.cap, end, -sign, k)]
+        faces.append((np.asarray(b.face[0], float), float(b.face[1]), k))
         if b.hi is not None:
-            faces.append((np.asarray(b.hi[0], float), _dist(position, b.hi)))
-        if b.lo is not None:
-            faces.append((-np.asarray(b.lo[0], float), -_dist(position, b.lo)))
-        # omega: the block's volume shared among the faces the particle is in front of,
-        # in proportion to their planes' Gamma (near a convex edge it faces two), so the
-        # block is counted once by friction, support and the bed's corner
-        fis = [wall_integrals(jnp.maximum(l_, 0.0), h, dim) for _, l_ in faces]
-        gam = [jnp.where(l_ > 0, fi.volume, 0.0) for (_, l_), fi in zip(faces, fis)]
-        total_g = sum(gam)
-        w = jnp.where(total_g > 1e-12, jnp.clip(vol / jnp.maximum(total_g, 1e-12), 0.0, 1.0), 0.0)
-        for (n_, l_), g, fi in zip(faces, gam, fis):
-            normals.append(n_)
-            dists.append(l_)
-            weights.append(jnp.where(g > 0, w, 0.0))
-            integrals.append(fi)
-    stack = lambda k: jnp.stack([getattr(fi, k) for fi in integrals], -1)
-    face_integrals = type(integrals[0])(*(stack(k) for k in integrals[0]._fields))
-    return BlockGeometry(total, grad, np.stack(normals), jnp.stack(dists, -1), jnp.stack(weights, -1),
-                         face_integrals)
+            faces.append((np.asarray(b.hi[0], float), float(b.hi[1]), k))
+        if b.lo is not None:  # the block's end face at x_k looks upstream: the plane reversed
+            faces.append((-np.asarray(b.lo[0], float), -float(b.lo[1]), k))
+    return quad, half, faces
+
+
+def _planes(rows, dtype):
+    return (jnp.asarray(np.stack([np.asarray(r[0], float) for r in rows]), dtype),
+            jnp.asarray(np.array([float(r[1]) for r in rows]), dtype))
+
+
+def block_geometry(position, blocks, h, dim: int) -> BlockGeometry:
+    from .walls import wall_integrals
+
+    dtype = position.dtype
+    n_blocks = len(blocks)
+    quad, half, faces = _plan(blocks)
+    grad = jnp.zeros_like(position)
+    vol = jnp.zeros(position.shape[:1] + (n_blocks,), dtype)
+    if quad:
+        na, ca = _planes([q[0] for q in quad], dtype)
+        nc, cc = _planes([q[1] for q in quad], dtype)
+        sign = np.array([q[2] for q in quad])
+        member = np.zeros((len(quad), n_blocks))
+        member[np.arange(len(quad)), [q[3] for q in quad]] = sign
+        v, da, dc = signed_quadrant(position @ na.T - ca, position @ nc.T - cc, h, dim)  # (N, Q)
+        sgn = jnp.asarray(sign, dtype)
+        vol = vol + v @ jnp.asarray(member, dtype)
+        grad = grad - (da * sgn) @ na - (dc * sgn) @ nc
+    if half:
+        nh, ch = _planes([r[0] for r in half], dtype)
+        sign = np.array([r[1] for r in half])
+        member = np.zeros((len(half), n_blocks))
+        member[np.arange(len(half)), [r[2] for r in half]] = sign
+        v, dv = signed_half(position @ nh.T - ch, h, dim)
+        vol = vol + v @ jnp.asarray(member, dtype)
+        grad = grad - (dv * jnp.asarray(sign, dtype)) @ nh
+    vol = jnp.maximum(vol, 0.0)  # (N, B)
+    normals = np.stack([f[0] for f in faces])
+    fn = jnp.asarray(normals, dtype)
+    lf = position @ fn.T - jnp.asarray(np.array([f[1] for f in faces]), dtype)  # (N, F)
+    fi = wall_integrals(jnp.maximum(lf, 0.0), h, dim)
+    # omega: the block's volume shared among the faces the particle is in front of,
+    # in proportion to their planes' Gamma (near a convex edge it faces two), so the
+    # block is counted once by friction, support and the bed's corner
+    of_block = np.array([f[2] for f in faces])
+    gam = jnp.where(lf > 0, fi.volume, 0.0)
+    face_member = np.zeros((len(faces), n_blocks))
+    face_member[np.arange(len(faces)), of_block] = 1.0
+    total_g = gam @ jnp.asarray(face_member, dtype)  # (N, B)
+    w = jnp.where(total_g > 1e-12, jnp.clip(vol / jnp.maximum(total_g, 1e-12), 0.0, 1.0), 0.0)
+    weights = jnp.where(gam > 0, w[:, of_block], 0.0)
+    return BlockGeometry(jnp.sum(vol, -1), grad, normals, lf, weights, fi)
 
 
 def inside_any(position, blocks):
