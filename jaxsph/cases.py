@@ -15,7 +15,6 @@ import math
 import os
 import tomllib
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 

@@ -210,7 +210,7 @@ def exchange(cs, ret: Return, h, dt: float):
     Returns (state, started: () bool, a nursery slot was newly taken: rebuild the 2-D list).
     """
     two, three, rs = cs.two, cs.three, cs.ret
-    n2, n3 = two.capacity, three.capacity
+    n2 = two.capacity
     L, d, b = ret.layers, ret.d, ret.width
     xr = ret.x
     dtype = three.position.dtype

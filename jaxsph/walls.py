@@ -309,13 +309,11 @@ def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = No
     n = position.shape[0]
 
     def full(_):
-        return _tabulated(l, walls, h, dim)
-
-    if walls.blocks:  # a stepped channel: the blocks' faces too
-        def full(_):
-            wi, grad = _tabulated(l, walls, h, dim)
-            extra, (fn, fl, fw, fi) = _block_terms(position, l, walls, h, dim)
-            return wi, grad + extra, (fl, fw, fi)
+        if not walls.blocks:
+            return _tabulated(l, walls, h, dim)
+        wi, grad = _tabulated(l, walls, h, dim)  # a stepped channel: the blocks' faces too
+        extra, (fn, fl, fw, fi) = _block_terms(position, l, walls, h, dim)
+        return wi, grad + extra, (fl, fw, fi)
     if capacity is None or capacity >= n or walls.count == 0:
         out = full(None)
         return WallGeometry(l, out[0], out[1], _faces(walls, *out[2:]))

@@ -133,3 +133,24 @@ def execute_example(name: str, figures: int, monkeypatch):
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     assert not [o for o in outputs if o.get("output_type") == "error"]
     assert len([o for o in outputs if "image/png" in o.get("data", {})]) >= figures
+
+
+def tiny_front_problem(t_end=0.3, d=0.00714, truth=None, seed=1000, tau=0.02):
+    """Martin-Moyce column at a/d = 8 (128 particles); observations of the front
+    every 0.01 s, either dummy values or a twin run at ``truth`` with lattice seed
+    ``seed`` (a realisation that no fitting member uses)."""
+    import jaxsph
+    from calibration import Problem, observations as obs_mod, space_from_dict
+
+    case = jaxsph.load_case("martin-moyce").with_overrides(d=d, t_end=t_end)
+    sp = space_from_dict({"bvis": {"lower": 1e-4, "upper": 0.005, "start": 0.0005}})
+    t_obs = np.arange(0.02, t_end + 1e-9, 0.01)
+    nan = np.full(t_obs.size, np.nan)
+    obs = obs_mod.Observations("front", t_obs, nan, nan, np.full(t_obs.size, 0.1), nan)
+    pr = Problem(case, sp, obs, tau=tau)
+    if truth is None:
+        return pr
+    _, front = pr.raw_series(np.array([truth]), member=seed)
+    twin = obs_mod.Observations("front", t_obs, nan, nan, np.interp(t_obs, pr.t_grid, front), nan,
+                                source=f"twin: bvis = {truth}, lattice seed {seed}")
+    return Problem(case, sp, twin, tau=tau)

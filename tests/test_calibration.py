@@ -219,24 +219,6 @@ def test_multistart_points_fill_the_box_reproducibly():
     assert len({tuple(p) for p in np.round(pts, 12)}) == 8
 
 
-def _tiny_front_problem(t_end=0.3, d=0.00714, truth=None, seed=1000, tau=0.02):
-    """Martin-Moyce column at a/d = 8 (128 particles); observations of the front
-    every 0.01 s, either dummy values or a twin run at ``truth`` with lattice seed
-    ``seed`` (a realisation that no fitting member uses)."""
-    case = jaxsph.load_case("martin-moyce").with_overrides(d=d, t_end=t_end)
-    sp = space_from_dict({"bvis": {"lower": 1e-4, "upper": 0.005, "start": 0.0005}})
-    t_obs = np.arange(0.02, t_end + 1e-9, 0.01)
-    nan = np.full(t_obs.size, np.nan)
-    obs = obs_mod.Observations("front", t_obs, nan, nan, np.full(t_obs.size, 0.1), nan)
-    pr = Problem(case, sp, obs, tau=tau)
-    if truth is None:
-        return pr
-    _, front = pr.raw_series(np.array([truth]), member=seed)
-    twin = obs_mod.Observations("front", t_obs, nan, nan, np.interp(t_obs, pr.t_grid, front), nan,
-                                source=f"twin: bvis = {truth}, lattice seed {seed}")
-    return Problem(case, sp, twin, tau=tau)
-
-
 def test_runner_memoises_and_a_jacobian_run_answers_its_value_run():
     from calibration.parallel import InProcess, Run, Runner
 
@@ -258,47 +240,6 @@ def test_runner_memoises_and_a_jacobian_run_answers_its_value_run():
     np.testing.assert_array_equal(out[1], [1, 1])
     runner([Run(0, (0.5,), 1), jac, Run(0, (0.5,), 0)])
     assert len(calls) == 2 and runner.simulations == 1 + 2
-
-
-def test_local_processes_and_dask_give_the_in_process_results():
-    from calibration.parallel import Dask, InProcess, LocalProcesses, Run, Runner
-
-    pr = _tiny_front_problem(t_end=0.05)
-    runs = [Run(0, (0.001,), m) for m in range(3)]
-    here = Runner([pr], InProcess())(runs)
-    pool = LocalProcesses(2)  # each worker imports jax and compiles the rollout itself (~40 s)
-    try:
-        there = Runner([pr], pool)(runs)
-    finally:
-        pool.close()
-    distributed = pytest.importorskip("distributed")
-    with distributed.Client(processes=False, n_workers=1, threads_per_worker=2, dashboard_address=None) as client:
-        on_dask = Runner([pr], Dask(client))(runs)
-    for a, b, c in zip(here, there, on_dask):
-        # the same compiled program on the same CPU: identical
-        np.testing.assert_array_equal(b, a)
-        np.testing.assert_array_equal(c, a)
-
-
-def test_twin_fit_recovers_bvis_from_50_percent_off():
-    """An honest twin: observations from lattice seed 1000 at bvis = 0.001, fitted
-    by members 0-3 from bvis = 0.0005, weights from the measured member spread.
-
-    Measured: bvis = 0.00104 in 5 iterations (84 simulations, ~50 s), 95 % interval
-    [0.00050, 0.00157]; Nelder-Mead on the same loss: 0.00103 after 108 simulations.
-    """
-    from calibration.estimators import EnsembleDifference
-    from calibration.fit import EnsembleNoise, levenberg_marquardt
-
-    pr = _tiny_front_problem(truth=0.001)
-    res = levenberg_marquardt(pr, EnsembleDifference(members=4), noise=EnsembleNoise(0.001), progress=False)
-    lo, hi = res.interval95[0]
-    assert lo <= 0.001 <= hi
-    if hi - lo < 2 * 0.05 * res.theta[0]:
-        assert res.theta[0] == pytest.approx(0.001, rel=0.05)
-    # the fit moved decisively from the start: the loss fell by more than half
-    assert res.loss < 0.5 * res.history[0].loss
-    assert res.identifiable[0]
 
 
 def test_gradient_report_command_compares_estimators_with_macroscopic_differences(tmp_path):

@@ -2,7 +2,6 @@
 import numpy as np
 import pytest
 
-import jaxsph
 from calibration import job as job_mod, observations as obs_mod
 from calibration.first_guess import oned_first_guess
 from calibration.parameters import space_from_dict

@@ -1,9 +1,7 @@
 """The 1-D friction laws (jaxsph.friction): the SPH models' wall friction (Eq. 9) as a 1-D law,
 checked against the SPH model's own forces and dynamics, and used by the 1-D model."""
-import math
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 

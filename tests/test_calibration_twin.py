@@ -1,0 +1,47 @@
+"""Calibration runs that take the longest: the twin fit, and the same runs on worker processes and
+dask (a file of its own so that the parallel test runner can put it beside the other calibration tests)."""
+import numpy as np
+import pytest
+
+from helpers import tiny_front_problem as _tiny_front_problem
+
+
+def test_local_processes_and_dask_give_the_in_process_results():
+    from calibration.parallel import Dask, InProcess, LocalProcesses, Run, Runner
+
+    pr = _tiny_front_problem(t_end=0.05)
+    runs = [Run(0, (0.001,), m) for m in range(3)]
+    here = Runner([pr], InProcess())(runs)
+    pool = LocalProcesses(2)  # each worker imports jax and compiles the rollout itself (~40 s)
+    try:
+        there = Runner([pr], pool)(runs)
+    finally:
+        pool.close()
+    distributed = pytest.importorskip("distributed")
+    with distributed.Client(processes=False, n_workers=1, threads_per_worker=2, dashboard_address=None) as client:
+        on_dask = Runner([pr], Dask(client))(runs)
+    for a, b, c in zip(here, there, on_dask):
+        # the same compiled program on the same CPU: identical
+        np.testing.assert_array_equal(b, a)
+        np.testing.assert_array_equal(c, a)
+
+
+def test_twin_fit_recovers_bvis_from_50_percent_off():
+    """An honest twin: observations from lattice seed 1000 at bvis = 0.001, fitted
+    by members 0-3 from bvis = 0.0005, weights from the measured member spread.
+
+    Measured: bvis = 0.00104 in 5 iterations (84 simulations, ~50 s), 95 % interval
+    [0.00050, 0.00157]; Nelder-Mead on the same loss: 0.00103 after 108 simulations.
+    """
+    from calibration.estimators import EnsembleDifference
+    from calibration.fit import EnsembleNoise, levenberg_marquardt
+
+    pr = _tiny_front_problem(truth=0.001)
+    res = levenberg_marquardt(pr, EnsembleDifference(members=4), noise=EnsembleNoise(0.001), progress=False)
+    lo, hi = res.interval95[0]
+    assert lo <= 0.001 <= hi
+    if hi - lo < 2 * 0.05 * res.theta[0]:
+        assert res.theta[0] == pytest.approx(0.001, rel=0.05)
+    # the fit moved decisively from the start: the loss fell by more than half
+    assert res.loss < 0.5 * res.history[0].loss
+    assert res.identifiable[0]
