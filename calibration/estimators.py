@@ -38,9 +38,14 @@ class Estimate:
 
 class _Estimator:
     members: int
+    first_member: int = 0
+
+    @property
+    def member_seeds(self) -> range:
+        return range(self.first_member, self.first_member + self.members)
 
     def value_runs(self, index: int, problem: Problem, theta) -> list[Run]:
-        return [Run(index, tuple(np.asarray(theta, float)), m) for m in range(self.members)]
+        return [Run(index, tuple(np.asarray(theta, float)), m) for m in self.member_seeds]
 
     def value(self, theta, results) -> Estimate:
         ys = np.stack(results)
@@ -57,12 +62,14 @@ class _Estimator:
 class ForwardMode(_Estimator):
     """Exact forward-mode Jacobian, averaged over ``members`` realisations.
 
-    Use for windows inside the predictability horizon (short runs, tests)."""
+    Use for windows inside the predictability horizon (short runs, tests). first_member: the
+    lattice seed of the first member (the members are seeds first_member, first_member + 1, ...)."""
 
     members: int = 1
+    first_member: int = 0
 
     def runs(self, index, problem, theta):
-        return [Run(index, tuple(np.asarray(theta, float)), m, jacobian=True) for m in range(self.members)]
+        return [Run(index, tuple(np.asarray(theta, float)), m, jacobian=True) for m in self.member_seeds]
 
     def combine(self, problem, theta, results) -> Estimate:
         ys = np.stack([r[0] for r in results])
@@ -75,13 +82,14 @@ class ForwardMode(_Estimator):
 class EnsembleDifference(_Estimator):
     """Central differences of the ensemble-mean prediction at a macroscopic step.
 
-    members: realisations (lattice-jitter seeds 0..members-1), the same at theta and at
-    theta +- step (common random numbers). rel_step: step as a fraction of theta
-    itself (default 5 %), clipped to stay inside the bounds.
+    members: realisations (lattice-jitter seeds first_member .. first_member + members - 1),
+    the same at theta and at theta +- step (common random numbers). rel_step: step as a
+    fraction of theta itself (default 5 %), clipped to stay inside the bounds.
     """
 
     members: int = 8
     rel_step: float = 0.05
+    first_member: int = 0
 
     def steps(self, problem, theta):
         theta = np.asarray(theta, float)

@@ -13,7 +13,15 @@ standard error is a jackknife over the members. Estimators are judged in
 log-parameter units (theta_k dL/dtheta_k), so that the cosine is not dominated by
 the parameter with the smallest units: cosine and relative error |g - g_ref| / |g_ref|.
 
+By default the estimators use the reference's members (seeds 0..M-1), so their noise is
+largely shared with it; ``independent=True`` gives them seeds M..2M-1 instead, and their
+agreement is then judged per component by z = (g - g_ref) / sqrt(se^2 + se_ref^2), each se
+a jackknife over its own members: an estimator of the expected slope agrees with an
+independent measurement of it when |z| stays within ~2.
+
     jaxsph gradient-report JOB.toml --windows 0.3 0.8 1.964 --members 4 --out report.nc
+    jaxsph gradient-report JOB.toml --windows 1.964 --members 8 --step 0.1 --independent \
+        --estimators ensemble-difference --out whole_event.nc
 """
 from __future__ import annotations
 
@@ -42,6 +50,7 @@ class WindowResult:
     gradients: dict  # estimator name -> (P,)
     simulations: dict
     wall_time_s: dict
+    gradient_se: dict = dataclasses.field(default_factory=dict)  # estimator name -> (P,) where it has one
 
 
 def _loss(y_members, y_obs, sigma):
@@ -55,11 +64,47 @@ def _window_problem(problem: Problem, window: float) -> Problem:
     return Problem(case, problem.space, obs, tau=problem.tau, jitter=problem.jitter)
 
 
+ESTIMATORS = ("forward", "ensemble-difference")
+
+
+def default_estimators(members, *, step=0.05, independent=False, names=ESTIMATORS) -> dict:
+    """The report's estimators: forward mode and the ensemble difference at ``step``, on the
+    reference's members or (``independent``) on the next ``members`` seeds."""
+    first = members if independent else 0
+    make = {"forward": lambda: ForwardMode(members=members, first_member=first),
+            "ensemble-difference": lambda: EnsembleDifference(members=members, rel_step=step, first_member=first)}
+    unknown = set(names) - set(make)
+    if unknown:
+        raise ValueError(f"estimators {sorted(unknown)}: accepted {', '.join(ESTIMATORS)}")
+    return {n: make[n]() for n in names}
+
+
+def _ensemble_gradient(est: EnsembleDifference, pr, theta, runner, y_obs, sigma):
+    """The loss gradient an optimiser gets from the ensemble difference, theta * J^T r / K
+    (J the members' mean difference quotient, r the mean's residual, both over sigma), and
+    its jackknife standard error over the members."""
+    res = runner(est.runs(0, pr, theta))
+    m = est.members
+    ys = np.stack(res[:m])
+    probes = list(est._probes(pr, theta))
+    diffs = np.stack([(np.stack(res[m * (1 + 2 * k): m * (2 + 2 * k)])
+                       - np.stack(res[m * (2 + 2 * k): m * (3 + 2 * k)])) / (2 * h)
+                      for k, (_, _, h) in enumerate(probes)], -1)  # (M, K, P)
+
+    def grad(keep):
+        r = (ys[keep].mean(0) - y_obs) / sigma
+        return theta * ((diffs[keep].mean(0) / sigma[:, None]).T @ r / r.size)
+
+    g = grad(np.arange(m))
+    jack = np.stack([grad(np.delete(np.arange(m), j)) for j in range(m)]) if m > 1 else None
+    se = np.sqrt((m - 1) / m * np.sum((jack - jack.mean(0)) ** 2, 0)) if m > 1 else np.full(theta.size, np.nan)
+    return g, se
+
+
 def gradient_quality(problem: Problem, windows, *, members=4, ref_step=0.1, executor=None, estimators=None,
                      theta=None, progress=True) -> list[WindowResult]:
     theta = np.asarray(problem.space.start if theta is None else theta, float)
-    estimators = estimators or {"forward": ForwardMode(members=members),
-                                "ensemble-difference": EnsembleDifference(members=members, rel_step=0.05)}
+    estimators = estimators or default_estimators(members)
     out = []
     for w in windows:
         pr = _window_problem(problem, float(w))
@@ -69,29 +114,48 @@ def gradient_quality(problem: Problem, windows, *, members=4, ref_step=0.1, exec
         ref = EnsembleDifference(members=members, rel_step=ref_step)
         centre = np.stack(runner(ref.value_runs(0, pr, theta)))
         sigma = EnsembleNoise()([pr], centre)
-        g_ref, g_se = np.zeros(theta.size), np.zeros(theta.size)
-        for k, (plus, minus, h) in enumerate(ref._probes(pr, theta)):
-            yp = np.stack(runner(ref.value_runs(0, pr, plus)))
-            ym = np.stack(runner(ref.value_runs(0, pr, minus)))
-            g_ref[k] = theta[k] * (_loss(yp, y_obs, sigma) - _loss(ym, y_obs, sigma)) / (2 * h)
-            jack = [theta[k] * (_loss(np.delete(yp, m, 0), y_obs, sigma) - _loss(np.delete(ym, m, 0), y_obs, sigma))
-                    / (2 * h) for m in range(members)]
-            g_se[k] = np.sqrt((members - 1) / members * np.sum((np.array(jack) - np.mean(jack)) ** 2))
+        g_ref, g_se = _difference_gradient(ref, pr, theta, runner, y_obs, sigma)
         sims = {"reference": runner.simulations}
         wall = {"reference": time.perf_counter() - t0}
-        grads = {}
+        grads, ses = {}, {}
         for name, est in estimators.items():
             r0 = Runner([pr], executor)
             t1 = time.perf_counter()
-            e = est(pr, theta, r0)
-            r = (e.y - y_obs) / sigma
-            grads[name] = theta * ((e.jacobian / sigma[:, None]).T @ r / r.size)
+            if isinstance(est, EnsembleDifference):
+                grads[name], ses[name] = _ensemble_gradient(est, pr, theta, r0, y_obs, sigma)
+            else:
+                e = est(pr, theta, r0)
+                r = (e.y - y_obs) / sigma
+                grads[name] = theta * ((e.jacobian / sigma[:, None]).T @ r / r.size)
             sims[name], wall[name] = r0.simulations, time.perf_counter() - t1
-        res = WindowResult(float(w), pr.n_steps, g_ref, g_se, grads, sims, wall)
+        res = WindowResult(float(w), pr.n_steps, g_ref, g_se, grads, sims, wall, ses)
         out.append(res)
         if progress:
             print(format_window(res, problem.space.names), file=sys.stderr, flush=True)
     return out
+
+
+def _difference_gradient(est: EnsembleDifference, pr, theta, runner, y_obs, sigma):
+    """The reference: theta_k (L(theta + h_k) - L(theta - h_k)) / (2 h_k), L the loss of the
+    members' mean, and its jackknife standard error over the members."""
+    m = est.members
+    g, se = np.zeros(theta.size), np.zeros(theta.size)
+    for k, (plus, minus, h) in enumerate(est._probes(pr, theta)):
+        yp = np.stack(runner(est.value_runs(0, pr, plus)))
+        ym = np.stack(runner(est.value_runs(0, pr, minus)))
+        g[k] = theta[k] * (_loss(yp, y_obs, sigma) - _loss(ym, y_obs, sigma)) / (2 * h)
+        jack = [theta[k] * (_loss(np.delete(yp, j, 0), y_obs, sigma) - _loss(np.delete(ym, j, 0), y_obs, sigma))
+                / (2 * h) for j in range(m)]
+        se[k] = np.sqrt((m - 1) / m * np.sum((np.array(jack) - np.mean(jack)) ** 2)) if m > 1 else np.nan
+    return g, se
+
+
+def agreement(res: "WindowResult", name: str):
+    """Per component z = (g - g_ref) / sqrt(se^2 + se_ref^2) where the estimator has an s.e."""
+    se = res.gradient_se.get(name)
+    if se is None:
+        return None
+    return (res.gradients[name] - res.reference) / np.sqrt(se ** 2 + res.reference_se ** 2)
 
 
 def _cosine(a, b):
@@ -110,9 +174,11 @@ def format_window(res: WindowResult, names) -> str:
              + ", ".join(f"{n} {g:+.3g} +- {s:.2g}" for n, g, s in zip(names, res.reference, res.reference_se))
              + f"  [{res.simulations['reference']:.0f} sims, {res.wall_time_s['reference']:.0f} s]"]
     for name, g in res.gradients.items():
+        se, z = res.gradient_se.get(name), agreement(res, name)
+        comps = ", ".join(f"{n} {v:+.3g}" + (f" +- {s:.2g} (z {zz:+.1f})" if se is not None else "")
+                          for n, v, s, zz in zip(names, g, se if se is not None else g, z if z is not None else g))
         lines.append(f"  {name:20s} cos {_cosine(g, res.reference):+.3f}  rel.err {_relerr(g, res.reference):.3g}  "
-                     + ", ".join(f"{n} {v:+.3g}" for n, v in zip(names, g))
-                     + f"  [{res.simulations[name]:.0f} sims, {res.wall_time_s[name]:.0f} s]")
+                     + comps + f"  [{res.simulations[name]:.0f} sims, {res.wall_time_s[name]:.0f} s]")
     return "\n".join(lines)
 
 
@@ -123,6 +189,10 @@ def to_dataset(results, names, attrs=None) -> xr.Dataset:
     ds = xr.Dataset(
         {"gradient": (("window", "estimator", "parameter"), g,
                       {"units": "1", "long_name": "theta * dL/dtheta from the estimator"}),
+         "gradient_se": (("window", "estimator", "parameter"),
+                         np.array([[r.gradient_se.get(e, np.full(len(names), np.nan)) for e in est] for r in results]),
+                         {"units": "1", "long_name": "jackknife standard error of the estimator's gradient "
+                                                     "(NaN: none)"}),
          "reference_gradient": (("window", "parameter"), ref,
                                 {"units": "1", "long_name": "theta * dL/dtheta, macroscopic central difference"}),
          "reference_se": (("window", "parameter"), np.array([r.reference_se for r in results]),

@@ -53,6 +53,12 @@ def _parser():
     g.add_argument("--members", type=int, default=4, help="ensemble members (default 4)")
     g.add_argument("--ref-step", type=_positive, default=0.1,
                    help="relative step of the reference central difference (default 0.1)")
+    g.add_argument("--step", type=_positive, default=0.05,
+                   help="relative step of the ensemble-difference estimator (default 0.05)")
+    g.add_argument("--independent", action="store_true",
+                   help="estimators on seeds members..2*members-1, independent of the reference's")
+    g.add_argument("--estimators", nargs="+", default=["forward", "ensemble-difference"],
+                   choices=["forward", "ensemble-difference"], help="which estimators to judge (default both)")
     g.add_argument("--out", help="report Dataset (netCDF4)")
     g.add_argument("--quiet", action="store_true")
 
@@ -179,7 +185,10 @@ def _gradient_report(args) -> int:
     theta, _ = job_mod.job_start(job, progress=not args.quiet)
     executor = job_mod.executor_for(job)
     try:
+        estimators = report.default_estimators(args.members, step=args.step, independent=args.independent,
+                                               names=args.estimators)
         results = report.gradient_quality(job.problems[0], args.windows, theta=theta, members=args.members,
+                                          estimators=estimators,
                                           ref_step=args.ref_step, executor=executor, progress=not args.quiet)
     finally:
         executor.close()
@@ -189,7 +198,8 @@ def _gradient_report(args) -> int:
         from . import io
 
         ds = report.to_dataset(results, names, {"job": str(args.job), "members": args.members,
-                                                "ref_step": args.ref_step,
+                                                "ref_step": args.ref_step, "estimator_step": args.step,
+                                                "independent_members": int(args.independent),
                                                 "command": "jaxsph gradient-report " + " ".join(sys.argv[2:])})
         io.write_netcdf(ds, args.out)
     return 0

@@ -430,3 +430,18 @@ def test_intervals_are_marginal_over_a_parameter_the_data_do_not_fix():
     _, ci, corr, _ = uncertainty(pr, theta, jac, np.zeros(k), sigma)
     assert abs(corr[0, 1]) > 0.9
     assert np.diff(ci[0]) > 3 * np.diff(ci_alone[0])
+
+
+def test_estimators_on_independent_members_use_the_next_seeds():
+    """The gradient report's --independent: the estimators' members are seeds M..2M-1, none of
+    the reference's 0..M-1, so their agreement with it is not shared noise."""
+    from calibration import report
+    from calibration.estimators import EnsembleDifference, ForwardMode
+
+    ests = report.default_estimators(3, step=0.1, independent=True)
+    assert list(ests["ensemble-difference"].member_seeds) == [3, 4, 5]
+    assert list(ests["forward"].member_seeds) == [3, 4, 5] and ests["ensemble-difference"].rel_step == 0.1
+    assert [r.member for r in EnsembleDifference(members=2).value_runs(0, None, [0.001])] == [0, 1]
+    assert [r.member for r in ForwardMode(members=2, first_member=5).runs(0, None, [0.001])] == [5, 6]
+    with pytest.raises(ValueError, match="accepted forward, ensemble-difference"):
+        report.default_estimators(2, names=["shadowing"])
