@@ -9,6 +9,11 @@ Jacobian dy/dtheta (K, P)? They differ in how they pay for it:
   Valid only inside the predictability horizon: beyond it the tangents of an SPH
   rollout grow exponentially (particle-scale chaos) and carry no information
   about the expected observable (benchmarks/chaos.py measures the horizon).
+* :class:`RestartedTangents` -- forward mode with the state's tangent reset to zero
+  every ``restart_s`` seconds (truncated sensitivities, as truncated backpropagation
+  through time): the growth of the tangents is cut before it explodes, at the price of
+  the parameters' effect carried by the state from before the last restart (a bias
+  towards zero for an effect that accumulates, as friction slowing a flow does).
 * :class:`EnsembleDifference` -- central differences of the ensemble mean at
   macroscopic steps (a few per cent of theta) with common random numbers (each
   member keeps its lattice at theta +- step). This is the slope of the smoothed,
@@ -76,6 +81,26 @@ class ForwardMode(_Estimator):
         js = np.stack([r[1] for r in results])
         se = js.std(0, ddof=1) / np.sqrt(self.members) if self.members > 1 else None
         return Estimate(ys.mean(0), js.mean(0), ys, se)
+
+
+@dataclasses.dataclass(frozen=True)
+class RestartedTangents(ForwardMode):
+    """Forward-mode Jacobian with the state's tangent reset to zero every ``restart_s`` (s,
+    rounded to whole output intervals of the problem), averaged over ``members``.
+
+    The observation at time t then sees only the parameters' effect since the last
+    restart. Choose restart_s inside the predictability horizon (benchmarks/chaos.py)."""
+
+    members: int = 4
+    restart_s: float = 0.25
+    first_member: int = 0
+
+    def restart_outputs(self, problem) -> int:
+        return max(1, int(round(self.restart_s / (problem.output_every * problem.dt))))
+
+    def runs(self, index, problem, theta):
+        r = self.restart_outputs(problem)
+        return [Run(index, tuple(np.asarray(theta, float)), m, jacobian=True, restart=r) for m in self.member_seeds]
 
 
 @dataclasses.dataclass(frozen=True)

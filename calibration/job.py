@@ -13,7 +13,7 @@ Job file::
     [parameters]
     bvis = { lower = 1e-5, upper = 0.01, start = 0.002 }   # or start = "1d": the 1-D model's fit
     [estimator]
-    kind = "ensemble-difference"     # or "forward"
+    kind = "ensemble-difference"     # or "forward", "restarted-tangents" (restart_s = 0.25)
     members = 8
     rel_step = 0.05
     [optimizer]
@@ -43,7 +43,7 @@ import jaxsph
 from jaxsph import io as io_mod
 
 from . import datasets
-from .estimators import EnsembleDifference, ForwardMode
+from .estimators import EnsembleDifference, ForwardMode, RestartedTangents
 from .fit import (EnsembleNoise, FitResult, FixedNoise, Iteration, adam, lbfgs, levenberg_marquardt,
                   nelder_mead)
 from .parallel import Dask, InProcess, LocalProcesses, Runner
@@ -59,7 +59,8 @@ class JobError(ValueError):
 
 _TOP = {"name", "description", "cases", "parameters", "estimator", "optimizer", "observable", "parallel"}
 _CASE = {"case", "observations", "d", "t_end", "precision"}
-_EST = {"kind": ("forward", "ensemble-difference"), "members": (1, 256), "rel_step": (1e-4, 0.5)}
+_EST = {"kind": ("forward", "ensemble-difference", "restarted-tangents"), "members": (1, 256),
+        "rel_step": (1e-4, 0.5), "restart_s": (1e-4, 1e4)}
 _OPT = {"kind": ("levenberg-marquardt", "adam", "lbfgs", "nelder-mead"), "max_iter": (1, 1000),
         "tol": (0.0, 1.0), "max_evals": (1, 100000), "starts": (1, 64), "learning_rate": (1e-4, 10.0),
         "seed": (0, 2 ** 31)}
@@ -155,8 +156,12 @@ def job_from_dict(raw: dict, base_dir: Path | None = None) -> Job:
                                 jitter=float(obs_cfg.get("jitter", 0.05))))
     kind = est.get("kind", "ensemble-difference")
     members = int(est.get("members", 8 if kind == "ensemble-difference" else 1))
-    estimator = (EnsembleDifference(members=members, rel_step=float(est.get("rel_step", 0.05)))
-                 if kind == "ensemble-difference" else ForwardMode(members=members))
+    if kind == "ensemble-difference":
+        estimator = EnsembleDifference(members=members, rel_step=float(est.get("rel_step", 0.05)))
+    elif kind == "restarted-tangents":
+        estimator = RestartedTangents(members=members, restart_s=float(est.get("restart_s", 0.25)))
+    else:
+        estimator = ForwardMode(members=members)
     if obs_cfg.get("noise", "ensemble") == "ensemble":
         if members < 2:
             raise JobError("observable.noise = 'ensemble' measures the members' spread: estimator.members must "

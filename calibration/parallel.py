@@ -33,13 +33,15 @@ from .rollout import FaultError, Problem
 
 @dataclasses.dataclass(frozen=True)
 class Run:
-    """One rollout: problem index, parameters, member (lattice seed), and whether
-    the exact forward-mode Jacobian is wanted too."""
+    """One rollout: problem index, parameters, member (lattice seed), whether the
+    forward-mode Jacobian is wanted too, and with ``restart`` > 0 its tangents reset
+    to zero every ``restart`` outputs (:class:`calibration.estimators.RestartedTangents`)."""
 
     problem: int
     theta: tuple
     member: int
     jacobian: bool = False
+    restart: int = 0
 
 
 def _execute(problem: Problem, run: Run):
@@ -48,7 +50,7 @@ def _execute(problem: Problem, run: Run):
     theta = np.asarray(run.theta, float)
     try:
         if run.jacobian:
-            return problem.predict_and_jacobian(theta, member=run.member)
+            return problem.predict_and_jacobian(theta, member=run.member, restart=run.restart)
         return problem.predict(theta, member=run.member)
     except FaultError as err:
         return err
@@ -143,34 +145,40 @@ class Runner:
         self.problems = list(problems)
         self.executor = executor or InProcess()
         self._cache = {}
+        self._answers = {}  # (problem, theta, member) -> the key of a Jacobian run, which has the value too
         self.simulations = 0.0  # forward-run equivalents actually computed
         self.wall_time_s = 0.0
 
     @staticmethod
     def _key(r: Run):
-        return (r.problem, tuple(np.round(np.asarray(r.theta, float), 15).tolist()), r.member, r.jacobian)
+        return (r.problem, tuple(np.round(np.asarray(r.theta, float), 15).tolist()), r.member, r.jacobian,
+                r.restart if r.jacobian else 0)
 
     def cost(self, r: Run) -> float:
         # one jvp with P tangents costs about 1 + P forward runs
         return 1.0 + (self.problems[r.problem].space.size if r.jacobian else 0)
 
     def _have(self, k):
-        return k in self._cache or (not k[3] and k[:3] + (True,) in self._cache)
+        return k in self._cache or (not k[3] and k[:3] in self._answers)
 
     def __call__(self, runs):
         """Results of ``runs`` in order: y (K,) for a value run, (y, jacobian (K, P)) otherwise."""
         t0 = time.perf_counter()
-        pending = {}
+        jac, val = {}, {}
         for r in runs:
             k = self._key(r)
             if self._have(k):
                 continue
-            if r.jacobian or k[:3] not in pending:  # a Jacobian run also answers its value run
-                pending[k[:3]] = r
-        todo = list(pending.values())
+            (jac if r.jacobian else val).setdefault(k if r.jacobian else k[:3], r)
+        # a Jacobian run also answers its value run
+        answered = {k[:3] for k in jac}
+        todo = list(jac.values()) + [r for base, r in val.items() if base not in answered]
         if todo:
             for r, res in zip(todo, self.executor.map(self.problems, todo)):
-                self._cache[self._key(r)] = res
+                k = self._key(r)
+                self._cache[k] = res
+                if r.jacobian:
+                    self._answers.setdefault(k[:3], k)
                 self.simulations += self.cost(r)
         self.wall_time_s += time.perf_counter() - t0
         return [self._lookup(r) for r in runs]
@@ -179,5 +187,5 @@ class Runner:
         k = self._key(r)
         if k in self._cache:
             return self._cache[k]
-        res = self._cache[k[:3] + (True,)]
-        return res[0] if not r.jacobian else res
+        res = self._cache[self._answers[k[:3]]]
+        return res if isinstance(res, Exception) else res[0]  # a failed run fails its value too

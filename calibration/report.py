@@ -34,7 +34,7 @@ import xarray as xr
 
 import jaxsph
 
-from .estimators import EnsembleDifference, ForwardMode
+from .estimators import EnsembleDifference, ForwardMode, RestartedTangents
 from .fit import EnsembleNoise
 from .observations import select
 from .parallel import Runner
@@ -64,15 +64,18 @@ def _window_problem(problem: Problem, window: float) -> Problem:
     return Problem(case, problem.space, obs, tau=problem.tau, jitter=problem.jitter)
 
 
-ESTIMATORS = ("forward", "ensemble-difference")
+ESTIMATORS = ("forward", "ensemble-difference", "restarted-tangents")
 
 
-def default_estimators(members, *, step=0.05, independent=False, names=ESTIMATORS) -> dict:
-    """The report's estimators: forward mode and the ensemble difference at ``step``, on the
-    reference's members or (``independent``) on the next ``members`` seeds."""
+def default_estimators(members, *, step=0.05, independent=False, names=ESTIMATORS[:2], restart_s=0.25) -> dict:
+    """The report's estimators: forward mode, the ensemble difference at ``step`` and tangents
+    restarted every ``restart_s`` (s), on the reference's members or (``independent``) on the
+    next ``members`` seeds."""
     first = members if independent else 0
     make = {"forward": lambda: ForwardMode(members=members, first_member=first),
-            "ensemble-difference": lambda: EnsembleDifference(members=members, rel_step=step, first_member=first)}
+            "ensemble-difference": lambda: EnsembleDifference(members=members, rel_step=step, first_member=first),
+            "restarted-tangents": lambda: RestartedTangents(members=members, restart_s=restart_s,
+                                                            first_member=first)}
     unknown = set(names) - set(make)
     if unknown:
         raise ValueError(f"estimators {sorted(unknown)}: accepted {', '.join(ESTIMATORS)}")
@@ -124,15 +127,35 @@ def gradient_quality(problem: Problem, windows, *, members=4, ref_step=0.1, exec
             if isinstance(est, EnsembleDifference):
                 grads[name], ses[name] = _ensemble_gradient(est, pr, theta, r0, y_obs, sigma)
             else:
-                e = est(pr, theta, r0)
-                r = (e.y - y_obs) / sigma
-                grads[name] = theta * ((e.jacobian / sigma[:, None]).T @ r / r.size)
+                grads[name], ses[name] = _tangent_gradient(est, pr, theta, r0, y_obs, sigma)
             sims[name], wall[name] = r0.simulations, time.perf_counter() - t1
         res = WindowResult(float(w), pr.n_steps, g_ref, g_se, grads, sims, wall, ses)
         out.append(res)
         if progress:
             print(format_window(res, problem.space.names), file=sys.stderr, flush=True)
     return out
+
+
+def _tangent_gradient(est, pr, theta, runner, y_obs, sigma):
+    """theta * J^T r / K from the members' forward-mode Jacobians (exact or restarted), and its
+    jackknife standard error over the members."""
+    res = runner(est.runs(0, pr, theta))
+    ok = [r for r in res if not isinstance(r, Exception)]
+    if not ok:
+        raise res[0]
+    ys = np.stack([r[0] for r in ok])
+    js = np.stack([r[1] for r in ok])  # (M, K, P)
+    m = len(ok)
+
+    def grad(keep):
+        r = (ys[keep].mean(0) - y_obs) / sigma
+        return theta * ((js[keep].mean(0) / sigma[:, None]).T @ r / r.size)
+
+    g = grad(np.arange(m))
+    if m < 2:
+        return g, np.full(theta.size, np.nan)
+    jack = np.stack([grad(np.delete(np.arange(m), j)) for j in range(m)])
+    return g, np.sqrt((m - 1) / m * np.sum((jack - jack.mean(0)) ** 2, 0))
 
 
 def _difference_gradient(est: EnsembleDifference, pr, theta, runner, y_obs, sigma):

@@ -124,7 +124,7 @@ class Problem:
         return self.n_outputs * self.output_every
 
     # --- the differentiable run ---------------------------------------------
-    def _series_fn(self, s, n_outputs):
+    def _series_fn(self, s, n_outputs, restart=0):
         init_fn, step_fn = simulate.make_step(s.model, s.domain, s.builder, s.dt)
         dim, d, rho0 = s.model.dim, s.model.d, s.model.rho0
         pts = jnp.asarray(self.points[:, : dim - 1], s.dtype)
@@ -141,14 +141,19 @@ class Problem:
             st = init_fn(state0, nbrs0, params)
             dep0, front0 = observe(st, params)
 
-            def outer(carry, _):
+            def outer(carry, k):
                 def inner(c, _):
                     return step_fn(c[0], c[1], params), None
 
+                if restart:  # restarted tangents: the state's tangent is reset every `restart` outputs
+                    reset = (k > 0) & (k % restart == 0)
+                    st0 = jax.tree.map(lambda a: jnp.where(reset, jax.lax.stop_gradient(a), a)
+                                       if jnp.issubdtype(a.dtype, jnp.inexact) else a, carry[0])
+                    carry = (st0, carry[1])
                 (st, nb), _ = jax.lax.scan(inner, carry, None, length=every)
                 return (st, nb), observe(st, params)
 
-            (st, nb), (dep, front) = jax.lax.scan(outer, (st, nbrs0), None, length=n_outputs)
+            (st, nb), (dep, front) = jax.lax.scan(outer, (st, nbrs0), jnp.arange(n_outputs))
             dep = jnp.concatenate([dep0[None], dep], 0)
             front = jnp.concatenate([front0[None], front], 0)
             ok = jnp.all(jnp.isfinite(st.position)) & jnp.all(jnp.isfinite(st.velocity))
@@ -156,13 +161,13 @@ class Problem:
 
         return series
 
-    def _compiled(self, n_outputs, kind):
+    def _compiled(self, n_outputs, kind, restart=0):
         # One compiled function for all members: they differ only in the initial
         # state (same model, domain, cutoff); jit re-specialises if a buffer size differs.
-        key = (n_outputs, kind)
+        key = (n_outputs, kind, restart)
         if key not in self._jit_cache:
             s = self.setup(0)
-            series = self._series_fn(s, n_outputs)
+            series = self._series_fn(s, n_outputs, restart)
             if kind == "value":
                 fn = jax.jit(series)
             else:
@@ -185,9 +190,10 @@ class Problem:
         nbrs = self._update(self.setup(member).initial.position, self._templates[extra])
         return nbrs
 
-    def raw_series(self, theta, member: int = 0, tangents=None, n_outputs=None):
+    def raw_series(self, theta, member: int = 0, tangents=None, n_outputs=None, restart: int = 0):
         """(depth (T, P), front (T,)) on the output grid, unfiltered; with ``tangents``
-        (P_theta, n) also their directional derivatives (forward mode, exact)."""
+        (P_theta, n) also their directional derivatives (forward mode, exact; with
+        ``restart`` > 0 the state's tangent is reset to zero every ``restart`` outputs)."""
         n_outputs = n_outputs or self.n_outputs
         s = self.setup(member)
         theta = jnp.asarray(theta, s.dtype)
@@ -204,7 +210,7 @@ class Problem:
                              f"member {member}")
         if tangents is None:
             return np.asarray(dep, float), np.asarray(front, float)
-        fn = self._compiled(n_outputs, "jvp")
+        fn = self._compiled(n_outputs, "jvp", restart)
         d_dep, d_front = [], []
         for v in np.atleast_2d(tangents):
             (_, _), (ddep, dfront) = fn(theta, jnp.asarray(v, s.dtype), s.initial, nbrs)
@@ -224,9 +230,10 @@ class Problem:
         """Filtered predictions (K,) at the observation rows for parameters ``theta``."""
         return self.to_observations(*self.raw_series(theta, member))
 
-    def predict_and_jacobian(self, theta, member: int = 0):
-        """Predictions (K,) and their exact forward-mode Jacobian (K, P)."""
-        dep, front, ddep, dfront = self.raw_series(theta, member, tangents=np.eye(self.space.size))
+    def predict_and_jacobian(self, theta, member: int = 0, restart: int = 0):
+        """Predictions (K,) and their forward-mode Jacobian (K, P): exact, or with tangents
+        restarted every ``restart`` outputs."""
+        dep, front, ddep, dfront = self.raw_series(theta, member, tangents=np.eye(self.space.size), restart=restart)
         y = self.to_observations(dep, front)
         jac = np.stack([self.to_observations(a, b) for a, b in zip(ddep, dfront)], -1)
         return y, jac

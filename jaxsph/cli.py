@@ -58,7 +58,10 @@ def _parser():
     g.add_argument("--independent", action="store_true",
                    help="estimators on seeds members..2*members-1, independent of the reference's")
     g.add_argument("--estimators", nargs="+", default=["forward", "ensemble-difference"],
-                   choices=["forward", "ensemble-difference"], help="which estimators to judge (default both)")
+                   choices=["forward", "ensemble-difference", "restarted-tangents"],
+                   help="which estimators to judge (default forward, ensemble-difference)")
+    g.add_argument("--restart", type=_positive, default=0.25, metavar="SECONDS",
+                   help="restart interval of the restarted-tangents estimator (default 0.25 s)")
     g.add_argument("--out", help="report Dataset (netCDF4)")
     g.add_argument("--quiet", action="store_true")
 
@@ -186,7 +189,7 @@ def _gradient_report(args) -> int:
     executor = job_mod.executor_for(job)
     try:
         estimators = report.default_estimators(args.members, step=args.step, independent=args.independent,
-                                               names=args.estimators)
+                                               names=args.estimators, restart_s=args.restart)
         results = report.gradient_quality(job.problems[0], args.windows, theta=theta, members=args.members,
                                           estimators=estimators,
                                           ref_step=args.ref_step, executor=executor, progress=not args.quiet)
@@ -199,6 +202,7 @@ def _gradient_report(args) -> int:
 
         ds = report.to_dataset(results, names, {"job": str(args.job), "members": args.members,
                                                 "ref_step": args.ref_step, "estimator_step": args.step,
+                                                "restart_s": args.restart,
                                                 "independent_members": int(args.independent),
                                                 "command": "jaxsph gradient-report " + " ".join(sys.argv[2:])})
         io.write_netcdf(ds, args.out)

@@ -445,3 +445,25 @@ def test_estimators_on_independent_members_use_the_next_seeds():
     assert [r.member for r in ForwardMode(members=2, first_member=5).runs(0, None, [0.001])] == [5, 6]
     with pytest.raises(ValueError, match="accepted forward, ensemble-difference"):
         report.default_estimators(2, names=["shadowing"])
+
+
+def test_restarted_tangents_equal_forward_mode_until_the_first_restart():
+    """Tangents reset every R outputs: up to output R the derivative is the exact forward-mode
+    one (the same computation); after it the state's accumulated tangent is dropped, so the
+    derivative differs; with a restart interval beyond the run it is forward mode itself."""
+    from calibration import RestartedTangents, Runner
+    from helpers import tiny_front_problem
+
+    pr = tiny_front_problem(t_end=0.05)
+    theta = np.array([0.001])
+    _, front, _, d_exact = pr.raw_series(theta, tangents=np.eye(1))
+    _, front_r, _, d_restart = pr.raw_series(theta, tangents=np.eye(1), restart=3)
+    np.testing.assert_array_equal(front_r, front)  # the values do not depend on the tangents
+    np.testing.assert_array_equal(d_restart[0, :4], d_exact[0, :4])
+    assert np.any(d_restart[0, 4:] != d_exact[0, 4:])
+    est = RestartedTangents(members=1, restart_s=1.0)
+    assert est.restart_outputs(pr) >= pr.n_outputs
+    e = est(pr, theta, Runner([pr]))
+    y, jac = pr.predict_and_jacobian(theta)
+    np.testing.assert_array_equal(e.y, y)
+    np.testing.assert_allclose(e.jacobian, jac, rtol=1e-6, atol=1e-12)
