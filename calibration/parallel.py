@@ -50,7 +50,9 @@ def _execute(problem: Problem, run: Run):
     theta = np.asarray(run.theta, float)
     try:
         if run.jacobian:
-            return problem.predict_and_jacobian(theta, member=run.member, restart=run.restart)
+            # restart only when asked: a problem-like object without restarted tangents still serves
+            extra = {"restart": run.restart} if run.restart else {}
+            return problem.predict_and_jacobian(theta, member=run.member, **extra)
         return problem.predict(theta, member=run.member)
     except FaultError as err:
         return err
