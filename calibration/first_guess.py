@@ -64,7 +64,6 @@ class _OneD:
         law = friction_mod.eddy_viscosity(float(base.bvis), h_over_d=float(base.h_over_d), d=case.d,
                                           model=_model_of(case), side_walls=bool(case.physics["side_walls"]))
         s = sv.setup(case, dx=dx, friction=law)
-        self.setup, self.law = s, law
         interval = float(problem.t_grid[1] - problem.t_grid[0]) if problem.t_grid.size > 1 else s.dt
         every = max(1, int(round(interval / s.dt)))
         n_out = int(np.ceil(case.time["t_end"] / (every * s.dt) - 1e-9))
@@ -76,7 +75,6 @@ class _OneD:
         # the same filter and sampling as the SPH predictions (calibration.rollout.Problem)
         op = jnp.asarray(interpolation_matrix(t, obs.time) @ gaussian_filter_matrix(t, problem.tau), dtype)
         advance = sv.make_advance(s, every)
-        observe = sv.make_observe(s)
         xc = jnp.asarray(s.grid.x, dtype)
         b = jnp.asarray(s.grid.width, dtype)
         if obs.kind == "depth":
@@ -85,7 +83,7 @@ class _OneD:
             rows = jnp.asarray(index)
             pick = lambda st: jnp.interp(px, xc, st.area / b)
         else:
-            rows = None
+            rows, observe = None, sv.make_observe(s)
             pick = lambda st: observe(st)["front_x"]
 
         def residual(log_bvis):

@@ -184,7 +184,8 @@ def _first_guess_spec(spec):
             if name != "bvis":
                 raise JobError(f"parameters.{name}.start = \"1d\": the 1-D model fits bvis only "
                                "(it has no avis or h/d)")
-            if not float(entry.get("lower", 0.0)) > 0:
+            lower = entry.get("lower", 0.0)
+            if isinstance(lower, (int, float)) and not lower > 0:  # a non-number: space_from_dict names it
                 raise JobError(f"parameters.bvis.lower = {entry.get('lower')}: start = \"1d\" searches in "
                                "log bvis, accepted lower > 0")
             entry = {k: v for k, v in entry.items() if k != "start"}

@@ -93,15 +93,23 @@ def _ensemble_gradient(est: EnsembleDifference, pr, theta, runner, y_obs, sigma)
     diffs = np.stack([(np.stack(res[m * (1 + 2 * k): m * (2 + 2 * k)])
                        - np.stack(res[m * (2 + 2 * k): m * (3 + 2 * k)])) / (2 * h)
                       for k, (_, _, h) in enumerate(probes)], -1)  # (M, K, P)
+    return _member_gradient(ys, diffs, theta, y_obs, sigma)
+
+
+def _member_gradient(ys, js, theta, y_obs, sigma):
+    """theta * J^T r / K from the members' predictions ys (M, K) and Jacobians js (M, K, P), and
+    its jackknife standard error over the members (NaN for one member)."""
+    m = ys.shape[0]
 
     def grad(keep):
         r = (ys[keep].mean(0) - y_obs) / sigma
-        return theta * ((diffs[keep].mean(0) / sigma[:, None]).T @ r / r.size)
+        return theta * ((js[keep].mean(0) / sigma[:, None]).T @ r / r.size)
 
     g = grad(np.arange(m))
-    jack = np.stack([grad(np.delete(np.arange(m), j)) for j in range(m)]) if m > 1 else None
-    se = np.sqrt((m - 1) / m * np.sum((jack - jack.mean(0)) ** 2, 0)) if m > 1 else np.full(theta.size, np.nan)
-    return g, se
+    if m < 2:
+        return g, np.full(theta.size, np.nan)
+    jack = np.stack([grad(np.delete(np.arange(m), j)) for j in range(m)])
+    return g, np.sqrt((m - 1) / m * np.sum((jack - jack.mean(0)) ** 2, 0))
 
 
 def gradient_quality(problem: Problem, windows, *, members=4, ref_step=0.1, executor=None, estimators=None,
@@ -143,19 +151,7 @@ def _tangent_gradient(est, pr, theta, runner, y_obs, sigma):
     ok = [r for r in res if not isinstance(r, Exception)]
     if not ok:
         raise res[0]
-    ys = np.stack([r[0] for r in ok])
-    js = np.stack([r[1] for r in ok])  # (M, K, P)
-    m = len(ok)
-
-    def grad(keep):
-        r = (ys[keep].mean(0) - y_obs) / sigma
-        return theta * ((js[keep].mean(0) / sigma[:, None]).T @ r / r.size)
-
-    g = grad(np.arange(m))
-    if m < 2:
-        return g, np.full(theta.size, np.nan)
-    jack = np.stack([grad(np.delete(np.arange(m), j)) for j in range(m)])
-    return g, np.sqrt((m - 1) / m * np.sum((jack - jack.mean(0)) ** 2, 0))
+    return _member_gradient(np.stack([r[0] for r in ok]), np.stack([r[1] for r in ok]), theta, y_obs, sigma)
 
 
 def _difference_gradient(est: EnsembleDifference, pr, theta, runner, y_obs, sigma):

@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import jax.numpy as jnp
 import numpy as np
 
 from . import forces, walls
@@ -49,14 +50,14 @@ class Manning(NamedTuple):
 
     def rate(self, n, h, speed, b, g, floor):
         radius = b * h / (b + 2.0 * h)
-        return g * n**2 * speed / _max(radius, floor) ** (4.0 / 3.0)
+        return g * n**2 * speed / jnp.maximum(radius, floor) ** (4.0 / 3.0)
 
 
 class EddyViscosity(NamedTuple):
     """Eq. (9)'s wall friction of an SPH model as a 1-D law; ``coefficient`` bvis (-).
 
-    bed: C(h/d) of the bed (0 without a bed friction). side: the side walls' part,
-    ``side_per_width`` * 2 C / b (3-D model) plus ``side_rate`` (1/m, the 2-D model's).
+    bed: C(h/d) of the bed. The side walls' part: ``side_per_width`` / b (3-D model: 2 C,
+    both walls of the channel) plus ``side_rate`` (1/m, the 2-D model's walls at +-d/2).
     """
 
     coefficient: float
@@ -70,14 +71,7 @@ class EddyViscosity(NamedTuple):
     units = "1"
 
     def rate(self, bvis, h, speed, b, g, floor):
-        return bvis * speed * (self.bed / _max(h, floor) + self.side_per_width * 2.0 * self.bed / b
-                               + self.side_rate)
-
-
-def _max(a, b):
-    import jax.numpy as jnp
-
-    return jnp.maximum(a, b)
+        return bvis * speed * (self.bed / jnp.maximum(h, floor) + self.side_per_width / b + self.side_rate)
 
 
 def friction_factor(h_over_d: float, dim: int) -> float:
@@ -101,8 +95,7 @@ def side_wall_rate(h_over_d: float, d: float) -> float:
 
 def _tangential(l, h, dim):
     wi = walls.wall_integrals(np.asarray(l, float), float(h), dim)
-    beta, gamma = np.asarray(wi.beta1, float), np.asarray(wi.gamma1, float)
-    return beta + (beta - gamma) / (3.0 * (dim - 1))
+    return np.asarray(walls.tangential_factor(wi.beta1, wi.gamma1, dim), float)
 
 
 def eddy_viscosity(bvis: float, *, h_over_d: float, d: float, model: str, side_walls: bool = True) -> EddyViscosity:
@@ -114,7 +107,7 @@ def eddy_viscosity(bvis: float, *, h_over_d: float, d: float, model: str, side_w
     dim = 2 if model == "2d" else 3
     bed = friction_factor(h_over_d, dim)
     if model == "3d":
-        return EddyViscosity(float(bvis), bed, 1.0, 0.0, model, float(h_over_d), float(d))
+        return EddyViscosity(float(bvis), bed, 2.0 * bed, 0.0, model, float(h_over_d), float(d))
     side = side_wall_rate(h_over_d, d) if side_walls else 0.0
     return EddyViscosity(float(bvis), bed, 0.0, side, model, float(h_over_d), float(d))
 

@@ -370,6 +370,13 @@ def wall_density_rate(geom: WallGeometry, velocity, rho, walls: Walls):
     return 2.0 * rho * (planes - jnp.sum(velocity * geom.corner_gradient, -1))
 
 
+def tangential_factor(beta, gamma, dim: int):
+    """beta + gamma_t / 3 with gamma_t = (beta - gamma) / (D - 1): what multiplies a velocity
+    parallel to a wall in the friction term (module docstring); also the 1-D friction law's
+    F(l) (jaxsph.friction)."""
+    return beta + (beta - gamma) / (3.0 * (dim - 1))
+
+
 def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, dim, gravity,
                       bvis, nu_laminar, kappa, velocity_eps):
     """Wall terms of Eq. (4) (N, D): pressure with hydrostatic continuation, and friction.
@@ -397,7 +404,7 @@ def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, 
     nu_w = (nu_laminar + bvis * d**2 * speed / l_b) * walls.friction
     beta, gamma = wi.beta1 / l_b, wi.gamma1 / l_b
     gamma_t = (beta - gamma) / (dim - 1)
-    c_v = jnp.sum(nu_w * (beta + gamma_t / 3.0), -1)  # multiplies v
+    c_v = jnp.sum(nu_w * tangential_factor(beta, gamma, dim), -1)  # multiplies v
     c_n = nu_w * (gamma - gamma_t) / 3.0 * v_n  # extra along n
     accel = accel - kappa * (c_v[:, None] * velocity + c_n @ n)
     if geom.faces is not None:  # the blocks' faces: the same friction, weighted by omega
@@ -407,7 +414,7 @@ def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, 
         nu_f = (nu_laminar + bvis * d**2 * speed / l_b) * fw
         beta, gamma = fi.beta1 / l_b, fi.gamma1 / l_b
         gamma_t = (beta - gamma) / (dim - 1)
-        c_v = jnp.sum(nu_f * (beta + gamma_t / 3.0), -1)
+        c_v = jnp.sum(nu_f * tangential_factor(beta, gamma, dim), -1)
         c_n = nu_f * (gamma - gamma_t) / 3.0 * (velocity @ fn.T)
         accel = accel - kappa * (c_v[:, None] * velocity + c_n @ fn)
     return accel
@@ -483,8 +490,7 @@ def side_wall_friction(velocity, *, h, d, bvis, nu_laminar, kappa3, velocity_eps
     speed = safe_norm(velocity, velocity_eps)
     nu_w = nu_laminar + bvis * d**2 * speed / l_b
     beta, gamma = wi.beta1 / l_b, wi.gamma1 / l_b
-    gamma_t = (beta - gamma) / 2.0
-    return -2.0 * kappa3 * (nu_w * (beta + gamma_t / 3.0))[:, None] * velocity
+    return -2.0 * kappa3 * (nu_w * tangential_factor(beta, gamma, 3))[:, None] * velocity
 
 
 # ----------------------------------------------------------------------------
