@@ -136,9 +136,11 @@ def main(argv=None):
     nbrs = s.builder.allocate(st.position)
     n = st.position.shape[0]
     prm = s.params
-    jrates = jax.jit(lambda st, idx: forces.rates(st, idx, prm, model, s.dt))
-    acc_j, drho_j, rho_j = jax.block_until_ready(jrates(st, nbrs.idx))
-    t_jax = _best(lambda: jax.block_until_ready(jrates(st, nbrs.idx)))
+    jrates = jax.jit(lambda st, pairs: forces.rates(st, pairs, prm, model, s.dt))
+    rows = simulate.nb_mod.pairs(nbrs, s.builder)  # the solver's layout (forces.PairRows)
+    acc_j, drho_j, rho_j = jax.block_until_ready(jrates(st, rows))
+    t_jax = _best(lambda: jax.block_until_ready(jrates(st, rows)))
+    t_jax_pairs = _best(lambda: jax.block_until_ready(jrates(st, nbrs.idx)))  # the same pairs as (2, M)
 
     loop = _numba_loop()
     f32 = np.float32
@@ -162,7 +164,8 @@ def main(argv=None):
           f"drho {err_d:.1e} (relative to max)")
     print("| loop | ms per evaluation | ns per listed pair |")
     print("|---|---|---|")
-    print(f"| jaxsph (XLA) | {1e3 * t_jax:.3g} | {1e9 * t_jax / pairs:.3g} |")
+    print(f"| jaxsph (XLA), rows | {1e3 * t_jax:.3g} | {1e9 * t_jax / pairs:.3g} |")
+    print(f"| jaxsph (XLA), (2, M) pair list | {1e3 * t_jax_pairs:.3g} | {1e9 * t_jax_pairs / pairs:.3g} |")
     print(f"| numba (serial) | {1e3 * t_nb:.3g} | {1e9 * t_nb / pairs:.3g} |")
     print(f"ratio jaxsph / numba: {t_jax / t_nb:.2f}")
     return 0

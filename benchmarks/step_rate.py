@@ -45,7 +45,8 @@ def measure(case_name, d, steps, precision, builder="cells", h_over_d=None):
     nbrs = s.builder.allocate(state0.position)
 
     box = simulate.nb_mod.periodic_box(s.domain)
-    rates = jax.jit(lambda st, nb: forces.rates(st, nb.idx, s.params, s.model, s.dt, periodic_box=box))
+    rates = jax.jit(lambda st, nb: forces.rates(st, simulate.nb_mod.pairs(nb, s.builder), s.params, s.model, s.dt,
+                                                periodic_box=box))
     t_force = _best(lambda: rates(state0, nbrs))
 
     # a forced rebuild: jax-md's trigger fires when every particle moved 0.6 skin; ours

@@ -198,6 +198,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "skin": (_number(0.0, 2.0), None),  # in h; default DEFAULT_SKIN by dimension
         "capacity_multiplier": (_number(1.0, 10.0), 1.25),
         "builder": (_choice("cells", "jax-md"), "cells"),
+        "layout": (_choice("auto", "rows", "pairs"), "auto"),  # the cell builder's (neighbors.choose_layout)
     },
 }
 # Verlet skin in units of h, by dimension: the fastest measured (benchmarks/RESULTS.md, "Skin"):

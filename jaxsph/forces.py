@@ -29,6 +29,7 @@ is added to i and subtracted from j, so linear momentum is conserved to round-of
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -36,6 +37,60 @@ import jax.numpy as jnp
 from . import eos, kernels, walls as walls_mod
 from .state import ParticleState, Params
 
+
+class PairRows(NamedTuple):
+    """Pairs in rows: ``j[i, k]`` is the k-th partner listed for particle i (N, K), N for an
+    empty slot; each pair once, in the row of one of its two particles
+    (:class:`jaxsph.neighbors.CellListNeighbors` lists them so).
+
+    Why rows: the i side of every pair quantity is then the particle's own value broadcast
+    along the row and its sum a reduction along it, instead of a gather and a scatter-add
+    per pair; half of the pair loop's memory traffic (benchmarks/RESULTS.md, session 11).
+    """
+
+    j: jnp.ndarray
+
+
+class _PairAccess:
+    """The i and j sides of the pair loop for either layout: (2, M) pairs or :class:`PairRows`."""
+
+    def __init__(self, pairs, n: int, active):
+        self.n = n
+        if isinstance(pairs, PairRows):
+            j = pairs.j
+            ok = j < n
+            self.j = jnp.where(ok, j, 0)
+            self.valid = ok & active[:, None] & active[self.j]
+            self.rows = True
+        else:
+            i, j = pairs[0], pairs[1]
+            ok = (i < n) & (j < n)
+            self.i, self.j = jnp.where(ok, i, 0), jnp.where(ok, j, 0)
+            self.valid = ok & active[self.i] & active[self.j]
+            self.rows = False
+
+    def gi(self, a):
+        return a[:, None] if self.rows else a[self.i]
+
+    def gj(self, a):
+        return a[self.j]
+
+    def sums(self, to_i, to_j):
+        """(N, C): per particle the sum of the columns ``to_i`` (C per-pair arrays) over
+        the pairs where it is i, plus ``to_j`` over those where it is j.
+
+        In rows the i side is one reduction along the row per column; the columns are
+        stacked only for the j side's scatter-add. (A stack fused with the arithmetic
+        that makes its columns evaluates that arithmetic once per column on XLA:CPU, the
+        shared distance, kernel and viscosity six times: with the i side as a stack too,
+        the momentum pass took twice as long, benchmarks/RESULTS.md.)
+        """
+        if self.rows:
+            own = jnp.stack([jnp.sum(c, 1) for c in to_i], -1)
+            other = jnp.stack([jnp.broadcast_to(c, self.j.shape) for c in to_j], -1).reshape(-1, len(to_j))
+            return own + jax.ops.segment_sum(other, self.j.reshape(-1), self.n)
+        return (jax.ops.segment_sum(jnp.stack(to_i, -1), self.i, self.n)
+                + jax.ops.segment_sum(jnp.stack(to_j, -1), self.j, self.n))
 
 def viscous_kappa(dim: int) -> float:
     """kappa of the vector form of Eq. (4) for D = dim (see module docstring)."""
@@ -103,7 +158,7 @@ def rates(state: ParticleState, pairs, params: Params, model: Model, density_ste
     keeps the kick-drift-kick scheme stable; 0 for a plain evaluation).
 
     pairs: (2, M) int array of (i, j) pairs, each once; entries equal to N are empty
-    slots (jax-md's convention). periodic_box: per axis the period (m) or None,
+    slots (jax-md's convention); or :class:`PairRows` (the cell builder's layout). periodic_box: per axis the period (m) or None,
     e.g. :func:`jaxsph.neighbors.periodic_box` (default: no periodic axis).
     Returns (accel (N, D), drho (N,), rho_new (N,)).
 
@@ -119,14 +174,11 @@ def rates(state: ParticleState, pairs, params: Params, model: Model, density_ste
     x, v, m, act = state.position, state.velocity, state.mass, state.active
     rho0_state = state.density
 
-    i, j = pairs[0], pairs[1]
-    valid = (i < n) & (j < n)
-    i = jnp.where(valid, i, 0)
-    j = jnp.where(valid, j, 0)
-    valid = valid & act[i] & act[j]
+    pa = _PairAccess(pairs, n, act)
+    valid, gi, gj = pa.valid, pa.gi, pa.gj
     xc = [x[:, a] for a in range(dim)]
     vc = [v[:, a] for a in range(dim)]
-    dr = [_min_image(xc[a][i] - xc[a][j], a, periodic_box) for a in range(dim)]
+    dr = [_min_image(gi(xc[a]) - gj(xc[a]), a, periodic_box) for a in range(dim)]
     r2 = sum(c * c for c in dr)
     r = kernels.safe_distance(r2)
     inv_r = 1.0 / jnp.where(r > 0, r, 1.0)
@@ -134,13 +186,13 @@ def rates(state: ParticleState, pairs, params: Params, model: Model, density_ste
     dw = kernels.dkernel(r, h, dim)
     f = kernels.dkernel_over_r(r, h, dim)  # W'/r, finite at r = 0
     grad_w = [dw * c for c in e]
-    vij = [vc[a][i] - vc[a][j] for a in range(dim)]
+    vij = [gi(vc[a]) - gj(vc[a]) for a in range(dim)]
     eta2 = (0.1 * h) ** 2
-    m_i, m_j = m[i], m[j]
+    m_i, m_j = gi(m), gj(m)
 
     # Continuity, Eq. (5), and optional delta-SPH diffusion (Molteni & Colagrossi 2009).
     rho = rho0_state
-    rho_i, rho_j = rho[i], rho[j]
+    rho_i, rho_j = gi(rho), gj(rho)
     div = sum(vij[a] * grad_w[a] for a in range(dim))
     # Hydrostatic part of rho_j - rho_i removed (Fourtakas et al. 2019), else the
     # diffusion drains the hydrostatic density gradient of a resting column.
@@ -149,7 +201,7 @@ def rates(state: ParticleState, pairs, params: Params, model: Model, density_ste
     diff = params.delta * h * model.c_s * 2.0 * (rho_j - rho_i - rho_h) * (-f * r2) / (r2 + eta2)
     to_i = jnp.where(valid, m_j * div + diff * m_j / rho_j, 0.0)
     to_j = jnp.where(valid, m_i * div - diff * m_i / rho_i, 0.0)
-    drho = jax.ops.segment_sum(to_i, i, n) + jax.ops.segment_sum(to_j, j, n)
+    drho = pa.sums([to_i], [to_j])[:, 0]
     wgeom = walls_mod.wall_geometry(x, model.walls, h, dim, model.wall_capacity)
     drho = jnp.where(act, drho + walls_mod.wall_density_rate(wgeom, v, rho, model.walls), 0.0)
     rho = rho0_state + density_step * drho
@@ -162,8 +214,8 @@ def rates(state: ParticleState, pairs, params: Params, model: Model, density_ste
 
     # Momentum, Eq. (4): pressure and viscous parts of one antisymmetric pair vector.
     p_over = p / rho**2
-    rho_i, rho_j = rho[i], rho[j]
-    press = -(p_over[i] + p_over[j])
+    rho_i, rho_j = gi(rho), gj(rho)
+    press = -(gi(p_over) + gj(p_over))
     speed = jnp.sqrt(sum(c * c for c in vij) + model.velocity_eps**2)  # walls.safe_norm, per component
     l_a = jnp.sqrt(r2 + eta2)
     nu = params.nu_laminar + params.avis * model.d**2 * speed / l_a  # Eq. (8)
@@ -175,9 +227,8 @@ def rates(state: ParticleState, pairs, params: Params, model: Model, density_ste
     cols += [mm * vis_scale * (vij[a] + ve3 * e[a]) for a in range(dim)]
     if model.walls.count:
         cols += [mm * grad_w[a] for a in range(dim)]  # sum_j m_j grad W: the kernel truncation at walls
-    pair_force = jnp.stack(cols, -1)
     # a massless slot (a coupling node above the water) feels nothing, rather than 0/0
-    force = (jax.ops.segment_sum(pair_force, i, n) - jax.ops.segment_sum(pair_force, j, n)) \
+    force = pa.sums(cols, [-c for c in cols]) \
         / jnp.where(m > 0, m, 1.0)[:, None]
     accel_p = force[:, :dim]
     if model.walls.count:

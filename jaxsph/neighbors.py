@@ -116,6 +116,23 @@ class JaxMDNeighbors:
         return self._fns.update(self._shift(position), neighbors)
 
 
+# The longest row of a flowing particle set over its mean row, measured over dam breaks
+# (benchmarks/RESULTS.md, session 11): 1.47-1.67 in 2-D, 2.0 in 3-D, where a lattice has all rows
+# about equal. A row width sized from the start's lattice alone overflowed within a hundred steps
+# (and every re-allocation recompiles the step), so rows get at least this times the mean, + 2.
+ROW_DISORDER = {2: 1.5, 3: 2.1}
+LAYOUTS = ("rows", "pairs")
+ROWS_FROM = 8.0  # pairs per row on a lattice from which rows are faster (measured: 5.8 no gain, 13.6 1.6x)
+
+
+def choose_layout(dim: int, d: float, cutoff: float, skin: float) -> str:
+    """"rows" where a lattice of spacing ``d`` (m) has at least ROWS_FROM pairs per row
+    (half the particles within cutoff + skin), else "pairs" (see CellListNeighbors)."""
+    r = (cutoff + skin) / d
+    half_ball = 0.5 * (math.pi * r**2 if dim == 2 else 4.0 / 3.0 * math.pi * r**3)
+    return "rows" if half_ball >= ROWS_FROM else "pairs"
+
+
 @dataclasses.dataclass(frozen=True)
 class CellListNeighbors:
     """Cell-list builder of our own, pure JAX (jit, GPU), returning jax-md's
@@ -127,7 +144,21 @@ class CellListNeighbors:
     evaluations. Here the particles are sorted by cell (one argsort), so every
     column of cells along z is a contiguous range of the sorted order, and only the
     half shell is searched (each pair of cells once; within a cell, later slots
-    only), as 2 strips in 2-D and 5 in 3-D (see ``_build``).
+    only), as a few strips of that range (see ``_build``).
+
+    Layouts (``layout``): the list is jax-md's OrderedSparse (i < j, sentinel N) either way.
+    "pairs": the pairs packed at the front of one (2, M) list, M the pairs at allocation
+    times ``capacity_multiplier``. "rows": one row per particle (see :func:`pairs` and
+    :class:`jaxsph.forces.PairRows`), each pair once, in the row of the particle that
+    found it, so the pair loop reads the i side without a gather and sums it without a
+    scatter. For the rows to be of even length the half shell must be a half *space* to
+    within a thin band: cells are ``x_slices`` thin along x too (default 4 for rows, 1 for
+    pairs), and a particle owns the pairs in the later x columns (plus, within its own x
+    column, the later y columns and the later z cells). The row width is the longest row at
+    allocation times ``capacity_multiplier``, at least ``ROW_DISORDER`` times the mean row
+    + 2; a longer row overflows the list (the driver re-allocates). Rows pay for their
+    padding where rows are short (h/d = 1 in 2-D: ~6 pairs per row) and win where they are
+    long (benchmarks/RESULTS.md, session 11); :func:`choose_layout` picks by that.
 
     Rebuild trigger: the list holds pairs within cutoff + skin, and stays valid while
     no pair distance changed by more than skin. A pair distance changes by at most
@@ -138,8 +169,8 @@ class CellListNeighbors:
     "any particle moved more than skin / 2".
 
     cutoff: interaction radius (m). skin: Verlet skin (m). capacity_multiplier:
-    head-room of the pair and strip buffers at allocation. z_slices: cells per
-    cutoff + skin along z (the strips' axis).
+    head-room of the rows and strip buffers at allocation. z_slices, x_slices: cells
+    per cutoff + skin along z (the strips' axis) and along x.
     """
 
     domain: Domain
@@ -147,20 +178,35 @@ class CellListNeighbors:
     skin: float
     capacity_multiplier: float = 1.25
     z_slices: int = 4
+    x_slices: int | None = None
+    layout: str = "rows"
 
     def __post_init__(self):
+        if self.layout not in LAYOUTS:
+            raise ValueError(f"neighbour layout {self.layout!r}: accepted {', '.join(LAYOUTS)}")
+        if self.x_slices is None:
+            object.__setattr__(self, "x_slices", 4 if self.rows else 1)
         size = self.domain.size
         cell = np.full(len(size), self.cutoff + self.skin)
         cell[-1] /= self.z_slices  # thin cells along the strips' axis: strips end within r / z_slices of the range needed
+        cell[0] /= self.x_slices  # thin along x: rows of even length (class docstring)
         grid = np.maximum(np.floor(size / cell).astype(int), 1)
         if self.domain.periodic[-1]:
             raise ValueError("CellListNeighbors needs the last axis (z) bounded: it searches strips along it")
         for a, per in enumerate(self.domain.periodic):
-            if per and grid[a] < 3:
-                raise ValueError(f"periodic axis {a}: the domain length {size[a]} m holds fewer than 3 cells of "
-                                 f"cutoff + skin = {cell[a]:.4g} m; accepted: length >= {3 * cell[a]:.4g} m")
+            reach = self.x_slices if a == 0 else 1  # cells searched on either side along the axis
+            r = self.cutoff + self.skin
+            if per and grid[a] < 2 * reach + 1:  # else an image cell is searched twice
+                raise ValueError(f"periodic axis {a}: the domain length {size[a]} m is too short for the cell list "
+                                 f"of cutoff + skin = {r:.4g} m; accepted: length >= "
+                                 f"{(2 * reach + 1) * r / reach:.4g} m")
         object.__setattr__(self, "_grid", tuple(int(g) for g in grid))
         object.__setattr__(self, "_cell", tuple(float(x) for x in size / grid))  # >= cutoff + skin
+
+    @property
+    def rows(self) -> bool:
+        """Whether the list's pairs are in rows (see :func:`pairs`)."""
+        return self.layout == "rows"
 
     def __hash__(self):
         return id(self)
@@ -196,8 +242,10 @@ class CellListNeighbors:
 
     def _strip_offsets(self):
         """Column offsets (over all axes but the last) of the half shell's strips of
-        2k + 1 cells along the last axis: first non-zero component positive."""
-        return np.array([o for o in itertools.product((-1, 0, 1), repeat=self.dim - 1)
+        2k + 1 cells along the last axis: first non-zero component positive (up to
+        x_slices columns along x, one along y)."""
+        reach = [range(-self.x_slices, self.x_slices + 1)] + [range(-1, 2)] * (self.dim - 2)
+        return np.array([o for o in itertools.product(*reach[:self.dim - 1])
                          if next((c for c in o if c != 0), 0) > 0], np.int32).reshape(-1, self.dim - 1)
 
     def _strip_capacities(self, position, active=None):
@@ -214,15 +262,17 @@ class CellListNeighbors:
         strip = csum[:, c + k] - csum[:, c - k - 1]  # k cells either side
         return int(own.max()), int(strip.max())
 
-    def _build(self, position, capacity: tuple, max_occupancy: int, active=None):
-        """Pairs within cutoff + skin, by strips of the sorted order.
+    def _build(self, position, capacity: tuple, row_width: int, active=None):
+        """Pairs within cutoff + skin, by strips of the sorted order, in rows of
+        ``row_width``: returns (idx (2, N row_width), the longest row found, strip overflow);
+        in the pairs layout ``row_width`` is the list's length M and the count is the pairs found.
 
         With the last axis fastest in the cell index, the cells of a column along it
         are one contiguous range of the cell-sorted particles, so the half shell is
         a few contiguous strips: the particle's own cell after it plus the next k
-        cells (the own strip), and 1 (2-D) or 4 (3-D) neighbouring columns' 2k + 1
-        cells around it, cells being r / k thin along z (k = z_slices, r = cutoff +
-        skin). A strip then spans z +- (r + r/k) instead of three whole cells, and its
+        cells (the own strip), and the half shell's neighbouring columns' 2k + 1
+        cells around it (x_slices columns in 2-D, 3 x_slices + 1 in 3-D), cells being
+        r / k thin along z (k = z_slices, r = cutoff + skin). A strip then spans z +- (r + r/k) instead of three whole cells, and its
         length varies much less than a cell's, so the padded candidate matrix is
         about half that of cells of fixed capacity.
 
@@ -286,19 +336,36 @@ class CellListNeighbors:
                 da = da - size * jnp.round(da / size)
             r2 = r2 + da * da
         ok = ok & (r2 < (self.cutoff + self.skin) ** 2)
-        a_ = jnp.broadcast_to(order[:, None], slot.shape)
-        b_ = order[slot]
-        lo_i, hi_i = jnp.minimum(a_, b_).reshape(-1), jnp.maximum(a_, b_).reshape(-1)
-        ok = ok.reshape(-1)
-        occupancy = jnp.sum(ok.astype(jnp.int32))
-        dest = jnp.where(ok, jnp.cumsum(ok.astype(jnp.int32)) - 1, max_occupancy)
-        base = jnp.full((max_occupancy,), n, jnp.int32)
-        idx = jnp.stack([base.at[dest].set(lo_i, mode="drop"), base.at[dest].set(hi_i, mode="drop")])
-        return idx, occupancy, over
+        if not self.rows:  # pairs: all packed at the front of one (2, M) list
+            a_ = jnp.broadcast_to(order[:, None], slot.shape)
+            b_ = order[slot]
+            lo_i, hi_i = jnp.minimum(a_, b_).reshape(-1), jnp.maximum(a_, b_).reshape(-1)
+            ok = ok.reshape(-1)
+            occupancy = jnp.sum(ok.astype(jnp.int32))
+            dest = jnp.where(ok, jnp.cumsum(ok.astype(jnp.int32)) - 1, row_width)
+            base = jnp.full((row_width,), n, jnp.int32)
+            idx = jnp.stack([base.at[dest].set(lo_i, mode="drop"), base.at[dest].set(hi_i, mode="drop")])
+            return idx, occupancy, over
+        # rows: each particle's pairs packed to the front of its row (order[rank] is the
+        # particle of a sorted slot)
+        count = jnp.sum(ok.astype(jnp.int32), 1)
+        col = jnp.where(ok, jnp.cumsum(ok.astype(jnp.int32), 1) - 1, row_width)
+        partner = jnp.full((n, row_width), n, jnp.int32).at[
+            jnp.broadcast_to(order[:, None], slot.shape), col].set(order[slot], mode="drop")
+        owner = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], partner.shape)
+        listed = partner < n
+        # jax-md's OrderedSparse convention in the list itself (i < j, sentinel n); the row
+        # owner is recovered as the slot's row (see pairs)
+        idx = jnp.stack([jnp.where(listed, jnp.minimum(owner, partner), n).reshape(-1),
+                         jnp.where(listed, jnp.maximum(owner, partner), n).reshape(-1)])
+        return idx, jnp.max(count), over
 
-    def _list(self, position, idx, occupancy, cell_overflow, cell_capacity, max_occupancy, error=None):
+    def _list(self, position, idx, count, cell_overflow, cell_capacity, max_occupancy, error=None):
+        """The NeighborList of a build; ``count``: the longest row found (rows: overflow when
+        it exceeds the row width max_occupancy / N), else the pairs found."""
         err = error if error is not None else partition.PartitionError(jnp.zeros((), jnp.uint8))
-        err = err.update(partition.PEC.NEIGHBOR_LIST_OVERFLOW, occupancy > max_occupancy)
+        limit = max_occupancy // position.shape[0] if self.rows else max_occupancy
+        err = err.update(partition.PEC.NEIGHBOR_LIST_OVERFLOW, count > limit)
         err = err.update(partition.PEC.CELL_LIST_OVERFLOW, cell_overflow)
         return partition.NeighborList(idx, position, err, cell_capacity, max_occupancy,
                                       partition.OrderedSparse, self._cell[0], None, self._update_fn)
@@ -315,9 +382,9 @@ class CellListNeighbors:
         lattice of as many particles as slots, for a buffer that fills during the run); the
         list then holds the pairs of ``position``, of its ``active`` (N,) slots (None: all).
 
-        One build, at the largest pair count the strips allow, is cut to the sized buffer:
-        its pairs are packed at the front, so this is the list a build at that size gives,
-        for one compilation instead of two.
+        One build, with rows as long as the strips allow, is cut to the sized row width:
+        each row's pairs are packed at its front, so this is the list a build at that width
+        gives, for one compilation instead of two.
         """
         position = jnp.asarray(position)
         n = position.shape[0]
@@ -332,16 +399,35 @@ class CellListNeighbors:
             sizing_active = jnp.arange(n) < hint.shape[0]
         cell_capacity = tuple(int(math.ceil(c * self.capacity_multiplier)) + int(extra_capacity)
                               for c in self._strip_capacities(sizing, sizing_active))
-        cand = n * (cell_capacity[0] + len(self._strip_offsets()) * cell_capacity[1])
+        cand = cell_capacity[0] + len(self._strip_offsets()) * cell_capacity[1]
+        if not self.rows:
+            return self._allocate_pairs(position, act, sizing, sizing_active, cell_capacity, n * cand,
+                                        sized_for is not None, extra_capacity)
+        idx, longest, over = self._build_jit(sizing, cell_capacity, cand, sizing_active)
+        listed = int(np.sum(np.asarray(idx[0]) < n))
+        mean = listed / max(int(np.sum(np.asarray(sizing_active))), 1)
+        width = max(int(math.ceil(int(longest) * self.capacity_multiplier)),
+                    int(math.ceil(ROW_DISORDER[self.dim] * mean)) + 2, 1) + int(extra_capacity)
+        if sized_for is not None:
+            idx, longest, over = self._build_jit(position, cell_capacity, cand, act)
+        idx = np.asarray(idx).reshape(2, n, cand)[:, :, :width]  # on the host: no compilation per width
+        if idx.shape[2] < width:
+            idx = np.pad(idx, ((0, 0), (0, 0), (0, width - idx.shape[2])), constant_values=n)
+        idx = jnp.asarray(idx.reshape(2, n * width))
+        return self._list(position, idx, longest, over, cell_capacity, n * width)
+
+    def _allocate_pairs(self, position, act, sizing, sizing_active, cell_capacity, cand, hinted, extra_capacity):
+        """allocate for the (2, M) layout: one build at the largest pair count the strips
+        allow, cut to the sized buffer (its pairs are packed at the front)."""
+        n = position.shape[0]
         idx, occupancy, over = self._build_jit(sizing, cell_capacity, cand, sizing_active)
         max_occupancy = max(int(int(occupancy) * self.capacity_multiplier) + n * int(extra_capacity), 1)
-        if sized_for is not None:
+        if hinted:
             idx, occupancy, over = self._build_jit(position, cell_capacity, cand, act)
         idx = np.asarray(idx)[:, :max_occupancy]  # on the host: no compilation per buffer size
         if idx.shape[1] < max_occupancy:
             idx = np.pad(idx, ((0, 0), (0, max_occupancy - idx.shape[1])), constant_values=n)
-        idx = jnp.asarray(idx)
-        return self._list(position, idx, occupancy, over, cell_capacity, max_occupancy)
+        return self._list(position, jnp.asarray(idx), occupancy, over, cell_capacity, max_occupancy)
 
     def reallocate(self, neighbors, extra_capacity: int = 0):
         """Host side: a larger list built at the positions ``neighbors`` was built at.
@@ -365,8 +451,9 @@ class CellListNeighbors:
         return moved[k] + second > self.skin
 
     def rebuild(self, position, neighbors, active=None):
-        idx, occupancy, over = self._build(position, neighbors.cell_list_capacity, neighbors.max_occupancy, active)
-        return self._list(position, idx, occupancy, over, neighbors.cell_list_capacity,
+        width = neighbors.max_occupancy // position.shape[0] if self.rows else neighbors.max_occupancy
+        idx, longest, over = self._build(position, neighbors.cell_list_capacity, width, active)
+        return self._list(position, idx, longest, over, neighbors.cell_list_capacity,
                           neighbors.max_occupancy, neighbors.error)
 
     def _update_fn(self, position, neighbors, **kwargs):
@@ -381,9 +468,19 @@ class CellListNeighbors:
                             lambda x, nb, act: nb, position, neighbors, active)
 
 
-def pairs(neighbors):
-    """(2, M) pair indices of a neighbour list."""
-    return neighbors.idx
+def pairs(neighbors, builder=None):
+    """The pairs of a neighbour list for :func:`jaxsph.forces.rates`: (2, M) pair indices,
+    or, for a builder that lists them in rows (``builder.rows``, e.g.
+    :class:`CellListNeighbors`), :class:`jaxsph.forces.PairRows`: slot k of the list is in
+    row k // width, and its partner is the one of its two indices that is not the row."""
+    if not getattr(builder, "rows", False):
+        return neighbors.idx
+    from .forces import PairRows
+
+    n = neighbors.reference_position.shape[0]
+    lo, hi = (neighbors.idx[k].reshape(n, -1) for k in (0, 1))
+    row = jnp.arange(n, dtype=lo.dtype)[:, None]
+    return PairRows(jnp.where(lo < n, lo + hi - row, n))
 
 
 def overflowed(neighbors) -> bool:

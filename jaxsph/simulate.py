@@ -172,9 +172,15 @@ def setup(case: cases_mod.Case, params: Params | None = None, *, h_over_d_max: f
                          body_force=body, walls=walls, side_walls=bool(ph["side_walls"] and dim == 2),
                          h_over_d_max=hd_max, wall_capacity=wall_capacity(pos, walls, hd_max * d),
                          outflow_x=None if chan is None else chan.outflow_x)
-    builder_cls = {"cells": nb_mod.CellListNeighbors, "jax-md": nb_mod.JaxMDNeighbors}[case.neighbors["builder"]]
-    factory = builder_factory or (lambda dom, cutoff, skin: builder_cls(
-        dom, cutoff, skin, case.neighbors["capacity_multiplier"]))
+    mult = case.neighbors["capacity_multiplier"]
+    if case.neighbors["builder"] == "jax-md":
+        factory = builder_factory or (lambda dom, cutoff, skin: nb_mod.JaxMDNeighbors(dom, cutoff, skin, mult))
+    else:
+        layout = case.neighbors.get("layout", "auto")
+        if layout == "auto":
+            layout = nb_mod.choose_layout(dim, d, model.cutoff, case.neighbors["skin"] * hd_max * d)
+        factory = builder_factory or (lambda dom, cutoff, skin: nb_mod.CellListNeighbors(
+            dom, cutoff, skin, mult, layout=layout))
     builder = factory(domain, model.cutoff, case.neighbors["skin"] * hd_max * d)
     state = ParticleState(
         position=jnp.asarray(pos, dtype), velocity=jnp.asarray(vel, dtype), density=jnp.asarray(rho, dtype),
@@ -231,7 +237,7 @@ def make_step(model: forces.Model, domain: nb_mod.Domain, builder, dt: float):
     box = nb_mod.periodic_box(domain)
 
     def fns(params):
-        rates_fn = lambda s, nbrs, ds: forces.rates(s, nb_mod.pairs(nbrs), params, model, ds, periodic_box=box)
+        rates_fn = lambda s, nbrs, ds: forces.rates(s, nb_mod.pairs(nbrs, builder), params, model, ds, periodic_box=box)
         contact = None
         if model.walls.count:
             l_c = walls_mod.CONTACT_FRACTION * model.d

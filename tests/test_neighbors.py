@@ -29,15 +29,16 @@ def _within(x, r, domain):
     return set(zip(i.tolist(), j.tolist()))
 
 
+@pytest.mark.parametrize("layout", ["rows", "pairs"])
 @pytest.mark.parametrize("dim,periodic", [(2, False), (2, True), (3, False), (3, True)])
-def test_same_pair_set_as_jax_md(dim, periodic):
+def test_same_pair_set_as_jax_md(dim, periodic, layout):
     rng = np.random.default_rng(dim + 10 * periodic)
     upper = (0.5, 0.3, 0.2)[:dim]
     domain = nb.Domain((0.0,) * dim, upper, (periodic,) + (False,) * (dim - 1), "float64")
     n = 700 if dim == 2 else 900
     x = jnp.asarray(rng.uniform(0.0, upper, (n, dim)))
     cutoff, skin = 0.04, 0.01
-    ref, ours = nb.JaxMDNeighbors(domain, cutoff, skin), nb.CellListNeighbors(domain, cutoff, skin)
+    ref, ours = nb.JaxMDNeighbors(domain, cutoff, skin), nb.CellListNeighbors(domain, cutoff, skin, layout=layout)
     a, b = ref.allocate(x), ours.allocate(x)
     assert _pairs(b.idx, n) == _pairs(a.idx, n) == _within(x, cutoff + skin, domain)
     assert not b.did_buffer_overflow
@@ -68,11 +69,12 @@ def test_trigger_ignores_a_uniform_shift_and_keeps_every_pair_within_the_cutoff(
     assert bool(ours.needs_rebuild(shifted.at[0, 0].add(1.01 * skin), b))
 
 
-def test_overflow_of_pair_or_cell_buffer_is_flagged_and_reallocation_fixes_it():
+@pytest.mark.parametrize("layout", ["rows", "pairs"])
+def test_overflow_of_pair_or_cell_buffer_is_flagged_and_reallocation_fixes_it(layout):
     rng = np.random.default_rng(4)
     domain = nb.Domain((0.0, 0.0), (1.0, 1.0), (False, False), "float64")
     x = jnp.asarray(rng.uniform(0.3, 0.7, (400, 2)))
-    ours = nb.CellListNeighbors(domain, 0.05, 0.01, capacity_multiplier=1.0)
+    ours = nb.CellListNeighbors(domain, 0.05, 0.01, capacity_multiplier=1.0, layout=layout)
     b = ours.allocate(x)
     crowded = x.at[:, :].multiply(0.5).at[:, :].add(0.25)  # twice the density in a quarter of the area
     over = jax.jit(ours.rebuild)(crowded, b)
@@ -88,8 +90,9 @@ def test_a_periodic_axis_too_short_for_three_cells_is_refused():
         nb.CellListNeighbors(domain, 0.04, 0.01)
 
 
+@pytest.mark.parametrize("layout", ["rows", "pairs"])
 @pytest.mark.parametrize("dim", [2, 3])
-def test_inactive_slots_are_in_no_pair(dim):
+def test_inactive_slots_are_in_no_pair(dim, layout):
     """Slots marked inactive (particles gone through an outflow) are left out of the list,
     and the active ones keep exactly their pairs, even when the inactive ones pile up in
     one place (beyond the domain, clamped into its last cells)."""
@@ -102,7 +105,7 @@ def test_inactive_slots_are_in_no_pair(dim):
     x[~active, 0] = upper[0] + 0.01 + 1e-3 * rng.random((~active).sum())  # a pile past the end
     x = jnp.asarray(x)
     cutoff, skin = 0.04, 0.01
-    ours = nb.CellListNeighbors(domain, cutoff, skin)
+    ours = nb.CellListNeighbors(domain, cutoff, skin, layout=layout)
     b = ours.allocate(x)
     b2 = jax.jit(ours.rebuild)(x, b, jnp.asarray(active))
     got = _pairs(b2.idx, n)
@@ -111,3 +114,54 @@ def test_inactive_slots_are_in_no_pair(dim):
     want = {(i, j) for i, j in _within(x, cutoff + skin, domain) if i in act and j in act}
     assert got == want
     assert not b2.did_buffer_overflow
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_rows_hold_each_pair_once_in_the_row_of_one_of_its_particles(dim):
+    """The cell builder's rows (forces.PairRows via neighbors.pairs) are the list's pairs:
+    every listed pair (i, j) appears once, in row i or row j, and never as (i, i)."""
+    rng = np.random.default_rng(20 + dim)
+    upper = (0.5, 0.3, 0.2)[:dim]
+    domain = nb.Domain((0.0,) * dim, upper, (True,) + (False,) * (dim - 1), "float64")
+    n = 700
+    x = jnp.asarray(rng.uniform(0.0, upper, (n, dim)))
+    ours = nb.CellListNeighbors(domain, 0.04, 0.01)
+    b = ours.allocate(x)
+    rows = np.asarray(nb.pairs(b, ours).j)
+    assert rows.shape == (n, b.max_occupancy // n)
+    owner = np.broadcast_to(np.arange(n)[:, None], rows.shape)
+    listed = rows < n
+    assert not np.any(rows[listed] == owner[listed])
+    got = list(zip(np.minimum(owner, rows)[listed].tolist(), np.maximum(owner, rows)[listed].tolist()))
+    assert len(got) == len(set(got))
+    assert set(got) == _pairs(b.idx, n) == _within(x, 0.05, domain)
+
+
+def test_rates_from_rows_equal_rates_from_the_pair_list():
+    """forces.rates on the rows layout is the same sum as on (2, M) pairs (float64)."""
+    import jaxsph
+    from jaxsph import forces, simulate
+
+    case = jaxsph.load_case("lobovsky2014").with_overrides(d=0.03)
+    raw = case.raw
+    raw["time"]["precision"] = "float64"
+    raw.setdefault("neighbors", {})["layout"] = "rows"  # h/d = 1 in 2-D would choose pairs
+    s = simulate.setup(jaxsph.cases.case_from_dict(raw, path=case.path))
+    assert s.builder.rows
+    rng = np.random.default_rng(7)
+    st = s.initial.replace(velocity=jnp.asarray(rng.normal(0.0, 0.3, s.initial.velocity.shape)))
+    b = s.builder.allocate(st.position)
+    by_rows = forces.rates(st, nb.pairs(b, s.builder), s.params, s.model, 1e-4)
+    by_pairs = forces.rates(st, b.idx, s.params, s.model, 1e-4)
+    for r, p in zip(by_rows, by_pairs):
+        np.testing.assert_allclose(np.asarray(r), np.asarray(p), rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(p))))
+
+
+def test_layout_is_chosen_by_the_pairs_per_row_and_refused_when_unknown():
+    # 2-D at h/d = 1 (cutoff 2 d, skin 0.1 h): ~7 pairs per row -> pairs; h/d = 1.5 or 3-D -> rows
+    assert nb.choose_layout(2, 0.01, 0.02, 0.001) == "pairs"
+    assert nb.choose_layout(2, 0.01, 0.03, 0.0015) == "rows"
+    assert nb.choose_layout(3, 0.01, 0.02, 0.002) == "rows"
+    domain = nb.Domain((0.0, 0.0), (1.0, 1.0), (False, False))
+    with pytest.raises(ValueError, match="layout 'dense'"):
+        nb.CellListNeighbors(domain, 0.04, 0.01, layout="dense")
