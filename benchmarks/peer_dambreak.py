@@ -31,7 +31,7 @@ class _Ours:
     """Our run of the dam break, compiled once; ``time(steps)`` continues it and returns ms/step."""
 
     def __init__(self, precision, column=(2.0, 1.0), case_file=HERE / "peer" / "colagrossi_db2d.toml", dt=3e-4,
-                 d=None, skin=None, chunk=100):
+                 d=None, skin=None, chunk=100, layout=None):
         import jax
         import jax.numpy as jnp
 
@@ -44,6 +44,8 @@ class _Ours:
             raw["particles"]["d"] = d
         if skin is not None:
             raw.setdefault("neighbors", {})["skin"] = skin
+        if layout is not None:
+            raw.setdefault("neighbors", {})["layout"] = layout
         if case.dimensions == 2 and column is not None:
             raw["fluid"][0]["x"] = [0.0, column[0]]
             raw["fluid"][0]["z"] = [0.0, column[1]]
@@ -114,6 +116,24 @@ def skin_scan(skins, steps, repeats, case=None):
               f"| {run.reallocations} |")
 
 
+def layout_scan(layouts, steps, repeats, three_d=False):
+    """Interleaved: the equal-count 2-D dam break (or the 3-D one at d = 5 mm) with each
+    neighbour layout in turn, ``repeats`` times, re-allocating as the driver does; min and
+    median ms/step, and the row width / list length each ended with."""
+    kw = (dict(case_file=HERE.parent / "data" / "cases" / "dambreak-3d.toml", dt=None, d=0.005, column=None)
+          if three_d else dict(column=(2.42, 1.2)))
+    runs = {lay: _Ours("float32", layout=lay, **kw) for lay in layouts}
+    times = {lay: [] for lay in layouts}
+    for _ in range(repeats):
+        for lay, run in runs.items():
+            times[lay].append(run.time(steps))
+    print("| layout | particles | slots | min ms/step | median ms/step | reallocations |")
+    print("|---|---|---|---|---|---|")
+    for lay, run in runs.items():
+        print(f"| {lay} | {run.n} | {run.nbrs.idx.shape[1]} | {min(times[lay]):.3g} | {np.median(times[lay]):.3g} "
+              f"| {run.reallocations} |")
+
+
 def peer(steps, precision, backend="jaxmd_vmap"):
     if not PEER_PYTHON.exists():
         raise SystemExit(f"{PEER_PYTHON} missing: run benchmarks/peer/setup_jax_sph.sh first")
@@ -132,12 +152,16 @@ def main(argv=None):
     ap.add_argument("--three-d", action="store_true", help="also our 3-D dam break (dambreak-3d, d = 5 mm)")
     ap.add_argument("--skins", type=float, nargs="+", default=None,
                     help="instead: our equal-count run at these skins (in h), interleaved")
-    ap.add_argument("--repeats", type=int, default=5, help="with --skins")
+    ap.add_argument("--repeats", type=int, default=5, help="with --skins or --layouts")
+    ap.add_argument("--layouts", nargs="+", default=None, choices=["rows", "pairs"],
+                    help="instead: our equal-count run (--three-d: the 3-D one) with these layouts, interleaved")
     ap.add_argument("--skin-case", default=None,
                     help="with --skins: a built-in case at d = 5 mm instead (--three-d: dambreak-3d)")
     a = ap.parse_args(argv)
     import jax
 
+    if a.layouts:
+        return layout_scan(a.layouts, a.steps, a.repeats, a.three_d)
     if a.skins:
         return skin_scan(a.skins, a.steps, a.repeats, a.skin_case or ("dambreak-3d" if a.three_d else None))
 
