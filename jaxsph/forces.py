@@ -160,8 +160,9 @@ def rates(state: ParticleState, pairs, params: Params, model: Model, density_ste
     keeps the kick-drift-kick scheme stable; 0 for a plain evaluation).
 
     pairs: (2, M) int array of (i, j) pairs, each once; entries equal to N are empty
-    slots (jax-md's convention); or :class:`PairRows` (the cell builder's layout). periodic_box: per axis the period (m) or None,
-    e.g. :func:`jaxsph.neighbors.periodic_box` (default: no periodic axis).
+    slots (jax-md's convention); or :class:`PairRows` (the cell builder's rows).
+    periodic_box: per axis the period (m) or None, e.g.
+    :func:`jaxsph.neighbors.periodic_box` (default: no periodic axis).
     Returns (accel (N, D), drho (N,), rho_new (N,)).
 
     Layout: every per-pair quantity is a 1-D array of length M, one per vector

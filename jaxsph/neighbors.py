@@ -122,7 +122,8 @@ class JaxMDNeighbors:
 # (and every re-allocation recompiles the step), so rows get at least this times the mean, + 2.
 ROW_DISORDER = {2: 1.5, 3: 2.1}
 LAYOUTS = ("rows", "pairs")
-ROWS_FROM = 8.0  # pairs per row on a lattice from which rows are faster (measured: 5.8 no gain, 13.6 1.6x)
+# pairs per row of a lattice from which rows are faster (measured: 5.8 none; 13.6, and 14.7 in 3-D: 1.1-1.2x)
+ROWS_FROM = 8.0
 
 
 def choose_layout(dim: int, d: float, cutoff: float, skin: float) -> str:
@@ -272,9 +273,10 @@ class CellListNeighbors:
         a few contiguous strips: the particle's own cell after it plus the next k
         cells (the own strip), and the half shell's neighbouring columns' 2k + 1
         cells around it (x_slices columns in 2-D, 3 x_slices + 1 in 3-D), cells being
-        r / k thin along z (k = z_slices, r = cutoff + skin). A strip then spans z +- (r + r/k) instead of three whole cells, and its
-        length varies much less than a cell's, so the padded candidate matrix is
-        about half that of cells of fixed capacity.
+        r / k thin along z (k = z_slices, r = cutoff + skin). A strip then spans
+        z +- (r + r/k) instead of three whole cells, and its length varies much less
+        than a cell's, so the padded candidate matrix is about half that of cells of
+        fixed capacity.
 
         active: (N,) bool or None; inactive slots (e.g. particles that left through an
         outflow) get the sentinel cell n_cells, sort after every real cell and are
