@@ -99,39 +99,32 @@ def ours(steps, precision, **kw):
     return run.row(run.time(steps))
 
 
+def _interleaved(label, runs, steps, repeats):
+    """Every run of ``runs`` ({value: _Ours}) continues ``steps`` steps in turn, ``repeats`` times,
+    re-allocating as the driver does; prints min and median ms/step and the slots each ended with."""
+    times = {key: [] for key in runs}
+    for _ in range(repeats):
+        for key, run in runs.items():
+            times[key].append(run.time(steps))
+    print(f"| {label} | particles | pair slots | min ms/step | median ms/step | reallocations |")
+    print("|---|---|---|---|---|---|")
+    for key, run in runs.items():
+        print(f"| {key} | {run.n} | {run.nbrs.idx.shape[1]} | {min(times[key]):.3g} | {np.median(times[key]):.3g} "
+              f"| {run.reallocations} |")
+
+
 def skin_scan(skins, steps, repeats, case=None):
-    """Interleaved: every skin runs ``steps`` steps in turn, ``repeats`` times; min and median ms/step.
-    The equal-count 2-D dam break, or the built-in ``case`` at d = 5 mm."""
+    """Interleaved skins: the equal-count 2-D dam break, or the built-in ``case`` at d = 5 mm."""
     kw = (dict(column=(2.42, 1.2)) if case is None
           else dict(case_file=HERE.parent / "data" / "cases" / f"{case}.toml", dt=None, d=0.005, column=None))
-    runs = {sk: _Ours("float32", skin=sk, **kw) for sk in skins}
-    times = {sk: [] for sk in skins}
-    for _ in range(repeats):
-        for sk, run in runs.items():
-            times[sk].append(run.time(steps))
-    print("| skin / h | particles | pair slots | min ms/step | median ms/step | reallocations |")
-    print("|---|---|---|---|---|---|")
-    for sk, run in runs.items():
-        print(f"| {sk} | {run.n} | {run.nbrs.idx.shape[1]} | {min(times[sk]):.3g} | {np.median(times[sk]):.3g} "
-              f"| {run.reallocations} |")
+    _interleaved("skin / h", {sk: _Ours("float32", skin=sk, **kw) for sk in skins}, steps, repeats)
 
 
 def layout_scan(layouts, steps, repeats, three_d=False):
-    """Interleaved: the equal-count 2-D dam break (or the 3-D one at d = 5 mm) with each
-    neighbour layout in turn, ``repeats`` times, re-allocating as the driver does; min and
-    median ms/step, and the row width / list length each ended with."""
+    """Interleaved neighbour layouts: the equal-count 2-D dam break, or the 3-D one at d = 5 mm."""
     kw = (dict(case_file=HERE.parent / "data" / "cases" / "dambreak-3d.toml", dt=None, d=0.005, column=None)
           if three_d else dict(column=(2.42, 1.2)))
-    runs = {lay: _Ours("float32", layout=lay, **kw) for lay in layouts}
-    times = {lay: [] for lay in layouts}
-    for _ in range(repeats):
-        for lay, run in runs.items():
-            times[lay].append(run.time(steps))
-    print("| layout | particles | slots | min ms/step | median ms/step | reallocations |")
-    print("|---|---|---|---|---|---|")
-    for lay, run in runs.items():
-        print(f"| {lay} | {run.n} | {run.nbrs.idx.shape[1]} | {min(times[lay]):.3g} | {np.median(times[lay]):.3g} "
-              f"| {run.reallocations} |")
+    _interleaved("layout", {lay: _Ours("float32", layout=lay, **kw) for lay in layouts}, steps, repeats)
 
 
 def peer(steps, precision, backend="jaxmd_vmap"):
