@@ -66,17 +66,19 @@ class _Ours:
 
     def time(self, steps):
         jnp, jax = self.jnp, self.jax
-        el, done = 0.0, 0
+        el, done, attempt = 0.0, 0, 0
         while done < steps:
             t0 = time.perf_counter()
             out = self.compiled(self.st, self.nbrs, self.s.params, jnp.asarray(self.done, jnp.int32))
             jax.block_until_ready(out)
             chunk_s = time.perf_counter() - t0
-            if bool(out[1].did_buffer_overflow):  # as the driver does: re-allocate, redo the chunk (untimed)
+            if bool(out[1].did_buffer_overflow):  # as the driver does: re-allocate (growing), redo the chunk (untimed)
                 self.reallocations += 1
-                self.nbrs = self.s.builder.reallocate(self.nbrs, extra_capacity=1)
+                self.nbrs = self.s.builder.reallocate(self.nbrs, extra_capacity=2**attempt)
+                attempt += 1
                 self.compiled = self._compile()
                 continue
+            attempt = 0
             if int(out[2]) >= 0:
                 raise RuntimeError(f"our run faulted at step {int(out[2])}")
             self.st, self.nbrs = out[0], out[1]

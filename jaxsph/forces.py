@@ -41,14 +41,27 @@ from .state import ParticleState, Params
 class PairRows(NamedTuple):
     """Pairs in rows: ``j[i, k]`` is the k-th partner listed for particle i (N, K), N for an
     empty slot; each pair once, in the row of one of its two particles
-    (:class:`jaxsph.neighbors.CellListNeighbors` lists them so).
+    (:class:`jaxsph.neighbors.CellListNeighbors` lists them so); ``spill`` (2, S): the
+    pairs of rows longer than K, as a packed (i, j) list (N for an empty slot).
 
     Why rows: the i side of every pair quantity is then the particle's own value broadcast
     along the row and its sum a reduction along it, instead of a gather and a scatter-add
     per pair; half of the pair loop's memory traffic (benchmarks/RESULTS.md, session 11).
+    Why a spill: a flowing set's longest row is 1.5-2x its mean, and a row width sized for
+    it was mostly padding, computed like pairs (session 12).
     """
 
     j: jnp.ndarray
+    spill: jnp.ndarray | None = None
+
+
+def _pair_sets(pairs):
+    """The layouts ``rates`` sums over: rows alone, rows and their spill list, or (2, M) pairs."""
+    if isinstance(pairs, PairRows):
+        if pairs.spill is not None and pairs.spill.shape[-1]:
+            return [PairRows(pairs.j), pairs.spill]
+        return [PairRows(pairs.j)]
+    return [pairs]
 
 
 class _PairAccess:
@@ -92,6 +105,24 @@ class _PairAccess:
         # per column here too (no stack for the same reason): 12-20 % faster than two stacked scatters
         return jnp.stack([jax.ops.segment_sum(a, self.i, self.n) + jax.ops.segment_sum(b, self.j, self.n)
                           for a, b in zip(to_i, to_j)], -1)
+
+
+class _PairGeometry:
+    """What continuity and momentum share per pair of one pair set (r_ij, kernel, v_ij)."""
+
+    def __init__(self, pa: _PairAccess, xc, vc, m, h, dim: int, periodic_box):
+        self.pa = pa
+        gi, gj = pa.gi, pa.gj
+        self.dr = [_min_image(gi(xc[a]) - gj(xc[a]), a, periodic_box) for a in range(dim)]
+        self.r2 = sum(c * c for c in self.dr)
+        r = kernels.safe_distance(self.r2)
+        inv_r = 1.0 / jnp.where(r > 0, r, 1.0)
+        self.e = [c * inv_r for c in self.dr]
+        dw = kernels.dkernel(r, h, dim)
+        self.f = kernels.dkernel_over_r(r, h, dim)  # W'/r, finite at r = 0
+        self.grad_w = [dw * c for c in self.e]
+        self.vij = [gi(vc[a]) - gj(vc[a]) for a in range(dim)]
+        self.m_i, self.m_j = gi(m), gj(m)
 
 
 def viscous_kappa(dim: int) -> float:
@@ -160,7 +191,7 @@ def rates(state: ParticleState, pairs, params: Params, model: Model, density_ste
     keeps the kick-drift-kick scheme stable; 0 for a plain evaluation).
 
     pairs: (2, M) int array of (i, j) pairs, each once; entries equal to N are empty
-    slots (jax-md's convention); or :class:`PairRows` (the cell builder's rows).
+    slots (jax-md's convention); or :class:`PairRows` (the cell builder's rows and their spill).
     periodic_box: per axis the period (m) or None, e.g.
     :func:`jaxsph.neighbors.periodic_box` (default: no periodic axis).
     Returns (accel (N, D), drho (N,), rho_new (N,)).
@@ -176,35 +207,26 @@ def rates(state: ParticleState, pairs, params: Params, model: Model, density_ste
     kappa = viscous_kappa(dim)
     x, v, m, act = state.position, state.velocity, state.mass, state.active
     rho0_state = state.density
-
-    pa = _PairAccess(pairs, n, act)
-    valid, gi, gj = pa.valid, pa.gi, pa.gj
     xc = [x[:, a] for a in range(dim)]
     vc = [v[:, a] for a in range(dim)]
-    dr = [_min_image(gi(xc[a]) - gj(xc[a]), a, periodic_box) for a in range(dim)]
-    r2 = sum(c * c for c in dr)
-    r = kernels.safe_distance(r2)
-    inv_r = 1.0 / jnp.where(r > 0, r, 1.0)
-    e = [c * inv_r for c in dr]
-    dw = kernels.dkernel(r, h, dim)
-    f = kernels.dkernel_over_r(r, h, dim)  # W'/r, finite at r = 0
-    grad_w = [dw * c for c in e]
-    vij = [gi(vc[a]) - gj(vc[a]) for a in range(dim)]
     eta2 = (0.1 * h) ** 2
-    m_i, m_j = gi(m), gj(m)
+    sets = [_PairGeometry(_PairAccess(p, n, act), xc, vc, m, h, dim, periodic_box) for p in _pair_sets(pairs)]
 
     # Continuity, Eq. (5), and optional delta-SPH diffusion (Molteni & Colagrossi 2009).
     rho = rho0_state
-    rho_i, rho_j = gi(rho), gj(rho)
-    div = sum(vij[a] * grad_w[a] for a in range(dim))
-    # Hydrostatic part of rho_j - rho_i removed (Fourtakas et al. 2019), else the
-    # diffusion drains the hydrostatic density gradient of a resting column.
+    drho = 0.0
+    for g_ in sets:
+        gi, gj = g_.pa.gi, g_.pa.gj
+        rho_i, rho_j = gi(rho), gj(rho)
+        div = sum(g_.vij[a] * g_.grad_w[a] for a in range(dim))
+        # Hydrostatic part of rho_j - rho_i removed (Fourtakas et al. 2019), else the
+        # diffusion drains the hydrostatic density gradient of a resting column.
+        rho_h = -model.rho0 * sum(g_.dr[a] * model.gravity[a] for a in range(dim)) / model.c_s**2
+        diff = params.delta * h * model.c_s * 2.0 * (rho_j - rho_i - rho_h) * (-g_.f * g_.r2) / (g_.r2 + eta2)
+        to_i = jnp.where(g_.pa.valid, g_.m_j * div + diff * g_.m_j / rho_j, 0.0)
+        to_j = jnp.where(g_.pa.valid, g_.m_i * div - diff * g_.m_i / rho_i, 0.0)
+        drho = drho + g_.pa.sums([to_i], [to_j])[:, 0]
     g = jnp.asarray(model.gravity, dtype)
-    rho_h = -model.rho0 * sum(dr[a] * model.gravity[a] for a in range(dim)) / model.c_s**2
-    diff = params.delta * h * model.c_s * 2.0 * (rho_j - rho_i - rho_h) * (-f * r2) / (r2 + eta2)
-    to_i = jnp.where(valid, m_j * div + diff * m_j / rho_j, 0.0)
-    to_j = jnp.where(valid, m_i * div - diff * m_i / rho_i, 0.0)
-    drho = pa.sums([to_i], [to_j])[:, 0]
     wgeom = walls_mod.wall_geometry(x, model.walls, h, dim, model.wall_capacity)
     drho = jnp.where(act, drho + walls_mod.wall_density_rate(wgeom, v, rho, model.walls), 0.0)
     rho = rho0_state + density_step * drho
@@ -217,22 +239,25 @@ def rates(state: ParticleState, pairs, params: Params, model: Model, density_ste
 
     # Momentum, Eq. (4): pressure and viscous parts of one antisymmetric pair vector.
     p_over = p / rho**2
-    rho_i, rho_j = gi(rho), gj(rho)
-    press = -(gi(p_over) + gj(p_over))
-    speed = jnp.sqrt(sum(c * c for c in vij) + model.velocity_eps**2)  # walls.safe_norm, per component
-    l_a = jnp.sqrt(r2 + eta2)
-    nu = params.nu_laminar + params.avis * model.d**2 * speed / l_a  # Eq. (8)
-    rho_bar = 0.5 * (rho_i + rho_j)
-    ve3 = sum(vij[a] * e[a] for a in range(dim)) / 3.0
-    vis_scale = kappa * nu / rho_bar * f
-    mm = jnp.where(valid, m_i * m_j, 0.0)
-    cols = [mm * press * grad_w[a] for a in range(dim)]
-    cols += [mm * vis_scale * (vij[a] + ve3 * e[a]) for a in range(dim)]
-    if model.walls.count:
-        cols += [mm * grad_w[a] for a in range(dim)]  # sum_j m_j grad W: the kernel truncation at walls
+    force = 0.0
+    for g_ in sets:
+        gi, gj = g_.pa.gi, g_.pa.gj
+        rho_i, rho_j = gi(rho), gj(rho)
+        press = -(gi(p_over) + gj(p_over))
+        speed = jnp.sqrt(sum(c * c for c in g_.vij) + model.velocity_eps**2)  # walls.safe_norm, per component
+        l_a = jnp.sqrt(g_.r2 + eta2)
+        nu = params.nu_laminar + params.avis * model.d**2 * speed / l_a  # Eq. (8)
+        rho_bar = 0.5 * (rho_i + rho_j)
+        ve3 = sum(g_.vij[a] * g_.e[a] for a in range(dim)) / 3.0
+        vis_scale = kappa * nu / rho_bar * g_.f
+        mm = jnp.where(g_.pa.valid, g_.m_i * g_.m_j, 0.0)
+        cols = [mm * press * g_.grad_w[a] for a in range(dim)]
+        cols += [mm * vis_scale * (g_.vij[a] + ve3 * g_.e[a]) for a in range(dim)]
+        if model.walls.count:
+            cols += [mm * g_.grad_w[a] for a in range(dim)]  # sum_j m_j grad W: the kernel truncation at walls
+        force = force + g_.pa.sums(cols, [-c for c in cols])
     # a massless slot (a coupling node above the water) feels nothing, rather than 0/0
-    force = pa.sums(cols, [-c for c in cols]) \
-        / jnp.where(m > 0, m, 1.0)[:, None]
+    force = force / jnp.where(m > 0, m, 1.0)[:, None]
     accel_p = force[:, :dim]
     if model.walls.count:
         # Only the pressure-difference part is restored along walls; the truncation

@@ -116,11 +116,14 @@ class JaxMDNeighbors:
         return self._fns.update(self._shift(position), neighbors)
 
 
-# The longest row of a flowing particle set over its mean row, measured over dam breaks
-# (benchmarks/RESULTS.md, session 11): 1.47-1.67 in 2-D, 2.0 in 3-D, where a lattice has all rows
-# about equal. A row width sized from the start's lattice alone overflowed within a hundred steps
-# (and every re-allocation recompiles the step), so rows get at least this times the mean, + 2.
-ROW_DISORDER = {2: 1.5, 3: 2.1}
+# Rows are sized about the mean row, not the longest: a flowing set's longest row is 1.5-2x its
+# mean (benchmarks/RESULTS.md, session 11), and padding costs what a pair costs. ROW_WIDTH: the
+# width over the mean row at allocation; SPILL: the spill list's length over the pairs listed
+# then, for the excess of the longer rows (measured in dam breaks, session 12).
+# Past 1.25x the mean row (2-D) a dam break had 0.2-0.9 % of its pairs, past 1.3x (3-D, rows less
+# even) 2-4 % (3-D: 1.5x the mean still 0.5-1.2 %); the spill has 2-4x that.
+ROW_WIDTH = {2: 1.25, 3: 1.3}
+SPILL = {2: 0.03, 3: 0.1}
 LAYOUTS = ("rows", "pairs")
 # pairs per row of a lattice from which rows are faster (measured: 5.8 none; 13.6, and 14.7 in 3-D: 1.1-1.2x)
 ROWS_FROM = 8.0
@@ -132,6 +135,39 @@ def choose_layout(dim: int, d: float, cutoff: float, skin: float) -> str:
     r = (cutoff + skin) / d
     half_ball = 0.5 * (math.pi * r**2 if dim == 2 else 4.0 / 3.0 * math.pi * r**3)
     return "rows" if half_ball >= ROWS_FROM else "pairs"
+
+
+def row_ranks(ok):
+    """(N, C) int32: per entry the number of True entries before it in its row of ``ok`` (N, C).
+
+    The row-wise exclusive cumulative sum, from bit counts: each row packed into 32-bit words
+    (a sum of distinct bits), the rank the population count of its word below the entry plus
+    the counts of the words before. ``jnp.cumsum`` along rows is a reduce-window on XLA:CPU,
+    ~9 ns per entry here, which made it the largest op of the rebuild (benchmarks/RESULTS.md,
+    session 12); this is elementwise work and one short reduction.
+    """
+    n, c = ok.shape
+    words = -(-c // 32)
+    bits = jnp.pad(ok, ((0, 0), (0, 32 * words - c))).reshape(n, words, 32).astype(jnp.uint32)
+    packed = jnp.sum(bits << jnp.arange(32, dtype=jnp.uint32), 2, dtype=jnp.uint32)  # (N, words)
+    counts = jax.lax.population_count(packed).astype(jnp.int32)
+    before = [jnp.zeros((n,), jnp.int32)]
+    for w in range(words - 1):
+        before.append(before[-1] + counts[:, w])
+    below = jnp.asarray((np.uint64(1) << np.arange(32, dtype=np.uint64)) - np.uint64(1), jnp.uint32)
+    # broadcast along each word (no gather): (N, words, 32) -> (N, C)
+    in_word = jax.lax.population_count(packed[:, :, None] & below).astype(jnp.int32)
+    return (in_word + jnp.stack(before, 1)[:, :, None]).reshape(n, 32 * words)[:, :c]
+
+
+def _cell_order(cid, n_cells: int):
+    """Stable argsort of the cell indices ``cid`` (N,) in [0, n_cells]: one sort of unique
+    integer keys cell * N + index where they fit int32 (4x faster than a two-operand argsort
+    on XLA:CPU), else the argsort."""
+    n = cid.shape[0]
+    if (n_cells + 1) * n < 2**31:
+        return (jnp.sort(cid * n + jnp.arange(n, dtype=jnp.int32)) % n).astype(jnp.int32)
+    return jnp.argsort(cid, stable=True).astype(jnp.int32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -155,11 +191,14 @@ class CellListNeighbors:
     scatter. For the rows to be of even length the half shell must be a half *space* to
     within a thin band: cells are ``x_slices`` thin along x too (default 4 for rows, 1 for
     pairs), and a particle owns the pairs in the later x columns (plus, within its own x
-    column, the later y columns and the later z cells). The row width is the longest row at
-    allocation times ``capacity_multiplier``, at least ``ROW_DISORDER`` times the mean row
-    + 2; a longer row overflows the list (the driver re-allocates). Rows pay for their
-    padding where rows are short (h/d = 1 in 2-D: ~6 pairs per row) and win where they are
-    long (benchmarks/RESULTS.md, session 11); :func:`choose_layout` picks by that.
+    column, the later y columns and the later z cells). The row width is ``ROW_WIDTH`` times
+    the mean row at allocation; a longer row's excess goes to a packed spill list at the
+    list's end (``SPILL`` times the pairs listed then, or the allocation's own excess times
+    ``capacity_multiplier``, doubled per unit of ``extra_capacity``), and a spill list too
+    short overflows the list (the driver re-allocates). The width is kept as the third
+    entry of ``cell_list_capacity``. Rows pay for their padding where rows are short
+    (h/d = 1 in 2-D: ~6 pairs per row) and win where they are long (benchmarks/RESULTS.md,
+    sessions 11-12); :func:`choose_layout` picks by that.
 
     Rebuild trigger: the list holds pairs within cutoff + skin, and stays valid while
     no pair distance changed by more than skin. A pair distance changes by at most
@@ -263,10 +302,11 @@ class CellListNeighbors:
         strip = csum[:, c + k] - csum[:, c - k - 1]  # k cells either side
         return int(own.max()), int(strip.max())
 
-    def _build(self, position, capacity: tuple, row_width: int, active=None):
-        """Pairs within cutoff + skin, by strips of the sorted order, in rows of
-        ``row_width``: returns (idx (2, N row_width), the longest row found, strip overflow);
-        in the pairs layout ``row_width`` is the list's length M and the count is the pairs found.
+    def _build(self, position, capacity: tuple, row_width, active=None):
+        """Pairs within cutoff + skin, by strips of the sorted order. Rows: ``row_width`` =
+        (K, S), returns (idx (2, N K + S): rows of K and the spill list, the pairs past the
+        rows' width, strip overflow); pairs: ``row_width`` is the list's length M and the
+        count is the pairs found.
 
         With the last axis fastest in the cell index, the cells of a column along it
         are one contiguous range of the cell-sorted particles, so the half shell is
@@ -290,11 +330,12 @@ class CellListNeighbors:
         cid = self._flat(coords)
         if active is not None:
             cid = jnp.where(active, cid, n_cells)
-        order = jnp.argsort(cid, stable=True).astype(jnp.int32)
+        order = _cell_order(cid, n_cells)
         scid = cid[order]
-        cells = jnp.arange(n_cells, dtype=jnp.int32)
-        start = jnp.searchsorted(scid, cells, side="left").astype(jnp.int32)
-        end = jnp.searchsorted(scid, cells, side="right").astype(jnp.int32)
+        # each cell's range of the sorted order from the counts (searchsorted is a loop on XLA:CPU)
+        per_cell = jnp.zeros((n_cells + 1,), jnp.int32).at[cid].add(1)[:n_cells]
+        end = jnp.cumsum(per_cell).astype(jnp.int32)
+        start = end - per_cell
 
         sc = coords[order]  # (N, D) cell of each sorted particle
         cz = sc[:, -1]
@@ -342,42 +383,59 @@ class CellListNeighbors:
             a_ = jnp.broadcast_to(order[:, None], slot.shape)
             b_ = order[slot]
             lo_i, hi_i = jnp.minimum(a_, b_).reshape(-1), jnp.maximum(a_, b_).reshape(-1)
-            ok = ok.reshape(-1)
-            occupancy = jnp.sum(ok.astype(jnp.int32))
-            dest = jnp.where(ok, jnp.cumsum(ok.astype(jnp.int32)) - 1, row_width)
+            per_row = jnp.sum(ok, 1, dtype=jnp.int32)
+            occupancy = jnp.sum(per_row)
+            dest = jnp.where(ok, (jnp.cumsum(per_row) - per_row)[:, None] + row_ranks(ok), row_width).reshape(-1)
             base = jnp.full((row_width,), n, jnp.int32)
             idx = jnp.stack([base.at[dest].set(lo_i, mode="drop"), base.at[dest].set(hi_i, mode="drop")])
             return idx, occupancy, over
         # rows: each particle's pairs packed to the front of its row (order[rank] is the
-        # particle of a sorted slot)
-        count = jnp.sum(ok.astype(jnp.int32), 1)
-        col = jnp.where(ok, jnp.cumsum(ok.astype(jnp.int32), 1) - 1, row_width)
-        partner = jnp.full((n, row_width), n, jnp.int32).at[
-            jnp.broadcast_to(order[:, None], slot.shape), col].set(order[slot], mode="drop")
-        owner = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], partner.shape)
+        # particle of a sorted slot), the pairs past the row width in the spill list
+        width, spill = row_width
+        count = jnp.sum(ok, 1, dtype=jnp.int32)
+        col = jnp.where(ok, row_ranks(ok), width)
+        owner = jnp.broadcast_to(order[:, None], slot.shape)
+        other = order[slot]
+        partner = jnp.full((n, width), n, jnp.int32).at[owner, col].set(other, mode="drop")
+        row = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], partner.shape)
         listed = partner < n
         # jax-md's OrderedSparse convention in the list itself (i < j, sentinel n); the row
         # owner is recovered as the slot's row (see pairs)
-        idx = jnp.stack([jnp.where(listed, jnp.minimum(owner, partner), n).reshape(-1),
-                         jnp.where(listed, jnp.maximum(owner, partner), n).reshape(-1)])
-        return idx, jnp.max(count), over
+        idx = jnp.stack([jnp.where(listed, jnp.minimum(row, partner), n).reshape(-1),
+                         jnp.where(listed, jnp.maximum(row, partner), n).reshape(-1)])
+        # spill: a row's excess at an offset that counts rows in particle order (the order
+        # allocate's host-side cut gives too)
+        excess = jnp.zeros((n,), jnp.int32).at[order].set(jnp.maximum(count - width, 0))
+        offset = (jnp.cumsum(excess) - excess)[order]
+        dest = jnp.where(ok & (col >= width), offset[:, None] + col - width, spill)
+        lo_s = jnp.full((spill,), n, jnp.int32).at[dest].set(jnp.minimum(owner, other), mode="drop")
+        hi_s = jnp.full((spill,), n, jnp.int32).at[dest].set(jnp.maximum(owner, other), mode="drop")
+        idx = jnp.concatenate([idx, jnp.stack([lo_s, hi_s])], 1)
+        return idx, jnp.sum(excess), over
 
     def _list(self, position, idx, count, cell_overflow, cell_capacity, max_occupancy, error=None):
-        """The NeighborList of a build; ``count``: the longest row found (rows: overflow when
-        it exceeds the row width max_occupancy / N), else the pairs found."""
+        """The NeighborList of a build; ``count``: rows: the pairs past the row width (overflow
+        when more than the spill list holds), pairs: the pairs found (overflow past M)."""
         err = error if error is not None else partition.PartitionError(jnp.zeros((), jnp.uint8))
-        limit = max_occupancy // position.shape[0] if self.rows else max_occupancy
+        limit = self._row_width(position.shape[0], cell_capacity, max_occupancy)[1] if self.rows else max_occupancy
         err = err.update(partition.PEC.NEIGHBOR_LIST_OVERFLOW, count > limit)
         err = err.update(partition.PEC.CELL_LIST_OVERFLOW, cell_overflow)
         return partition.NeighborList(idx, position, err, cell_capacity, max_occupancy,
                                       partition.OrderedSparse, self._cell[0], None, self._update_fn)
+
+    @staticmethod
+    def _row_width(n: int, cell_capacity: tuple, max_occupancy: int):
+        """(row width, spill length) of a rows list: the width is kept with the strip
+        capacities (static, as they are), the spill is the rest of the list."""
+        width = int(cell_capacity[2])
+        return width, int(max_occupancy) - n * width
 
     # --- the builder interface ---------------------------------------------------
     @functools.cached_property
     def _build_jit(self):
         return jax.jit(self._build, static_argnums=(1, 2))
 
-    def allocate(self, position, extra_capacity: int = 0, *, active=None, sized_for=None):
+    def allocate(self, position, extra_capacity: int = 0, *, active=None, sized_for=None, _at_least=None):
         """Host side: size the strip and pair buffers for ``position`` (N, D) with head-room.
 
         sized_for: (M, D) positions, M <= N, to size the buffers for instead (e.g. a dense
@@ -401,29 +459,50 @@ class CellListNeighbors:
             sizing_active = jnp.arange(n) < hint.shape[0]
         cell_capacity = tuple(int(math.ceil(c * self.capacity_multiplier)) + int(extra_capacity)
                               for c in self._strip_capacities(sizing, sizing_active))
+        if _at_least is not None:  # a re-allocation: no buffer smaller than the one it replaces
+            cell_capacity = tuple(max(a, b) for a, b in zip(cell_capacity, _at_least.cell_list_capacity))
         cand = cell_capacity[0] + len(self._strip_offsets()) * cell_capacity[1]
         if not self.rows:
             return self._allocate_pairs(position, act, sizing, sizing_active, cell_capacity, n * cand,
-                                        sized_for is not None, extra_capacity)
-        idx, longest, over = self._build_jit(sizing, cell_capacity, cand, sizing_active)
-        listed = int(np.sum(np.asarray(idx[0]) < n))
+                                        sized_for is not None, extra_capacity, _at_least)
+        idx, _, over = self._build_jit(sizing, cell_capacity, (cand, 0), sizing_active)
+        count = np.sum(np.asarray(idx[0, :n * cand]).reshape(n, cand) < n, 1)
+        listed = int(count.sum())
         mean = listed / max(int(np.sum(np.asarray(sizing_active))), 1)
-        width = max(int(math.ceil(int(longest) * self.capacity_multiplier)),
-                    int(math.ceil(ROW_DISORDER[self.dim] * mean)) + 2, 1) + int(extra_capacity)
+        width = max(int(math.ceil(ROW_WIDTH[self.dim] * mean)), 1)
+        spill = (max(int(math.ceil(np.sum(np.maximum(count - width, 0)) * self.capacity_multiplier)),
+                     int(math.ceil(SPILL[self.dim] * listed)), 1) << int(extra_capacity))
+        if _at_least is not None:
+            spill = max(spill, self._row_width(n, _at_least.cell_list_capacity, _at_least.max_occupancy)[1])
         if sized_for is not None:
-            idx, longest, over = self._build_jit(position, cell_capacity, cand, act)
-        idx = np.asarray(idx).reshape(2, n, cand)[:, :, :width]  # on the host: no compilation per width
-        if idx.shape[2] < width:
-            idx = np.pad(idx, ((0, 0), (0, 0), (0, width - idx.shape[2])), constant_values=n)
-        idx = jnp.asarray(idx.reshape(2, n * width))
-        return self._list(position, idx, longest, over, cell_capacity, n * width)
+            idx, _, over = self._build_jit(position, cell_capacity, (cand, 0), act)
+        full = np.asarray(idx)[:, :n * cand].reshape(2, n, cand)
+        excess = np.sum(np.maximum(np.sum(full[0] < n, 1) - width, 0))
+        return self._list(position, jnp.asarray(self._cut_rows(full, width, spill)), jnp.asarray(excess), over,
+                          cell_capacity + (width,), n * width + spill)
 
-    def _allocate_pairs(self, position, act, sizing, sizing_active, cell_capacity, cand, hinted, extra_capacity):
+    @staticmethod
+    def _cut_rows(idx, width: int, spill: int):
+        """Host side: full rows (2, N, C) cut to ``width``, their excess in a spill list of
+        ``spill`` slots in row order (as ``_build`` writes it); (2, N width + spill)."""
+        n = idx.shape[1]
+        rows = idx[:, :, :width]
+        if rows.shape[2] < width:
+            rows = np.pad(rows, ((0, 0), (0, 0), (0, width - rows.shape[2])), constant_values=n)
+        beyond = idx[:, :, width:].transpose(1, 2, 0).reshape(-1, 2)  # row by row, in column order
+        beyond = beyond[beyond[:, 0] < n][:spill].T
+        out = np.full((2, spill), n, idx.dtype)
+        out[:, :beyond.shape[1]] = beyond
+        return np.concatenate([rows.reshape(2, -1), out], 1)
+
+    def _allocate_pairs(self, position, act, sizing, sizing_active, cell_capacity, cand, hinted, extra_capacity,
+                        at_least=None):
         """allocate for the (2, M) layout: one build at the largest pair count the strips
         allow, cut to the sized buffer (its pairs are packed at the front)."""
         n = position.shape[0]
         idx, occupancy, over = self._build_jit(sizing, cell_capacity, cand, sizing_active)
-        max_occupancy = max(int(int(occupancy) * self.capacity_multiplier) + n * int(extra_capacity), 1)
+        max_occupancy = max(int(int(occupancy) * self.capacity_multiplier) + n * int(extra_capacity), 1,
+                            at_least.max_occupancy if at_least is not None else 0)
         if hinted:
             idx, occupancy, over = self._build_jit(position, cell_capacity, cand, act)
         idx = np.asarray(idx)[:, :max_occupancy]  # on the host: no compilation per buffer size
@@ -438,9 +517,11 @@ class CellListNeighbors:
         order of the original build, the rebuilds happen at the same steps, and the
         run is bit for bit the one a large enough buffer gives. (Re-allocating at the
         chunk's current positions would reorder the pairs, and the round-off of a
-        different summation order grows through the chaotic dynamics.)
+        different summation order grows through the chaotic dynamics.) Never smaller
+        than ``neighbors`` in any buffer; ``extra_capacity`` grows them (the driver doubles
+        it per retry).
         """
-        return self.allocate(neighbors.reference_position, extra_capacity)
+        return self.allocate(neighbors.reference_position, extra_capacity, _at_least=neighbors)
 
     def needs_rebuild(self, position, neighbors):
         u = self._min_image(position - neighbors.reference_position)
@@ -453,9 +534,11 @@ class CellListNeighbors:
         return moved[k] + second > self.skin
 
     def rebuild(self, position, neighbors, active=None):
-        width = neighbors.max_occupancy // position.shape[0] if self.rows else neighbors.max_occupancy
-        idx, longest, over = self._build(position, neighbors.cell_list_capacity, width, active)
-        return self._list(position, idx, longest, over, neighbors.cell_list_capacity,
+        cap = neighbors.cell_list_capacity
+        width = (self._row_width(position.shape[0], cap, neighbors.max_occupancy) if self.rows
+                 else neighbors.max_occupancy)
+        idx, count, over = self._build(position, cap[:2], width, active)
+        return self._list(position, idx, count, over, cap,
                           neighbors.max_occupancy, neighbors.error)
 
     def _update_fn(self, position, neighbors, **kwargs):
@@ -473,16 +556,18 @@ class CellListNeighbors:
 def pairs(neighbors, builder=None):
     """The pairs of a neighbour list for :func:`jaxsph.forces.rates`: (2, M) pair indices,
     or, for a builder that lists them in rows (``builder.rows``, e.g.
-    :class:`CellListNeighbors`), :class:`jaxsph.forces.PairRows`: slot k of the list is in
-    row k // width, and its partner is the one of its two indices that is not the row."""
+    :class:`CellListNeighbors`), :class:`jaxsph.forces.PairRows`: slot k < N width of the
+    list is in row k // width, and its partner is the one of its two indices that is not
+    the row; the slots after them are the spill list, (i, j) pairs as they are."""
     if not getattr(builder, "rows", False):
         return neighbors.idx
     from .forces import PairRows
 
     n = neighbors.reference_position.shape[0]
-    lo, hi = (neighbors.idx[k].reshape(n, -1) for k in (0, 1))
+    width, _ = builder._row_width(n, neighbors.cell_list_capacity, neighbors.max_occupancy)
+    lo, hi = (neighbors.idx[k, :n * width].reshape(n, width) for k in (0, 1))
     row = jnp.arange(n, dtype=lo.dtype)[:, None]
-    return PairRows(jnp.where(lo < n, lo + hi - row, n))
+    return PairRows(jnp.where(lo < n, lo + hi - row, n), neighbors.idx[:, n * width:])
 
 
 def overflowed(neighbors) -> bool:

@@ -116,31 +116,69 @@ def test_inactive_slots_are_in_no_pair(dim, layout):
     assert not b2.did_buffer_overflow
 
 
+@pytest.mark.parametrize("row_width", [None, 0.4])
 @pytest.mark.parametrize("dim", [2, 3])
-def test_rows_hold_each_pair_once_in_the_row_of_one_of_its_particles(dim):
-    """The cell builder's rows (forces.PairRows via neighbors.pairs) are the list's pairs:
-    every listed pair (i, j) appears once, in row i or row j, and never as (i, i)."""
+def test_rows_hold_each_pair_once_in_the_row_of_one_of_its_particles(dim, row_width, monkeypatch):
+    """The cell builder's rows (forces.PairRows via neighbors.pairs) and their spill list are
+    the list's pairs: every listed pair (i, j) appears once, in row i or row j or in the
+    spill, and never as (i, i); rows narrower than most (0.4 of the mean) spill, the same set."""
+    if row_width is not None:
+        monkeypatch.setitem(nb.ROW_WIDTH, dim, row_width)
     rng = np.random.default_rng(20 + dim)
     upper = (0.5, 0.3, 0.2)[:dim]
     domain = nb.Domain((0.0,) * dim, upper, (True,) + (False,) * (dim - 1), "float64")
     n = 700
     x = jnp.asarray(rng.uniform(0.0, upper, (n, dim)))
     ours = nb.CellListNeighbors(domain, 0.04, 0.01)
-    b = ours.allocate(x)
-    rows = np.asarray(nb.pairs(b, ours).j)
-    assert rows.shape == (n, b.max_occupancy // n)
-    owner = np.broadcast_to(np.arange(n)[:, None], rows.shape)
-    listed = rows < n
-    assert not np.any(rows[listed] == owner[listed])
-    got = list(zip(np.minimum(owner, rows)[listed].tolist(), np.maximum(owner, rows)[listed].tolist()))
-    assert len(got) == len(set(got))
-    assert set(got) == _pairs(b.idx, n) == _within(x, 0.05, domain)
+    first = ours.allocate(x)
+    x2 = nb.wrap(x + jnp.asarray(rng.normal(0.0, 0.002, x.shape)), domain)
+    # the host-side cut of allocate and the jitted rebuild: the same layout
+    for pos, b in ((x, first), (x2, jax.jit(ours.rebuild)(x2, first))):
+        assert not b.did_buffer_overflow
+        pr = nb.pairs(b, ours)
+        rows, spill = np.asarray(pr.j), np.asarray(pr.spill)
+        width = rows.shape[1]
+        assert rows.shape == (n, width) and spill.shape == (2, b.max_occupancy - n * width)
+        owner = np.broadcast_to(np.arange(n)[:, None], rows.shape)
+        listed = rows < n
+        assert not np.any(rows[listed] == owner[listed])
+        got = list(zip(np.minimum(owner, rows)[listed].tolist(), np.maximum(owner, rows)[listed].tolist()))
+        spilled = _pairs(spill, n)
+        # a random set's rows vary: some spill even at the default width, most at 0.4 of the mean
+        assert len(spilled) > (0.3 * len(got) if row_width else 0)
+        got += list(spilled)
+        assert len(got) == len(set(got))
+        assert set(got) == _pairs(b.idx, n) == _within(pos, 0.05, domain)
 
 
-def test_rates_from_rows_equal_rates_from_the_pair_list():
-    """forces.rates on the rows layout is the same sum as on (2, M) pairs (float64)."""
+def test_a_spill_list_too_short_overflows_and_a_new_allocation_fixes_it():
+    """Rows sized on a lattice (every row equal, nothing to spill) meet a disordered set:
+    the spill fills, the list says it overflowed, and a list allocated there holds every pair."""
+    domain = nb.Domain((0.0, 0.0), (1.0, 1.0), (False, False), "float64")
+    g = (np.arange(20) + 0.5) * 0.02
+    lattice = jnp.asarray(np.stack(np.meshgrid(g + 0.3, g + 0.3), -1).reshape(-1, 2))
+    ours = nb.CellListNeighbors(domain, 0.03, 0.005, capacity_multiplier=1.0)
+    b = ours.allocate(lattice)
+    width, spill = ours._row_width(400, b.cell_list_capacity, b.max_occupancy)
+    assert spill > 0 and not b.did_buffer_overflow
+    rng = np.random.default_rng(8)
+    shaken = lattice + jnp.asarray(rng.normal(0.0, 0.01, lattice.shape))
+    over = jax.jit(ours.rebuild)(shaken, b)
+    assert bool(over.did_buffer_overflow)
+    again = ours.allocate(shaken)
+    assert not bool(again.did_buffer_overflow)
+    assert _pairs(again.idx, 400) == _within(shaken, 0.035, domain)
+
+
+@pytest.mark.parametrize("row_width", [None, 0.4])
+def test_rates_from_rows_equal_rates_from_the_pair_list(row_width, monkeypatch):
+    """forces.rates on the rows layout (with a spill list, most of it at 0.4 of the mean
+    width) is the same sum as on (2, M) pairs (float64)."""
     import jaxsph
     from jaxsph import forces, simulate
+
+    if row_width is not None:
+        monkeypatch.setitem(nb.ROW_WIDTH, 2, row_width)
 
     case = jaxsph.load_case("lobovsky2014").with_overrides(d=0.03)
     raw = case.raw
@@ -151,7 +189,9 @@ def test_rates_from_rows_equal_rates_from_the_pair_list():
     rng = np.random.default_rng(7)
     st = s.initial.replace(velocity=jnp.asarray(rng.normal(0.0, 0.3, s.initial.velocity.shape)))
     b = s.builder.allocate(st.position)
-    by_rows = forces.rates(st, nb.pairs(b, s.builder), s.params, s.model, 1e-4)
+    pr = nb.pairs(b, s.builder)
+    assert (int(np.sum(np.asarray(pr.spill) < st.capacity)) > 0) == (row_width is not None)
+    by_rows = forces.rates(st, pr, s.params, s.model, 1e-4)
     by_pairs = forces.rates(st, b.idx, s.params, s.model, 1e-4)
     for r, p in zip(by_rows, by_pairs):
         np.testing.assert_allclose(np.asarray(r), np.asarray(p), rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(p))))

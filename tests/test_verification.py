@@ -65,11 +65,12 @@ class _UndersizedFirst(neighbors.CellListNeighbors):
     list itself is complete, its first rebuild inside the first chunk overflows, and
     the driver must re-allocate and re-run the chunk."""
 
-    def allocate(self, position, extra_capacity: int = 0):
-        nbrs = super().allocate(position, extra_capacity)
+    def allocate(self, position, extra_capacity: int = 0, **kwargs):
+        nbrs = super().allocate(position, extra_capacity, **kwargs)
         if extra_capacity:
             return nbrs
-        return dataclasses.replace(nbrs, cell_list_capacity=tuple(int(0.7 * c) for c in nbrs.cell_list_capacity))
+        cap = nbrs.cell_list_capacity  # the strips (k_own, k_strip); a rows list's width after them stays
+        return dataclasses.replace(nbrs, cell_list_capacity=tuple(int(0.7 * c) for c in cap[:2]) + cap[2:])
 
 
 def test_neighbour_overflow_gives_same_result():
