@@ -162,11 +162,12 @@ def row_ranks(ok):
 
 def _cell_order(cid, n_cells: int):
     """Stable argsort of the cell indices ``cid`` (N,) in [0, n_cells]: one sort of unique
-    integer keys cell * N + index where they fit int32 (4x faster than a two-operand argsort
+    integer keys cell * N + index where they fit 32 bits (4x faster than a two-operand argsort
     on XLA:CPU), else the argsort."""
     n = cid.shape[0]
-    if (n_cells + 1) * n < 2**31:
-        return (jnp.sort(cid * n + jnp.arange(n, dtype=jnp.int32)) % n).astype(jnp.int32)
+    if (n_cells + 1) * n < 2**32:
+        key = cid.astype(jnp.uint32) * np.uint32(n) + jnp.arange(n, dtype=jnp.uint32)
+        return (jnp.sort(key) % np.uint32(n)).astype(jnp.int32)
     return jnp.argsort(cid, stable=True).astype(jnp.int32)
 
 
