@@ -475,6 +475,7 @@ class CellListNeighbors:
                      int(math.ceil(SPILL[self.dim] * listed)), 1) << int(extra_capacity))
         if _at_least is not None:
             spill = max(spill, self._row_width(n, _at_least.cell_list_capacity, _at_least.max_occupancy)[1])
+        spill = min(spill, max(n * (cand - width), 1))  # never more than the candidates past the width
         if sized_for is not None:
             idx, _, over = self._build_jit(position, cell_capacity, (cand, 0), act)
         full = np.asarray(idx)[:, :n * cand].reshape(2, n, cand)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-FORMAT = 2  # 2: state leaves by pytree path (also a coupled run's), several neighbour lists
+FORMAT = 3  # 2: state leaves by pytree path (also a coupled run's), several neighbour lists; 3: rows lists with a spill
 
 
 @dataclasses.dataclass(frozen=True)
