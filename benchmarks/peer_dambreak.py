@@ -1,13 +1,14 @@
 """jaxsph against JAX-SPH (PyPI 0.1.0) on JAX-SPH's own 2-D dam break, side by side in one run.
 
-    benchmarks/peer/setup_jax_sph.sh            # once: the peer's environment, benchmarks/.venv-jax-sph
+    benchmarks/peer/setup_jax_sph.sh            # once: the peer's environments (release and on jax 0.6.2)
     python benchmarks/peer_dambreak.py --steps 500
 
 Same case for both (tank 5.366 x 2.0, column 2 x 1, dx = 0.02, dt = 3e-4, kernel support 3 dx: JAX-SPH's
 quintic spline at h = dx, our cubic spline at h = 1.5 dx), float32. JAX-SPH represents the tank by 2,244
 wall particles (7,244 in all); our walls are non-discrete, so the same dam break is 5,000 particles, and a
 taller column of 121 x 60 = 7,260 fluid particles gives the equal-count row. The peer runs in its own
-environment (its pinned jax 0.4.29) as a subprocess, after ours, on the same machine.
+environments as subprocesses, after ours, on the same machine: the PyPI release with its pinned jax 0.4.29,
+and the same wheel on jax 0.6.2 (the jax of the issue's best JAX-SPH figure, 30 ms/step).
 Prints one row per run and the ratios; paste them into benchmarks/RESULTS.md with the machine line.
 """
 from __future__ import annotations
@@ -24,7 +25,9 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-PEER_PYTHON = HERE / ".venv-jax-sph" / "bin" / "python"
+# JAX-SPH 0.1.0 as released (its pinned jax 0.4.29), and the same wheel on jax 0.6.2: the jax of its
+# development version's best figure in issue 4 (30 ms/step; that version is not on PyPI)
+PEERS = {"release": HERE / ".venv-jax-sph" / "bin" / "python", "jax06": HERE / ".venv-jax-sph-06" / "bin" / "python"}
 
 
 class _Ours:
@@ -129,10 +132,11 @@ def layout_scan(layouts, steps, repeats, three_d=False):
     _interleaved("layout", {lay: _Ours("float32", layout=lay, **kw) for lay in layouts}, steps, repeats)
 
 
-def peer(steps, precision, backend="jaxmd_vmap"):
-    if not PEER_PYTHON.exists():
-        raise SystemExit(f"{PEER_PYTHON} missing: run benchmarks/peer/setup_jax_sph.sh first")
-    out = subprocess.run([str(PEER_PYTHON), str(HERE / "peer" / "run_jax_sph.py"), "--steps", str(steps),
+def peer(steps, precision, backend="jaxmd_vmap", env="release"):
+    python = PEERS[env]
+    if not python.exists():
+        raise SystemExit(f"{python} missing: run benchmarks/peer/setup_jax_sph.sh first")
+    out = subprocess.run([str(python), str(HERE / "peer" / "run_jax_sph.py"), "--steps", str(steps),
                           "--precision", precision, "--backend", backend],
                          capture_output=True, text=True, check=True, env={**os.environ, "JAX_PLATFORMS": "cpu"})
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -143,6 +147,8 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=500)
     ap.add_argument("--peer-steps", type=int, default=None, help="default: --steps")
     ap.add_argument("--no-peer", action="store_true")
+    ap.add_argument("--peers", nargs="+", default=["release", "jax06"], choices=sorted(PEERS),
+                    help="JAX-SPH environments to run (setup_jax_sph.sh builds both)")
     ap.add_argument("--float64", action="store_true", help="also our float64 row")
     ap.add_argument("--three-d", action="store_true", help="also our 3-D dam break (dambreak-3d, d = 5 mm)")
     ap.add_argument("--skins", type=float, nargs="+", default=None,
@@ -171,9 +177,12 @@ def main(argv=None):
         rows.append(dict(ours(a.steps, "float32", case_file=HERE.parent / "data/cases/dambreak-3d.toml", dt=None,
                               d=0.005),
                          run="3-D dam break"))
+    peers = []
     if not a.no_peer:
-        rows.append(dict(peer(a.peer_steps or a.steps, "float32"), run="JAX-SPH dam break"))
-    keys = ["code", "run", "dim", "precision", "particles", "ms_per_step", "particle_steps_per_s", "steps",
+        for env in a.peers:
+            peers.append(dict(peer(a.peer_steps or a.steps, "float32", env=env), run=f"JAX-SPH dam break ({env})"))
+    rows += peers
+    keys = ["code", "jax", "run", "dim", "precision", "particles", "ms_per_step", "particle_steps_per_s", "steps",
             "reallocations", "finite"]
     print("| " + " | ".join(keys) + " |")
     print("|" + "---|" * len(keys))
@@ -181,11 +190,11 @@ def main(argv=None):
         r.setdefault("dim", 2)
         r["particle_steps_per_s"] = r["particles"] / (r["ms_per_step"] * 1e-3)
         print("| " + " | ".join(f"{r[k]:.4g}" if isinstance(r[k], float) else str(r[k]) for k in keys) + " |")
-    if not a.no_peer:
-        pr = rows[-1]
-        for r in rows[:-1]:
+    for pr in peers:
+        for r in rows[:len(rows) - len(peers)]:
             if r["dim"] == 2:
-                print(f"ratio JAX-SPH / jaxsph ({r['run']}, {r['precision']}): ms/step {pr['ms_per_step'] / r['ms_per_step']:.2f}, "
+                print(f"ratio {pr['run']} / jaxsph ({r['run']}, {r['precision']}): ms/step "
+                      f"{pr['ms_per_step'] / r['ms_per_step']:.2f}, "
                       f"particle-steps/s {r['particle_steps_per_s'] / pr['particle_steps_per_s']:.2f}")
     return 0
 

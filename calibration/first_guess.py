@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import friction as friction_mod, saint_venant as sv
+from jaxsph import compiler, friction as friction_mod, saint_venant as sv
 
 from .rollout import gaussian_filter_matrix, interpolation_matrix
 
@@ -99,7 +99,7 @@ class _OneD:
             pred = at[jnp.arange(obs.size), rows] if rows is not None else at
             return (pred - jnp.asarray(y, dtype)) / jnp.asarray(sigma, dtype)
 
-        self.residual = jax.jit(residual)
+        self.residual = compiler.jit(residual)
 
 
 def oned_first_guess(problems, *, lower: float, upper: float, sigma_floor: float = 0.001,

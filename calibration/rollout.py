@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import cases as cases_mod, depth as depth_mod, simulate
+from jaxsph import cases as cases_mod, compiler, depth as depth_mod, simulate
 from jaxsph.state import Params
 
 from .observations import Observations
@@ -169,11 +169,11 @@ class Problem:
             s = self.setup(0)
             series = self._series_fn(s, n_outputs, restart)
             if kind == "value":
-                fn = jax.jit(series)
+                fn = compiler.jit(series)
             else:
                 def fn(theta, tangent, state0, nbrs0):
                     return jax.jvp(lambda th: series(th, state0, nbrs0)[:2], (theta,), (tangent,))
-                fn = jax.jit(fn)
+                fn = compiler.jit(fn)
             self._jit_cache[key] = fn
         return self._jit_cache[key]
 
@@ -186,7 +186,7 @@ class Problem:
         if extra not in self._templates:
             s0 = self.setup(0)
             self._templates[extra] = s0.builder.allocate(s0.initial.position, extra_capacity=extra)
-            self._update = jax.jit(s0.builder.update)
+            self._update = compiler.jit(s0.builder.update)
         nbrs = self._update(self.setup(member).initial.position, self._templates[extra])
         return nbrs
 

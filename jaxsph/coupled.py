@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import cases as cases_mod
+from . import cases as cases_mod, compiler
 from . import collapse, coupling, depth as depth_mod, io, kernels, neighbors as nb_mod, simulate
 from .simulate import SimulationError
 from .state import Params
@@ -273,7 +273,7 @@ def make_advance(cs_: CoupledSetup, n_steps: int):
                 z(cs.two.capacity), z(cs.three.capacity))
         return simulate.scan_steps(step, init, n_steps, jnp.asarray(start, bool))
 
-    return jax.jit(advance)
+    return compiler.jit(advance)
 
 
 def make_observe(cs_: CoupledSetup):
@@ -367,7 +367,7 @@ def make_observe(cs_: CoupledSetup):
             out.update(return_observables(cs, ret, params.h_over_d * d, real2, g))
         return out
 
-    return jax.jit(observe)
+    return compiler.jit(observe)
 
 
 def return_observables(cs: coupling.CoupledState, ret: collapse.Return, h, real2, g: float):

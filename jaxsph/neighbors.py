@@ -23,6 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax_md import partition, space
 
+from . import compiler
+
 
 @dataclasses.dataclass(frozen=True)
 class Domain:
@@ -434,7 +436,7 @@ class CellListNeighbors:
     # --- the builder interface ---------------------------------------------------
     @functools.cached_property
     def _build_jit(self):
-        return jax.jit(self._build, static_argnums=(1, 2))
+        return compiler.jit(self._build, static_argnums=(1, 2))
 
     def allocate(self, position, extra_capacity: int = 0, *, active=None, sized_for=None, _at_least=None):
         """Host side: size the strip and pair buffers for ``position`` (N, D) with head-room.

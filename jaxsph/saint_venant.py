@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import cases as cases_mod, friction as friction_mod
+from . import cases as cases_mod, compiler, friction as friction_mod
 
 DRY_DEPTH_FRACTION = 1e-6  # a cell shallower than this fraction of the largest depth is dry (u = 0)
 FRONT_DEPTH_FRACTION = 1e-3  # front_x: the downstream-most face of a cell deeper than this fraction of H
@@ -310,7 +310,7 @@ def make_advance(s: Setup, n_steps: int):
         (st, cmax), _ = jax.lax.scan(body, (st, jnp.zeros((), st.area.dtype)), None, length=n_steps)
         return st, cmax
 
-    return jax.jit(advance)
+    return compiler.jit(advance)
 
 
 def make_observe(s: Setup):
@@ -344,7 +344,7 @@ def make_observe(s: Setup):
             "max_speed": jnp.max(jnp.abs(u)),
         }
 
-    return jax.jit(observe)
+    return compiler.jit(observe)
 
 
 class OneDError(RuntimeError):

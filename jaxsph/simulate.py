@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import cases as cases_mod
+from . import cases as cases_mod, compiler
 from . import depth as depth_mod
 from . import eos, forces, integrator, lattice, neighbors as nb_mod, walls as walls_mod
 from .state import ParticleState, Params, check_params
@@ -335,7 +335,7 @@ def make_advance(model, domain, builder, dt, n_steps: int):
                 jnp.zeros(state.active.shape, bool))
         return scan_steps(step, init, n_steps, jnp.asarray(start, bool))
 
-    return jax.jit(advance)
+    return compiler.jit(advance)
 
 
 def make_observe(setup_: Setup):
@@ -377,7 +377,7 @@ def make_observe(setup_: Setup):
             "max_speed": jnp.max(jnp.where(act, jnp.sqrt(jnp.sum(state.velocity**2, -1)), 0.0)),
         }
 
-    return jax.jit(observe)
+    return compiler.jit(observe)
 
 
 class Progress:

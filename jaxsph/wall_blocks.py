@@ -39,6 +39,8 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
+from . import smallmat
+
 
 @dataclasses.dataclass(frozen=True)
 class Block:
@@ -57,7 +59,7 @@ class Block:
 
 def _dist(position, plane):
     n, c = plane
-    return position @ jnp.asarray(n, position.dtype) - c
+    return smallmat.matmul(position, jnp.asarray(n, position.dtype)) - c
 
 
 def signed_half(l, h, dim):
@@ -143,22 +145,22 @@ def block_geometry(position, blocks, h, dim: int) -> BlockGeometry:
         sign = np.array([q[2] for q in quad])
         member = np.zeros((len(quad), n_blocks))
         member[np.arange(len(quad)), [q[3] for q in quad]] = sign
-        v, da, dc = signed_quadrant(position @ na.T - ca, position @ nc.T - cc, h, dim)  # (N, Q)
+        v, da, dc = signed_quadrant(smallmat.matmul(position, na.T) - ca, smallmat.matmul(position, nc.T) - cc, h, dim)  # (N, Q)
         sgn = jnp.asarray(sign, dtype)
-        vol = vol + v @ jnp.asarray(member, dtype)
-        grad = grad - (da * sgn) @ na - (dc * sgn) @ nc
+        vol = vol + smallmat.matmul(v, jnp.asarray(member, dtype))
+        grad = grad - smallmat.matmul(da * sgn, na) - smallmat.matmul(dc * sgn, nc)
     if half:
         nh, ch = _planes([r[0] for r in half], dtype)
         sign = np.array([r[1] for r in half])
         member = np.zeros((len(half), n_blocks))
         member[np.arange(len(half)), [r[2] for r in half]] = sign
-        v, dv = signed_half(position @ nh.T - ch, h, dim)
-        vol = vol + v @ jnp.asarray(member, dtype)
-        grad = grad - (dv * jnp.asarray(sign, dtype)) @ nh
+        v, dv = signed_half(smallmat.matmul(position, nh.T) - ch, h, dim)
+        vol = vol + smallmat.matmul(v, jnp.asarray(member, dtype))
+        grad = grad - smallmat.matmul(dv * jnp.asarray(sign, dtype), nh)
     vol = jnp.maximum(vol, 0.0)  # (N, B)
     normals = np.stack([f[0] for f in faces])
     fn = jnp.asarray(normals, dtype)
-    lf = position @ fn.T - jnp.asarray(np.array([f[1] for f in faces]), dtype)  # (N, F)
+    lf = smallmat.matmul(position, fn.T) - jnp.asarray(np.array([f[1] for f in faces]), dtype)  # (N, F)
     fi = wall_integrals(jnp.maximum(lf, 0.0), h, dim)
     # omega: the block's volume shared among the faces the particle is in front of,
     # in proportion to their planes' Gamma (near a convex edge it faces two), so the
@@ -167,7 +169,7 @@ def block_geometry(position, blocks, h, dim: int) -> BlockGeometry:
     gam = jnp.where(lf > 0, fi.volume, 0.0)
     face_member = np.zeros((len(faces), n_blocks))
     face_member[np.arange(len(faces)), of_block] = 1.0
-    total_g = gam @ jnp.asarray(face_member, dtype)  # (N, B)
+    total_g = smallmat.matmul(gam, jnp.asarray(face_member, dtype))  # (N, B)
     w = jnp.where(total_g > 1e-12, jnp.clip(vol / jnp.maximum(total_g, 1e-12), 0.0, 1.0), 0.0)
     weights = jnp.where(gam > 0, w[:, of_block], 0.0)
     return BlockGeometry(jnp.sum(vol, -1), grad, normals, lf, weights, fi)

@@ -49,7 +49,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import kernels
+from . import kernels, smallmat
 
 N_TABLE = 1025  # lambda grid on [0, 2]; lambda = 1 falls on a node (kernel knot)
 _GL_NODES = 24
@@ -221,7 +221,7 @@ def safe_norm(v, eps):
 
 def wall_distances(position, walls: Walls):
     """(N, W) signed distances l = n . r - c (m); negative behind a wall."""
-    return position @ walls.normals.T - walls.offsets
+    return smallmat.matmul(position, walls.normals.T) - walls.offsets
 
 
 class WallGeometry(NamedTuple):
@@ -263,7 +263,7 @@ def _block_terms(position, l, walls: Walls, h, dim: int):
         dq_a, dq_f = corner_volume_gradient(l[:, ia], jnp.maximum(bg.face_distance[:, jf], 0.0), h, dim)
         w = bg.face_weight[:, jf]
         fnj = jnp.asarray(np.stack([fn[f] for f in jf]), position.dtype)
-        grad = grad + (w * dq_a) @ walls.normals[ia] + (w * dq_f) @ fnj
+        grad = grad + smallmat.matmul(w * dq_a, walls.normals[ia]) + smallmat.matmul(w * dq_f, fnj)
     return grad, (fn, bg.face_distance, bg.face_weight, bg.face_integrals)
 
 
@@ -276,7 +276,7 @@ def _tabulated(l, walls: Walls, h, dim: int):
         # not one per corner (8 in a 3-D box), which was most of the step's trace and compile time
         ia, ib = (np.array(v) for v in zip(*pairs))
         dq_a, dq_b = corner_volume_gradient(l[:, ia], l[:, ib], h, dim)
-        grad = grad + dq_a @ walls.normals[ia] + dq_b @ walls.normals[ib]
+        grad = grad + smallmat.matmul(dq_a, walls.normals[ia]) + smallmat.matmul(dq_b, walls.normals[ib])
     return wall_integrals(l, h, dim), grad
 
 
@@ -366,7 +366,7 @@ def wall_density_rate(geom: WallGeometry, velocity, rho, walls: Walls):
     with Gamma_walls = sum of planes minus the right-angle corner overlaps."""
     if walls.count == 0:
         return jnp.zeros_like(rho)
-    planes = -jnp.sum(geom.integrals.plane * (velocity @ walls.normals.T), -1)
+    planes = -jnp.sum(geom.integrals.plane * smallmat.matmul(velocity, walls.normals.T), -1)
     return 2.0 * rho * (planes - jnp.sum(velocity * geom.corner_gradient, -1))
 
 
@@ -388,7 +388,7 @@ def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, 
         return jnp.zeros_like(velocity)
     l, wi = geom.distance, geom.integrals
     n = walls.normals  # (W, D)
-    g_n = n @ gravity  # (W,)
+    g_n = smallmat.matmul(n, gravity)  # (W,)
     # p_w(s) = p_i + rho_i (g.n)(n.s): only the normal part of g continues the pressure.
     # A wall pushes, never pulls: under tension (p < 0, a particle receding from a wall
     # or past a convex step edge) water separates from a wall rather than being held;
@@ -396,9 +396,9 @@ def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, 
     # be sucked through the bed (data/cases/expansion-coupled.toml, bvis = 0).
     p_w = jnp.maximum(p, 0.0)
     coef_n = (2.0 * p_w / rho)[:, None] * wi.plane - (wi.volume + l * wi.plane) * g_n  # (N, W)
-    accel = coef_n @ n + (2.0 * p_w / rho)[:, None] * geom.corner_gradient
+    accel = smallmat.matmul(coef_n, n) + (2.0 * p_w / rho)[:, None] * geom.corner_gradient
     # Friction: Eq. (4)'s viscous term over the wall continuum, nu_b from Eq. (9).
-    v_n = velocity @ n.T  # (N, W)
+    v_n = smallmat.matmul(velocity, n.T)  # (N, W)
     speed = safe_norm(velocity, velocity_eps)[:, None]
     l_b = jnp.maximum(l, L_MIN_FRACTION * d)
     nu_w = (nu_laminar + bvis * d**2 * speed / l_b) * walls.friction
@@ -406,7 +406,7 @@ def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, 
     gamma_t = (beta - gamma) / (dim - 1)
     c_v = jnp.sum(nu_w * tangential_factor(beta, gamma, dim), -1)  # multiplies v
     c_n = nu_w * (gamma - gamma_t) / 3.0 * v_n  # extra along n
-    accel = accel - kappa * (c_v[:, None] * velocity + c_n @ n)
+    accel = accel - kappa * (c_v[:, None] * velocity + smallmat.matmul(c_n, n))
     if geom.faces is not None:  # the blocks' faces: the same friction, weighted by omega
         fn, fl, fw, fi = geom.faces
         fn = jnp.asarray(fn, velocity.dtype)
@@ -415,8 +415,8 @@ def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, 
         beta, gamma = fi.beta1 / l_b, fi.gamma1 / l_b
         gamma_t = (beta - gamma) / (dim - 1)
         c_v = jnp.sum(nu_f * tangential_factor(beta, gamma, dim), -1)
-        c_n = nu_f * (gamma - gamma_t) / 3.0 * (velocity @ fn.T)
-        accel = accel - kappa * (c_v[:, None] * velocity + c_n @ fn)
+        c_n = nu_f * (gamma - gamma_t) / 3.0 * smallmat.matmul(velocity, fn.T)
+        accel = accel - kappa * (c_v[:, None] * velocity + smallmat.matmul(c_n, fn))
     return accel
 
 
@@ -440,10 +440,10 @@ def contact_velocity(position, velocity, walls: Walls, *, l_contact, dt):
     if walls.count == 0:
         return velocity
     l = wall_distances(position, walls)  # (N, W)
-    v_n = velocity @ walls.normals.T
+    v_n = smallmat.matmul(velocity, walls.normals.T)
     floor = jnp.minimum(0.0, (l_contact - l) / dt)  # slowest allowed approach
     dv = jnp.maximum(v_n, floor) - v_n  # >= 0, zero unless in contact
-    return velocity + dv @ walls.normals
+    return velocity + smallmat.matmul(dv, walls.normals)
 
 
 MAX_TANGENTIAL_FRACTION = 0.45
@@ -472,7 +472,7 @@ def tangential_wall_support(accel_pressure, geom: WallGeometry, walls: Walls):
     scale = frac / (1.0 - frac)  # (N, W [+ F])
     a = accel_pressure
     for k, n in enumerate(normals):
-        a_n = (a @ n)[:, None] * n
+        a_n = smallmat.matmul(a, n)[:, None] * n
         a = a + scale[:, k:k + 1] * (a - a_n)
     return a
 

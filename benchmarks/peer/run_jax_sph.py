@@ -22,6 +22,8 @@ def main():
     a = ap.parse_args()
     import jax
     jax.config.update("jax_enable_x64", a.precision == "float64")
+    if not hasattr(jax, "tree_map"):  # removed in jax 0.6; JAX-SPH 0.1.0's vendored jax-md imports it
+        jax.tree_map = jax.tree_util.tree_map
     import numpy as np
     from omegaconf import OmegaConf
 

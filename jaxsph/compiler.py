@@ -1,0 +1,72 @@
+"""How jaxsph's programs are compiled: ``jax.jit`` with the XLA options its step needs.
+
+On XLA:CPU (jax 0.10) the default hands reductions and dots to YNNPACK fusions, and for the
+SPH step's shapes -- per-particle arithmetic on (N, walls) arrays ending in a short
+reduction -- those ran 10-50x slower per element than XLA's own loops (a 98-op fusion on
+(7,260, 2) arrays: 1.35 ms per call, ~10 % of a 2-D step). :data:`CPU_OPTIONS` turns them
+off for jaxsph's own programs only (per compilation, never through ``XLA_FLAGS``, so other
+JAX code in the process is untouched); the 2-D dam break's step is ~5 % faster for it, ~11 %
+with :mod:`jaxsph.smallmat` (benchmarks/RESULTS.md, session 13). Where this jax's XLA does not
+know an option it is left out; on other backends nothing is set.
+"""
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
+
+
+@functools.lru_cache(maxsize=None)
+def _known(backend: str) -> tuple:
+    """The options of CPU_OPTIONS this jax accepts (one tiny compilation each, once per process)."""
+    known = []
+    for key, value in CPU_OPTIONS.items():
+        try:
+            jax.jit(lambda x: x + 1, backend=backend).lower(jnp.zeros(1)).compile({key: value})
+        except Exception:  # an option this XLA does not have: compile without it
+            continue
+        known.append((key, value))
+    return tuple(known)
+
+
+def options(backend: str | None = None) -> dict:
+    """Compiler options for ``backend`` (default: JAX's default backend)."""
+    backend = backend or jax.default_backend()
+    return dict(_known(backend)) if backend == "cpu" else {}
+
+
+def _at_top_level(args) -> bool:
+    """Whether a call is outside every JAX trace (jit, grad, vmap): only there may a jit carry
+    compiler options (jax refuses them on a nested jit; nested, the outer program's apply)."""
+    try:
+        from jax._src.core import trace_state_clean
+    except ImportError:  # a jax without it: judge by the arguments
+        return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(args))
+    return trace_state_clean()
+
+
+class _Jitted:
+    """A jitted function compiled with options at the top level and without them when nested
+    (inside a user's jit, grad or vmap), so it composes like any ``jax.jit`` function;
+    attributes (``lower``, ``trace``, ...) are the top-level function's."""
+
+    def __init__(self, fun, opts, kwargs):
+        self._tuned = jax.jit(fun, compiler_options=opts, **kwargs)
+        self._plain = jax.jit(fun, **kwargs)
+        functools.update_wrapper(self, fun)
+
+    def __call__(self, *args, **kwargs):
+        return (self._tuned if _at_top_level((args, kwargs)) else self._plain)(*args, **kwargs)
+
+    def __getattr__(self, name):
+        return getattr(self._tuned if _at_top_level(()) else self._plain, name)
+
+
+def jit(fun, **kwargs):
+    """``jax.jit(fun, **kwargs)`` with :func:`options` where called at the top level
+    (``lower(...).compile()`` uses them too); nested in another trace, plain ``jax.jit``."""
+    opts = options()
+    return _Jitted(fun, opts, kwargs) if opts else jax.jit(fun, **kwargs)
