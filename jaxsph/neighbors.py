@@ -139,6 +139,20 @@ def choose_layout(dim: int, d: float, cutoff: float, skin: float) -> str:
     return "rows" if half_ball >= ROWS_FROM else "pairs"
 
 
+def _packed_rows(ok):
+    """Rows of ``ok`` (N, C) bool as 32-bit words: (words (N, W) uint32, bit j of word w entry
+    32 w + j; before (N, W) int32, the True entries in the words before; count (N,) int32)."""
+    n, c = ok.shape
+    words = -(-c // 32)
+    bits = jnp.pad(ok, ((0, 0), (0, 32 * words - c))).reshape(n, words, 32).astype(jnp.uint32)
+    packed = jnp.sum(bits << jnp.arange(32, dtype=jnp.uint32), 2, dtype=jnp.uint32)  # (N, words)
+    counts = jax.lax.population_count(packed).astype(jnp.int32)
+    before = [jnp.zeros((n,), jnp.int32)]
+    for w in range(words - 1):
+        before.append(before[-1] + counts[:, w])
+    return packed, jnp.stack(before, 1), before[-1] + counts[:, -1]
+
+
 def row_ranks(ok):
     """(N, C) int32: per entry the number of True entries before it in its row of ``ok`` (N, C).
 
@@ -149,17 +163,38 @@ def row_ranks(ok):
     session 12); this is elementwise work and one short reduction.
     """
     n, c = ok.shape
-    words = -(-c // 32)
-    bits = jnp.pad(ok, ((0, 0), (0, 32 * words - c))).reshape(n, words, 32).astype(jnp.uint32)
-    packed = jnp.sum(bits << jnp.arange(32, dtype=jnp.uint32), 2, dtype=jnp.uint32)  # (N, words)
-    counts = jax.lax.population_count(packed).astype(jnp.int32)
-    before = [jnp.zeros((n,), jnp.int32)]
-    for w in range(words - 1):
-        before.append(before[-1] + counts[:, w])
+    packed, before, _ = _packed_rows(ok)
     below = jnp.asarray((np.uint64(1) << np.arange(32, dtype=np.uint64)) - np.uint64(1), jnp.uint32)
     # broadcast along each word (no gather): (N, words, 32) -> (N, C)
     in_word = jax.lax.population_count(packed[:, :, None] & below).astype(jnp.int32)
-    return (in_word + jnp.stack(before, 1)[:, :, None]).reshape(n, 32 * words)[:, :c]
+    return (in_word + before[:, :, None]).reshape(n, -1)[:, :c]
+
+
+def _kth_true(packed, before, k):
+    """The column of the k-th (0-based) True entry of rows given by :func:`_packed_rows`:
+    packed, before (..., W), k (..., Q) int32 with k < the row's count -> (..., Q) int32.
+
+    The inverse of :func:`row_ranks`, elementwise: the word is the last whose count before
+    is <= k, the bit within it found by halving (is the k-th set bit in the lower half?)."""
+    words = packed.shape[-1]
+    word = jnp.broadcast_to(packed[..., :1], k.shape)
+    base = jnp.broadcast_to(before[..., :1], k.shape)
+    w_at = jnp.zeros(k.shape, jnp.int32)
+    for w in range(1, words):
+        here = before[..., w:w + 1] <= k
+        word = jnp.where(here, packed[..., w:w + 1], word)
+        base = jnp.where(here, before[..., w:w + 1], base)
+        w_at = jnp.where(here, w, w_at)
+    j = (k - base).astype(jnp.uint32)
+    pos = jnp.zeros(k.shape, jnp.uint32)
+    for half in (16, 8, 4, 2, 1):
+        low = word & np.uint32((1 << half) - 1)
+        c = jax.lax.population_count(low)
+        up = c <= j
+        j = jnp.where(up, j - c, j)
+        word = jnp.where(up, word >> np.uint32(half), low)
+        pos = jnp.where(up, pos + np.uint32(half), pos)
+    return 32 * w_at + pos.astype(jnp.int32)
 
 
 def _cell_order(cid, n_cells: int):
@@ -212,7 +247,7 @@ class CellListNeighbors:
     "any particle moved more than skin / 2".
 
     cutoff: interaction radius (m). skin: Verlet skin (m). capacity_multiplier:
-    head-room of the rows and strip buffers at allocation. z_slices, x_slices: cells
+    head-room of the rows and candidate buffers at allocation. z_slices, x_slices: cells
     per cutoff + skin along z (the strips' axis) and along x.
     """
 
@@ -291,41 +326,16 @@ class CellListNeighbors:
         return np.array([o for o in itertools.product(*reach[:self.dim - 1])
                          if next((c for c in o if c != 0), 0) > 0], np.int32).reshape(-1, self.dim - 1)
 
-    def _strip_capacities(self, position, active=None):
-        """Host side: the longest own strip (a cell and the k next along the last
-        axis) and the longest strip of 2k + 1 cells, for ``position`` (of its ``active``)."""
-        cid = self._flat(self._cell_coords(np.asarray(position), xp=np).astype(np.int64))
-        if active is not None:
-            cid = cid[np.asarray(active)]
-        k = self.z_slices
-        count = np.bincount(cid, minlength=math.prod(self._grid)).reshape(-1, self._grid[-1])
-        csum = np.pad(np.cumsum(count, 1), ((0, 0), (k + 1, k)))  # csum[:, c + k + 1] = sum of cells <= c
-        c = np.arange(self._grid[-1]) + k + 1
-        own = csum[:, c + k] - csum[:, c - 1]  # a cell and the k next
-        strip = csum[:, c + k] - csum[:, c - k - 1]  # k cells either side
-        return int(own.max()), int(strip.max())
-
-    def _build(self, position, capacity: tuple, row_width, active=None):
-        """Pairs within cutoff + skin, by strips of the sorted order. Rows: ``row_width`` =
-        (K, S), returns (idx (2, N K + S): rows of K and the spill list, the pairs past the
-        rows' width, strip overflow); pairs: ``row_width`` is the list's length M and the
-        count is the pairs found.
-
-        With the last axis fastest in the cell index, the cells of a column along it
-        are one contiguous range of the cell-sorted particles, so the half shell is
-        a few contiguous strips: the particle's own cell after it plus the next k
-        cells (the own strip), and the half shell's neighbouring columns' 2k + 1
-        cells around it (x_slices columns in 2-D, 3 x_slices + 1 in 3-D), cells being
-        r / k thin along z (k = z_slices, r = cutoff + skin). A strip then spans
-        z +- (r + r/k) instead of three whole cells, and its length varies much less
-        than a cell's, so the padded candidate matrix is about half that of cells of
-        fixed capacity.
+    def _strips(self, position, active=None):
+        """The half shell of every particle as ranges of the cell-sorted order: (order (N,),
+        first (N, 1 + S), length (N, 1 + S)), row k for the particle ``order[k]``, the own strip
+        (the later slots of its cell and the k next cells along z) first, then the S strips of
+        the neighbouring columns (2k + 1 cells each, see ``_build``); an inactive slot's are empty.
 
         active: (N,) bool or None; inactive slots (e.g. particles that left through an
         outflow) get the sentinel cell n_cells, sort after every real cell and are
         listed in no pair, so a pile of them never fills a strip.
         """
-        k_own, k_strip = capacity
         n, dim = position.shape
         n_cells = math.prod(self._grid)
         gz = self._grid[-1]
@@ -339,18 +349,13 @@ class CellListNeighbors:
         per_cell = jnp.zeros((n_cells + 1,), jnp.int32).at[cid].add(1)[:n_cells]
         end = jnp.cumsum(per_cell).astype(jnp.int32)
         start = end - per_cell
-
         sc = coords[order]  # (N, D) cell of each sorted particle
         cz = sc[:, -1]
         rank = jnp.arange(n, dtype=jnp.int32)
-        # own strip: later slots of the own cell and of the k next cells along the last axis
         kz = self.z_slices
         real = scid < n_cells  # an inactive slot's strips are empty
         own_last = jnp.where(real, end[jnp.minimum(scid - cz + jnp.minimum(cz + kz, gz - 1), n_cells - 1)], 0)
-        slot_own = rank[:, None] + 1 + jnp.arange(k_own, dtype=jnp.int32)[None, :]
-        ok_own = slot_own < own_last[:, None]
-        over = jnp.any(own_last - rank - 1 > k_own)  # own_last is 0 for inactive slots
-        slots, oks = [slot_own], [ok_own]
+        firsts, lasts = [(rank + 1)[:, None]], [own_last[:, None]]
         offs = self._strip_offsets()
         if offs.size:
             grid_c = jnp.asarray(self._grid[:-1], jnp.int32)
@@ -363,13 +368,52 @@ class CellListNeighbors:
                 col_flat = col_flat * self._grid[a] + col[..., a]
             first = start[col_flat * gz + jnp.maximum(cz - kz, 0)[:, None]]
             last = end[col_flat * gz + jnp.minimum(cz + kz, gz - 1)[:, None]]
-            last = jnp.where(inside & real[:, None], last, first)
-            over = over | jnp.any(last - first > k_strip)
-            slot = first[:, :, None] + jnp.arange(k_strip, dtype=jnp.int32)[None, None, :]
-            slots.append(slot.reshape(n, -1))
-            oks.append((slot < last[:, :, None]).reshape(n, -1))
-        slot = jnp.concatenate(slots, 1)
-        ok = jnp.concatenate(oks, 1)
+            firsts.append(first)
+            lasts.append(jnp.where(inside & real[:, None], last, first))
+        first, last = jnp.concatenate(firsts, 1), jnp.concatenate(lasts, 1)
+        return order, first, jnp.maximum(last - first, 0)
+
+    @functools.cached_property
+    def _most_candidates_jit(self):
+        """Jitted: the most candidates (the strips' lengths summed) of any particle."""
+        return compiler.jit(lambda position, active: jnp.max(jnp.sum(self._strips(position, active)[2], 1)))
+
+    def _build(self, position, capacity: tuple, row_width, active=None):
+        """Pairs within cutoff + skin, by strips of the sorted order. Rows: ``row_width`` =
+        (K, S), returns (idx (2, N K + S): rows of K and the spill list, the pairs past the
+        rows' width, strip overflow); pairs: ``row_width`` is the list's length M and the
+        count is the pairs found.
+
+        With the last axis fastest in the cell index, the cells of a column along it
+        are one contiguous range of the cell-sorted particles, so the half shell is
+        a few contiguous strips: the particle's own cell after it plus the next k
+        cells (the own strip), and the half shell's neighbouring columns' 2k + 1
+        cells around it (x_slices columns in 2-D, 3 x_slices + 1 in 3-D), cells being
+        r / k thin along z (k = z_slices, r = cutoff + skin). A strip then spans
+        z +- (r + r/k) instead of three whole cells (``_strips``). A particle's strips
+        are laid end to end in one row of ``capacity = (C,)`` candidates, C the most
+        any particle has at allocation with head-room; more overflows the list.
+        ``active``: see ``_strips``.
+        """
+        (cand,) = capacity
+        n, dim = position.shape
+        order, first, length = self._strips(position, active)
+        # each particle's strips laid end to end in one row of ``cand`` candidates (padded to
+        # the longest such row, not every strip to the longest strip: 3-D strips r/4 thin hold
+        # either no lattice column or a whole one, and were padded ~4x): candidate c lies in
+        # the last strip s whose offset begin_s <= c, at slot first_s + c - begin_s, a sum
+        # telescoping over the strips (elementwise; no search, no gather)
+        begin, running = [], jnp.zeros((n,), jnp.int32)
+        for s_ in range(first.shape[1]):  # unrolled: a cumulative sum is slow on XLA:CPU
+            begin.append(running)
+            running = running + length[:, s_]
+        over = jnp.any(running > cand)
+        c = jnp.arange(cand, dtype=jnp.int32)[None, :]
+        shift = [first[:, s_] - begin[s_] for s_ in range(first.shape[1])]
+        slot = c + shift[0][:, None]
+        for s_ in range(1, first.shape[1]):
+            slot = slot + jnp.where(begin[s_][:, None] <= c, (shift[s_] - shift[s_ - 1])[:, None], 0)
+        ok = c < running[:, None]
         slot = jnp.where(ok, slot, 0)
         xs = position[order]
         # per component: scalar gathers (see forces.rates)
@@ -392,29 +436,41 @@ class CellListNeighbors:
             base = jnp.full((row_width,), n, jnp.int32)
             idx = jnp.stack([base.at[dest].set(lo_i, mode="drop"), base.at[dest].set(hi_i, mode="drop")])
             return idx, occupancy, over
-        # rows: each particle's pairs packed to the front of its row (order[rank] is the
-        # particle of a sorted slot), the pairs past the row width in the spill list
+        # rows: each particle's pairs packed to the front of its row, the pairs past the row
+        # width in the spill list. Both are *gathered*: a row's k-th pair is its k-th found
+        # candidate (``_kth_true``), so the work is per listed slot, not per candidate (a
+        # scatter of every candidate, most of them dropped, was half of a 3-D rebuild)
         width, spill = row_width
-        count = jnp.sum(ok, 1, dtype=jnp.int32)
-        col = jnp.where(ok, row_ranks(ok), width)
-        owner = jnp.broadcast_to(order[:, None], slot.shape)
-        other = order[slot]
-        partner = jnp.full((n, width), n, jnp.int32).at[owner, col].set(other, mode="drop")
+        packed, before, count = _packed_rows(ok)  # row q: the sorted particle order[q]
+        inv = jnp.zeros((n,), jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))
+        k = jnp.broadcast_to(jnp.arange(width, dtype=jnp.int32)[None, :], (n, width))
+        has = k < count[:, None]
+        at = jnp.where(has, _kth_true(packed, before, k), 0)
+        # rows in particle order, by a scatter of whole rows: a gather would fuse into the stack
+        # below, which XLA:CPU evaluates per stacked row, so the search would run twice
+        partner = jnp.zeros((n, width), jnp.int32).at[order].set(
+            jnp.where(has, order[jnp.take_along_axis(slot, at, 1)], n), unique_indices=True)
         row = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], partner.shape)
         listed = partner < n
         # jax-md's OrderedSparse convention in the list itself (i < j, sentinel n); the row
         # owner is recovered as the slot's row (see pairs)
         idx = jnp.stack([jnp.where(listed, jnp.minimum(row, partner), n).reshape(-1),
                          jnp.where(listed, jnp.maximum(row, partner), n).reshape(-1)])
-        # spill: a row's excess at an offset that counts rows in particle order (the order
-        # allocate's host-side cut gives too)
-        excess = jnp.zeros((n,), jnp.int32).at[order].set(jnp.maximum(count - width, 0))
-        offset = (jnp.cumsum(excess) - excess)[order]
-        dest = jnp.where(ok & (col >= width), offset[:, None] + col - width, spill)
-        lo_s = jnp.full((spill,), n, jnp.int32).at[dest].set(jnp.minimum(owner, other), mode="drop")
-        hi_s = jnp.full((spill,), n, jnp.int32).at[dest].set(jnp.maximum(owner, other), mode="drop")
+        # spill: the rows' excess one after another in particle order (the order allocate's
+        # host-side cut gives too); slot e belongs to the particle whose excess covers it
+        excess = jnp.maximum(count - width, 0)[inv]
+        upto = jnp.cumsum(excess)
+        e = jnp.arange(spill, dtype=jnp.int32)
+        owner = jnp.minimum(jnp.searchsorted(upto, e, side="right").astype(jnp.int32), n - 1)
+        used = e < upto[-1]
+        q = inv[owner]
+        rank = width + e - (upto[owner] - excess[owner])
+        at = jnp.where(used, _kth_true(packed[q], before[q], rank[:, None])[:, 0], 0)
+        other = order[slot[q, at]]
+        lo_s = jnp.where(used, jnp.minimum(owner, other), n)
+        hi_s = jnp.where(used, jnp.maximum(owner, other), n)
         idx = jnp.concatenate([idx, jnp.stack([lo_s, hi_s])], 1)
-        return idx, jnp.sum(excess), over
+        return idx, upto[-1], over
 
     def _list(self, position, idx, count, cell_overflow, cell_capacity, max_occupancy, error=None):
         """The NeighborList of a build; ``count``: rows: the pairs past the row width (overflow
@@ -428,9 +484,9 @@ class CellListNeighbors:
 
     @staticmethod
     def _row_width(n: int, cell_capacity: tuple, max_occupancy: int):
-        """(row width, spill length) of a rows list: the width is kept with the strip
-        capacities (static, as they are), the spill is the rest of the list."""
-        width = int(cell_capacity[2])
+        """(row width, spill length) of a rows list: the width is kept with the candidate
+        capacity (static, as it is), the spill is the rest of the list."""
+        width = int(cell_capacity[1])
         return width, int(max_occupancy) - n * width
 
     # --- the builder interface ---------------------------------------------------
@@ -460,11 +516,13 @@ class CellListNeighbors:
                                  f"0 < M <= {n}")
             sizing = jnp.asarray(np.concatenate([hint, np.repeat(hint[:1], n - hint.shape[0], 0)]), position.dtype)
             sizing_active = jnp.arange(n) < hint.shape[0]
-        cell_capacity = tuple(int(math.ceil(c * self.capacity_multiplier)) + int(extra_capacity)
-                              for c in self._strip_capacities(sizing, sizing_active))
+        most = int(self._most_candidates_jit(sizing, sizing_active))
+        # head-room, and per unit of extra_capacity an eighth more (a re-allocation sizes at the
+        # list's reference positions, where the candidates fitted: it must grow by itself)
+        cand = max(int(math.ceil(most * self.capacity_multiplier)) + int(extra_capacity) * max(-(-most // 8), 1), 1)
         if _at_least is not None:  # a re-allocation: no buffer smaller than the one it replaces
-            cell_capacity = tuple(max(a, b) for a, b in zip(cell_capacity, _at_least.cell_list_capacity))
-        cand = cell_capacity[0] + len(self._strip_offsets()) * cell_capacity[1]
+            cand = max(cand, int(_at_least.cell_list_capacity[0]) + int(extra_capacity))
+        cell_capacity = (cand,)
         if not self.rows:
             return self._allocate_pairs(position, act, sizing, sizing_active, cell_capacity, n * cand,
                                         sized_for is not None, extra_capacity, _at_least)
@@ -541,7 +599,7 @@ class CellListNeighbors:
         cap = neighbors.cell_list_capacity
         width = (self._row_width(position.shape[0], cap, neighbors.max_occupancy) if self.rows
                  else neighbors.max_occupancy)
-        idx, count, over = self._build(position, cap[:2], width, active)
+        idx, count, over = self._build(position, cap[:1], width, active)
         return self._list(position, idx, count, over, cap,
                           neighbors.max_occupancy, neighbors.error)
 

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-FORMAT = 3  # 2: state leaves by pytree path (also a coupled run's), several neighbour lists; 3: rows lists with a spill
+FORMAT = 4  # 2: state leaves by pytree path (also a coupled run's), several neighbour lists; 3: rows lists with a spill;
+#           4: the cell builder's capacity is candidates per particle (not per strip)
 
 
 @dataclasses.dataclass(frozen=True)

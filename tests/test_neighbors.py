@@ -205,3 +205,22 @@ def test_layout_is_chosen_by_the_pairs_per_row_and_refused_when_unknown():
     domain = nb.Domain((0.0, 0.0), (1.0, 1.0), (False, False))
     with pytest.raises(ValueError, match="layout 'dense'"):
         nb.CellListNeighbors(domain, 0.04, 0.01, layout="dense")
+
+
+def test_kth_true_inverts_the_row_ranks():
+    """neighbors._kth_true (the rows' gather of their k-th found candidate) is the inverse of
+    row_ranks on random rows of several words, empty and full rows included."""
+    from jaxsph.neighbors import _kth_true, _packed_rows, row_ranks
+
+    rng = np.random.default_rng(1)
+    ok = rng.random((60, 147)) < rng.random((60, 1))
+    ok[3], ok[4] = False, True
+    packed, before, count = _packed_rows(jnp.asarray(ok))
+    np.testing.assert_array_equal(np.asarray(count), ok.sum(1))
+    k = np.broadcast_to(np.arange(147), ok.shape)
+    got = np.asarray(_kth_true(packed, before, jnp.asarray(k, jnp.int32)))
+    ranks = np.asarray(row_ranks(jnp.asarray(ok)))
+    for i in range(ok.shape[0]):
+        cols = np.flatnonzero(ok[i])
+        np.testing.assert_array_equal(got[i, :cols.size], cols)
+        np.testing.assert_array_equal(ranks[i, cols], np.arange(cols.size))

@@ -69,8 +69,8 @@ class _UndersizedFirst(neighbors.CellListNeighbors):
         nbrs = super().allocate(position, extra_capacity, **kwargs)
         if extra_capacity:
             return nbrs
-        cap = nbrs.cell_list_capacity  # the strips (k_own, k_strip); a rows list's width after them stays
-        return dataclasses.replace(nbrs, cell_list_capacity=tuple(int(0.7 * c) for c in cap[:2]) + cap[2:])
+        cap = nbrs.cell_list_capacity  # the candidates per particle; a rows list's width after them stays
+        return dataclasses.replace(nbrs, cell_list_capacity=(int(0.7 * cap[0]),) + tuple(cap[1:]))
 
 
 def test_neighbour_overflow_gives_same_result():
