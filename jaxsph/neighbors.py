@@ -233,8 +233,8 @@ class CellListNeighbors:
     the mean row at allocation; a longer row's excess goes to a packed spill list at the
     list's end (``SPILL`` times the pairs listed then, or the allocation's own excess times
     ``capacity_multiplier``, doubled per unit of ``extra_capacity``), and a spill list too
-    short overflows the list (the driver re-allocates). The width is kept as the third
-    entry of ``cell_list_capacity``. Rows pay for their padding where rows are short
+    short overflows the list (the driver re-allocates). ``cell_list_capacity`` is
+    (candidates per particle, row width) for rows, (candidates per particle,) for pairs. Rows pay for their padding where rows are short
     (h/d = 1 in 2-D: ~6 pairs per row) and win where they are long (benchmarks/RESULTS.md,
     sessions 11-12); :func:`choose_layout` picks by that.
 
