@@ -234,9 +234,10 @@ class CellListNeighbors:
     list's end (``SPILL`` times the pairs listed then, or the allocation's own excess times
     ``capacity_multiplier``, doubled per unit of ``extra_capacity``), and a spill list too
     short overflows the list (the driver re-allocates). ``cell_list_capacity`` is
-    (candidates per particle, row width) for rows, (candidates per particle,) for pairs. Rows pay for their padding where rows are short
-    (h/d = 1 in 2-D: ~6 pairs per row) and win where they are long (benchmarks/RESULTS.md,
-    sessions 11-12); :func:`choose_layout` picks by that.
+    (candidates per particle, row width) for rows, (candidates per particle,) for pairs.
+    Rows pay for their padding where rows are short (h/d = 1 in 2-D: ~6 pairs per row) and
+    win where they are long (benchmarks/RESULTS.md, sessions 11-12); :func:`choose_layout`
+    picks by that.
 
     Rebuild trigger: the list holds pairs within cutoff + skin, and stays valid while
     no pair distance changed by more than skin. A pair distance changes by at most
@@ -381,7 +382,7 @@ class CellListNeighbors:
     def _build(self, position, capacity: tuple, row_width, active=None):
         """Pairs within cutoff + skin, by strips of the sorted order. Rows: ``row_width`` =
         (K, S), returns (idx (2, N K + S): rows of K and the spill list, the pairs past the
-        rows' width, strip overflow); pairs: ``row_width`` is the list's length M and the
+        rows' width, candidate overflow); pairs: ``row_width`` is the list's length M and the
         count is the pairs found.
 
         With the last axis fastest in the cell index, the cells of a column along it

@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-FORMAT = 4  # 2: state leaves by pytree path (also a coupled run's), several neighbour lists; 3: rows lists with a spill;
-#           4: the cell builder's capacity is candidates per particle (not per strip)
+# 2: state leaves by pytree path (also a coupled run's), several neighbour lists; 3: rows lists with a
+# spill; 4: the cell builder's capacity is candidates per particle (not per strip)
+FORMAT = 4
 
 
 @dataclasses.dataclass(frozen=True)
