@@ -35,8 +35,7 @@ def main():
 
     jax.config.update("jax_enable_x64", True)  # float64 runs; float32 cases still run in float32
     import jaxsph
-    from helpers import layer_mean_pressure_error
-    from test_dambreak import _ritter_metrics, stoker_metrics
+    from helpers import layer_mean_pressure_error, ritter_metrics, stoker_metrics
 
     print(f"# {platform.node()} {platform.machine()}, {os.cpu_count()} cpus, jax {jax.__version__}, "
           f"{time.strftime('%Y-%m-%d %H:%M')}", flush=True)
@@ -44,7 +43,7 @@ def main():
     for prec in ("float32", "float64"):
         case = _case("ritter", prec, d=0.005)
         ds = jaxsph.run(case, progress=False)
-        rmse, front = _ritter_metrics(case, ds)
+        rmse, front = ritter_metrics(case, ds)
         rows += [("ritter H/d 20", "depth RMSE / H", prec, rmse, "< 0.08"),
                  ("ritter H/d 20", "front / (2 sqrt(gH) t)", prec, front, ">= 0.8")]
         profiles[("ritter", prec)] = (ds.depth.values, case.fluid[0]["z"][1])
