@@ -20,22 +20,22 @@ CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
 
 @functools.lru_cache(maxsize=None)
-def _known(backend: str) -> tuple:
+def _known() -> tuple:
     """The options of CPU_OPTIONS this jax accepts (one tiny compilation each, once per process)."""
     known = []
     for key, value in CPU_OPTIONS.items():
         try:
-            jax.jit(lambda x: x + 1, backend=backend).lower(jnp.zeros(1)).compile({key: value})
+            jax.jit(lambda x: x + 1).lower(jnp.zeros(1)).compile({key: value})
         except Exception:  # an option this XLA does not have: compile without it
             continue
         known.append((key, value))
     return tuple(known)
 
 
-def options(backend: str | None = None) -> dict:
-    """Compiler options for ``backend`` (default: JAX's default backend)."""
-    backend = backend or jax.default_backend()
-    return dict(_known(backend)) if backend == "cpu" else {}
+def options() -> dict:
+    """Compiler options for JAX's default backend (jaxsph's programs run there): CPU_OPTIONS
+    on CPU, as far as this jax knows them; none elsewhere."""
+    return dict(_known()) if jax.default_backend() == "cpu" else {}
 
 
 def _at_top_level(args) -> bool:

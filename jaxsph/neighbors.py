@@ -466,8 +466,8 @@ class CellListNeighbors:
         used = e < upto[-1]
         q = inv[owner]
         rank = width + e - (upto[owner] - excess[owner])
-        at = jnp.where(used, _kth_true(packed[q], before[q], rank[:, None])[:, 0], 0)
-        other = order[slot[q, at]]
+        at_s = jnp.where(used, _kth_true(packed[q], before[q], rank[:, None])[:, 0], 0)
+        other = order[slot[q, at_s]]
         lo_s = jnp.where(used, jnp.minimum(owner, other), n)
         hi_s = jnp.where(used, jnp.maximum(owner, other), n)
         idx = jnp.concatenate([idx, jnp.stack([lo_s, hi_s])], 1)
@@ -496,7 +496,7 @@ class CellListNeighbors:
         return compiler.jit(self._build, static_argnums=(1, 2))
 
     def allocate(self, position, extra_capacity: int = 0, *, active=None, sized_for=None, _at_least=None):
-        """Host side: size the strip and pair buffers for ``position`` (N, D) with head-room.
+        """Host side: size the candidate and pair buffers for ``position`` (N, D) with head-room.
 
         sized_for: (M, D) positions, M <= N, to size the buffers for instead (e.g. a dense
         lattice of as many particles as slots, for a buffer that fills during the run); the
