@@ -130,14 +130,20 @@ def setup_coupled(case: cases_mod.Case, params: Params | None = None, *,
             raise cases_mod.CaseError(f"coupling.x_return = {xr} m: the width must be constant from "
                                       f"{margin3:.3g} m upstream of it to the channel's end (the 2-D model "
                                       "downstream is width-averaged); move it")
-    with cases_mod._channel_errors():
-        # a chain's 2-D set simulates both straight reaches: the whole channel, no water between
-        part2 = chan if xr is not None else chan.part(None, xi, margin2)
-        part3 = chan.part(xi, xr, margin3)
-    fill = lambda c, dim: c.fill(dim, d, rho0=1.0, c_s=1.0, gamma=7.0, g=9.81)[0]
     cutoff = kernels.SUPPORT * hd * d  # the models' (setup builds them for this h/d)
     iface = coupling.make_interface(xi, b, d, cutoff, case3.neighbors["skin"] * hd * d,
                                     case.max_fluid_height)
+    # A wet bed's water in the ghost band [x_c, x_c + W) starts in the 2-D set and is handed
+    # over before the first step (run_coupled: coupling.exchange on the initial state): its
+    # 2-D slots become the ghosts of their copies, so the 2-D model's open end sees the
+    # tailwater below x_c from t = 0 (without them the 2-D tailwater drains into x_c and
+    # piles up on the 3-D water at rest, which then goes back upstream under the images).
+    seeded = xi + iface.window
+    with cases_mod._channel_errors():
+        # a chain's 2-D set simulates both straight reaches: the whole channel, no water between
+        part2 = chan if xr is not None else chan.part(None, seeded, margin2 - iface.window)
+        part3 = chan.part(xi, xr, margin3)
+    fill = lambda c, dim: c.fill(dim, d, rho0=1.0, c_s=1.0, gamma=7.0, g=9.81)[0]
     ret, cap2 = None, None
     if xr is not None:
         ret = collapse.make_return(xr, b_r, d, case.physics["rho0"], iface.window, cutoff,
@@ -148,7 +154,7 @@ def setup_coupled(case: cases_mod.Case, params: Params | None = None, *,
     s2 = simulate.setup(case2, params, channel=part2, capacity=cap2)
     if ret is not None:  # the 3-D reach's water is the 3-D set's
         x0 = s2.initial.position[:, 0]
-        mid = (x0 >= xi) & (x0 < xr) & s2.initial.active
+        mid = (x0 >= seeded) & (x0 < xr) & s2.initial.active
         s2.initial = s2.initial.replace(active=s2.initial.active & ~mid,
                                         mass=jnp.where(mid, 0.0, s2.initial.mass))
     n2 = s2.initial.capacity
@@ -164,8 +170,12 @@ def setup_coupled(case: cases_mod.Case, params: Params | None = None, *,
         start = bucket(slots_wanted(s2.initial, phase, n3_init + nodes3, iface, s2.output_every * s2.dt,
                                     celerity(case)))
     else:
-        start = max(n3_init + nodes3, int(initial_capacity3))
+        x0, a0 = np.asarray(s2.initial.position[:, 0]), np.asarray(s2.initial.active)
+        n_seed = int(np.sum(a0 & (x0 >= xi) & (x0 < seeded)))  # their copies, made before the first step
+        start = max(n3_init + nodes3 + iface.rows * n_seed, int(initial_capacity3))
     s3 = simulate.setup(case3, params, channel=part3, dt=s2.dt, capacity=min(most, start))
+    seed = np.asarray(s3.initial.position[:, 0]) < seeded  # the seeded band's water is the 2-D set's copies
+    s3.initial = s3.initial.replace(active=s3.initial.active & ~seed, mass=jnp.where(seed, 0.0, s3.initial.mass))
     s3.model = _with_wall_capacity(s3.model, s3.initial.capacity)
     return CoupledSetup(case=case3, params=params, two=s2, three=s3, iface=iface, dt=s2.dt,
                         output_every=s2.output_every, n_outputs=s2.n_outputs, max_capacity3=most, ret=ret)
@@ -469,6 +479,7 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
     cs = coupling.init_state(s2.initial, s3.initial, iface)
     if ret is not None:
         cs = collapse.attach(cs, ret)
+    cs, _ = coupling.exchange(cs, iface)  # the initial window's images, the seeded band's ghosts
     nb3 = list3(cs)  # the first chunk sets the initial rates (simulate.scan_steps)
     records, times, snaps = [], [], []
     want_snaps = bool(case.output["snapshots"])

@@ -268,3 +268,39 @@ def test_snapshots_hold_both_sets_and_go_to_paraview(straight_runs, tmp_path):
     assert 'Name="set"' in text and f'NumberOfPoints="{int(act[-1].sum())}"' in text
     assert pvd.exists()
 
+
+
+def test_still_tailwater_stays_still_across_the_interface():
+    """A wet bed at rest through the interface (level water on both sides of the open
+    gate, an end wall): the exact solution is no flow. The tailwater's ghost band starts
+    as the 2-D set's ghosts of their 3-D copies (setup_coupled), so the 2-D model's open
+    end at x_c sees the water below it from t = 0; without them the 2-D water drains
+    into x_c, piles up on the 3-D water and pushes it back upstream under the images
+    (Rajar case 4, session 9). Bounds: a particle of still water that moves d/2 has left
+    its lattice cell (flow, not settling); the axis depth is that of the still water
+    within one d (the issue's bound), no step at x_c, nothing goes back upstream."""
+    raw = jaxsph.load_case(CASE).raw
+    d = raw["particles"]["d"]
+    raw["channel"].update(width=[[-0.6, 0.1], [1.0, 0.1]], downstream="wall", reservoir_depth=3 * d,
+                          tailwater_depth=3 * d)
+    raw["time"].update(t_end=0.3, output_interval=0.1)
+    case = jaxsph.cases.case_from_dict(raw)
+    cs_ = coupled.setup_coupled(case)
+    x_c = cs_.iface.x
+    x0 = np.asarray(cs_.two.initial.position)
+    with pytest.warns(RuntimeWarning, match="subcritical"):  # still water is: the one-way warning says so
+        ds, state = coupled.run_coupled(case, setup_=cs_, return_state=True)
+    np.testing.assert_allclose(ds.total_mass.values + ds.outflow_mass.values, float(ds.total_mass[0]), rtol=1e-6)
+    assert int(ds.backflow_particles[-1]) == 0  # 8 without the seeded ghosts
+    # the seeded band's 2-D slots are ghosts, the 2-D water upstream of them still
+    kept = np.asarray(state.two.active) & (np.asarray(state.phase) != coupling.GHOST)
+    assert np.sum(np.asarray(state.phase) == coupling.GHOST) > 0
+    moved = np.linalg.norm(np.asarray(state.two.position) - x0, axis=1)[kept]
+    assert moved.max() < 0.5 * d, float(moved.max())
+    x = ds.x.values
+    wet = (x > -0.55) & (x < 0.95)
+    for k in range(ds.sizes["time"]):
+        dep = ds.depth.values[k]
+        assert np.max(np.abs(dep[wet] - 3 * d)) < d, float(ds.time[k])
+        step = np.interp(x_c + 1.5 * d, x, dep) - np.interp(x_c - 1.5 * d, x, dep)
+        assert abs(step) < d, float(ds.time[k])
