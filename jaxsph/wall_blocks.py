@@ -147,7 +147,7 @@ def block_geometry(position, blocks, h, dim: int) -> BlockGeometry:
         member[np.arange(len(quad)), [q[3] for q in quad]] = sign
         v, da, dc = signed_quadrant(smallmat.matmul(position, na.T) - ca, smallmat.matmul(position, nc.T) - cc, h, dim)  # (N, Q)
         sgn = jnp.asarray(sign, dtype)
-        vol = vol + smallmat.matmul(v, jnp.asarray(member, dtype))
+        vol = vol + jnp.dot(v, jnp.asarray(member, dtype))
         grad = grad - smallmat.matmul(da * sgn, na) - smallmat.matmul(dc * sgn, nc)
     if half:
         nh, ch = _planes([r[0] for r in half], dtype)
@@ -198,3 +198,39 @@ def near_any(position, blocks, h):
             l_ = sgn * _dist(position, plane)
             out = out | (jnp.abs(l_) < 2.0 * h)
     return out | inside_any(position, blocks)
+
+
+def contact_velocity(position, velocity, blocks, *, l_contact, dt):
+    """The drift velocity (N, D) with no penetration of the blocks' faces: as
+    :func:`jaxsph.walls.contact_velocity` for a plane, a particle in front of a face
+    and within the face's extent may approach it only as far as ``l_contact`` (m) within
+    the next drift of ``dt`` (s).
+
+    A face's extent is widened by ``l_contact`` so that both faces of a convex edge
+    guard it: a particle within l_contact of the edge cannot cut it in one drift (the
+    flow into a contraction pressed one through the contraction's face in Rajar case 4,
+    where the plane walls' contact condition did not reach). Only the normal component
+    is limited, only within l_contact of a face: resolved flow keeps d/2 from it.
+    """
+    for b in blocks:
+        d_face = _dist(position, b.face)  # > 0 in front of the side face
+        d_lo = None if b.lo is None else -_dist(position, b.lo)  # > 0 upstream of the block
+        d_hi = None if b.hi is None else _dist(position, b.hi)  # > 0 downstream of it
+        beside = d_face < l_contact  # in line with the block's end faces
+        along = jnp.ones_like(beside)  # in line with its side face
+        if d_lo is not None:
+            along = along & (d_lo < l_contact)
+        if d_hi is not None:
+            along = along & (d_hi < l_contact)
+        faces = [(d_face, np.asarray(b.face[0], float), along)]
+        if d_lo is not None:
+            faces.append((d_lo, -np.asarray(b.lo[0], float), beside))
+        if d_hi is not None:
+            faces.append((d_hi, np.asarray(b.hi[0], float), beside))
+        for l, normal, extent in faces:
+            n = jnp.asarray(normal, position.dtype)
+            v_n = smallmat.matmul(velocity, n)
+            floor = jnp.minimum(0.0, (l_contact - l) / dt)
+            dv = jnp.where(extent & (l >= 0), jnp.maximum(v_n, floor) - v_n, 0.0)
+            velocity = velocity + dv[:, None] * n[None, :]
+    return velocity

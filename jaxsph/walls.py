@@ -443,7 +443,12 @@ def contact_velocity(position, velocity, walls: Walls, *, l_contact, dt):
     v_n = smallmat.matmul(velocity, walls.normals.T)
     floor = jnp.minimum(0.0, (l_contact - l) / dt)  # slowest allowed approach
     dv = jnp.maximum(v_n, floor) - v_n  # >= 0, zero unless in contact
-    return velocity + smallmat.matmul(dv, walls.normals)
+    velocity = velocity + smallmat.matmul(dv, walls.normals)
+    if walls.blocks:  # the faces of a width step (wall_blocks.contact_velocity)
+        from . import wall_blocks
+
+        velocity = wall_blocks.contact_velocity(position, velocity, walls.blocks, l_contact=l_contact, dt=dt)
+    return velocity
 
 
 MAX_TANGENTIAL_FRACTION = 0.45

@@ -257,3 +257,35 @@ def test_contact_velocity_limits_only_the_approach_to_a_wall():
     np.testing.assert_array_equal(out[4], vel[4])  # slow enough to stay outside l_c
     lo = np.asarray(pos[:, 2]) + dt * out[:, 2]
     assert np.all(lo >= min(l_c, 0.001) - 1e-15)
+
+
+def test_contact_velocity_keeps_particles_out_of_a_width_steps_block():
+    """No-penetration at a contraction's faces (wall_blocks.contact_velocity): the block
+    beside a narrow reach x > 20 m, 0.1 < y < 0.4 m. A particle flowing at the end face
+    stops at l_c from it, one in front of the opening passes, one beside the narrow side
+    face stops approaching it (its u kept), one further than the drift from both faces
+    keeps its velocity exactly; and no particle that moves less than l_c per drift ends
+    inside the block, at the convex edge included."""
+    from jaxsph import wall_blocks
+
+    block = wall_blocks.Block(face=((0.0, -1.0, 0.0), -0.1), lo=((1.0, 0.0, 0.0), 20.0), hi=None,
+                              cap=((0.0, -1.0, 0.0), -0.4))
+    l_c, dt = 0.005, 1e-3
+    pos = jnp.asarray([[19.994, 0.15, 0.05], [19.994, 0.05, 0.05], [21.0, 0.097, 0.05], [19.99, 0.093, 0.05]])
+    vel = jnp.asarray([[2.0, 0.3, 0.0], [2.0, 0.0, 0.0], [0.8, 1.0, 0.0], [2.0, 0.5, 0.0]])
+    out = np.asarray(wall_blocks.contact_velocity(pos, vel, [block], l_contact=l_c, dt=dt))
+    np.testing.assert_allclose(out[0], [1.0, 0.3, 0.0], rtol=1e-12)  # reaches x = 20 - l_c exactly
+    np.testing.assert_array_equal(out[1], vel[1])  # into the narrow reach: no face in the way
+    np.testing.assert_allclose(out[2], [0.8, 0.0, 0.0], atol=1e-12)  # inside l_c of the side face
+    np.testing.assert_array_equal(out[3], vel[3])  # 1 cm upstream, 7 mm in: neither face reached
+    rng = np.random.default_rng(0)
+    p = np.c_[20.0 + rng.uniform(-0.02, 0.0, 4000), rng.uniform(0.08, 0.12, 4000), np.full(4000, 0.05)]
+    out_of = ~np.asarray(wall_blocks.inside_any(jnp.asarray(p), [block]))
+    v = rng.normal(size=(4000, 3))
+    v *= (0.9 * l_c / dt) * rng.uniform(size=(4000, 1)) / np.linalg.norm(v, axis=1, keepdims=True)
+    drifted = p + dt * np.asarray(wall_blocks.contact_velocity(jnp.asarray(p), jnp.asarray(v), [block],
+                                                               l_contact=l_c, dt=dt))
+    assert out_of.all()
+    assert not np.asarray(wall_blocks.inside_any(jnp.asarray(drifted), [block])).any()
+    # without the condition some would have entered (the test can fail)
+    assert np.asarray(wall_blocks.inside_any(jnp.asarray(p + dt * v), [block])).any()
