@@ -480,6 +480,7 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
     if ret is not None:
         cs = collapse.attach(cs, ret)
     cs, _ = coupling.exchange(cs, iface)  # the initial window's images, the seeded band's ghosts
+    cs = cs.replace(handed=jnp.zeros_like(cs.handed))  # the seeded water was not handed over: no flux
     nb3 = list3(cs)  # the first chunk sets the initial rates (simulate.scan_steps)
     records, times, snaps = [], [], []
     want_snaps = bool(case.output["snapshots"])

@@ -292,6 +292,7 @@ def test_still_tailwater_stays_still_across_the_interface():
         ds, state = coupled.run_coupled(case, setup_=cs_, return_state=True)
     np.testing.assert_allclose(ds.total_mass.values + ds.outflow_mass.values, float(ds.total_mass[0]), rtol=1e-6)
     assert int(ds.backflow_particles[-1]) == 0  # 8 without the seeded ghosts
+    assert float(ds.interface_mass[0]) == 0.0  # the seeded band's water was not handed over (no flux)
     # the seeded band's 2-D slots are ghosts, the 2-D water upstream of them still
     kept = np.asarray(state.two.active) & (np.asarray(state.phase) != coupling.GHOST)
     assert np.sum(np.asarray(state.phase) == coupling.GHOST) > 0
