@@ -141,7 +141,7 @@ def setup_coupled(case: cases_mod.Case, params: Params | None = None, *,
     seeded = xi + iface.window
     with cases_mod._channel_errors():
         # a chain's 2-D set simulates both straight reaches: the whole channel, no water between
-        part2 = chan if xr is not None else chan.part(None, seeded, margin2 - iface.window)
+        part2 = chan if xr is not None else chan.part(None, seeded, margin2 - iface.window)  # box: x_c + margin2
         part3 = chan.part(xi, xr, margin3)
     fill = lambda c, dim: c.fill(dim, d, rho0=1.0, c_s=1.0, gamma=7.0, g=9.81)[0]
     ret, cap2 = None, None

@@ -212,6 +212,8 @@ def contact_velocity(position, velocity, blocks, *, l_contact, dt):
     where the plane walls' contact condition did not reach). Only the normal component
     is limited, only within l_contact of a face: resolved flow keeps d/2 from it.
     """
+    from .walls import approach_limit
+
     for b in blocks:
         d_face = _dist(position, b.face)  # > 0 in front of the side face
         d_lo = None if b.lo is None else -_dist(position, b.lo)  # > 0 upstream of the block
@@ -229,8 +231,6 @@ def contact_velocity(position, velocity, blocks, *, l_contact, dt):
             faces.append((d_hi, np.asarray(b.hi[0], float), beside))
         for l, normal, extent in faces:
             n = jnp.asarray(normal, position.dtype)
-            v_n = smallmat.matmul(velocity, n)
-            floor = jnp.minimum(0.0, (l_contact - l) / dt)
-            dv = jnp.where(extent & (l >= 0), jnp.maximum(v_n, floor) - v_n, 0.0)
+            dv = jnp.where(extent & (l >= 0), approach_limit(smallmat.matmul(velocity, n), l, l_contact, dt), 0.0)
             velocity = velocity + dv[:, None] * n[None, :]
     return velocity

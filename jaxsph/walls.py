@@ -423,6 +423,14 @@ def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, 
 CONTACT_FRACTION = 0.1  # particles stop approaching a plane wall at l = 0.1 d (the friction floor)
 
 
+def approach_limit(v_n, l, l_contact, dt):
+    """The normal velocity change (>= 0, zero unless in contact) that keeps a particle at
+    distance ``l`` from a face, approaching it at ``v_n`` (< 0), from coming closer than
+    ``l_contact`` within a drift of ``dt``; one already closer stops approaching."""
+    floor = jnp.minimum(0.0, (l_contact - l) / dt)  # slowest allowed approach
+    return jnp.maximum(v_n, floor) - v_n
+
+
 def contact_velocity(position, velocity, walls: Walls, *, l_contact, dt):
     """The drift velocity (N, D) with the no-penetration condition v . n = 0 enforced
     at contact: a particle may approach a plane wall only as far as ``l_contact`` (m)
@@ -440,9 +448,7 @@ def contact_velocity(position, velocity, walls: Walls, *, l_contact, dt):
     if walls.count == 0:
         return velocity
     l = wall_distances(position, walls)  # (N, W)
-    v_n = smallmat.matmul(velocity, walls.normals.T)
-    floor = jnp.minimum(0.0, (l_contact - l) / dt)  # slowest allowed approach
-    dv = jnp.maximum(v_n, floor) - v_n  # >= 0, zero unless in contact
+    dv = approach_limit(smallmat.matmul(velocity, walls.normals.T), l, l_contact, dt)
     velocity = velocity + smallmat.matmul(dv, walls.normals)
     if walls.blocks:  # the faces of a width step (wall_blocks.contact_velocity)
         from . import wall_blocks
