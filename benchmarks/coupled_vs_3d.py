@@ -8,6 +8,7 @@ as netCDF for `jaxsph plot`.
     python benchmarks/coupled_vs_3d.py rajar-case1 --t-end 2 --d 0.039
     python benchmarks/coupled_vs_3d.py straight-chain                # the chain 2-D -> 3-D -> 2-D
     python benchmarks/coupled_vs_3d.py rajar-case1 --x-return 40     # a chain of a case without one
+    python benchmarks/coupled_vs_3d.py rajar-case1 --bvis 0.004      # one bvis for both models
 
 A case the coupled model cannot run yet is reported with the reason. Paste the table into
 benchmarks/RESULTS.md with the command, the machine and the date.
@@ -23,7 +24,7 @@ import numpy as np
 
 
 def compare(name: str, d: float | None, t_end: float | None, x_return: float | None = None,
-            progress: bool = False, save: str | None = None):
+            progress: bool = False, save: str | None = None, bvis: float | None = None):
     import jaxsph
     from jaxsph import coupled
 
@@ -32,7 +33,8 @@ def compare(name: str, d: float | None, t_end: float | None, x_return: float | N
         raw = case.raw
         raw.setdefault("coupling", {})["x_return"] = x_return
         case = jaxsph.cases.case_from_dict(raw, path=case.path)
-    case = case.with_overrides(d=d, t_end=t_end)
+    case = case.with_overrides(d=d, t_end=t_end, bvis=bvis)
+    print(f"  bvis = {case.physics['bvis']} in both models; the 2-D set's side walls: {case.side_walls}")
     try:
         cs_ = coupled.setup_coupled(case)
     except jaxsph.CaseError as err:
@@ -93,13 +95,14 @@ def main():
     ap.add_argument("--d", type=float, help="particle size (m)")
     ap.add_argument("--t-end", type=float, help="end time (s)")
     ap.add_argument("--x-return", type=float, help="add a 3-D -> 2-D return at this x (m): the chain")
+    ap.add_argument("--bvis", type=float, help="the wall coefficient of both models (default: the case's)")
     ap.add_argument("--progress", action="store_true", help="show each run's progress (stderr)")
     ap.add_argument("--save", metavar="DIR", help="write the three results (netCDF) there, for `jaxsph plot`")
     args = ap.parse_args()
     print(f"# {time.strftime('%Y-%m-%d %H:%M')} {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores; python benchmarks/coupled_vs_3d.py {' '.join(args.cases)}")
     for name in args.cases:
-        compare(name, args.d, args.t_end, args.x_return, args.progress, args.save)
+        compare(name, args.d, args.t_end, args.x_return, args.progress, args.save, args.bvis)
 
 
 if __name__ == "__main__":

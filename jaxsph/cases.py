@@ -147,6 +147,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "description": (_string, ""),
         "source": (_string, ""),
         "measurements": (_string, ""),
+        "reference": (_choice("", "ritter", "stoker"), ""),
         "dimensions": (_integer(2, 3), REQUIRED),
     },
     "particles": {
@@ -272,6 +273,7 @@ class Case:
     description: str = ""
     source: str = ""
     measurements: str = ""
+    reference: str = ""
     path: str | None = None
     raw: dict = dataclasses.field(default_factory=dict)
 
@@ -365,7 +367,8 @@ def case_from_dict(raw: dict, path: str | None = None) -> Case:
                                       _raise(CaseError(f"{name}[{k}] must be a table")))
                        for k, it in enumerate(items)]
     case = Case(name=base["name"], dimensions=base["dimensions"], description=base["description"],
-                source=base["source"], measurements=base["measurements"], walls=lists["walls"], fluid=lists["fluid"], path=path,
+                source=base["source"], measurements=base["measurements"],
+                reference=base["reference"], walls=lists["walls"], fluid=lists["fluid"], path=path,
                 raw=copy.deepcopy(raw), **sections)
     if case.neighbors["skin"] is None:
         case.neighbors["skin"] = DEFAULT_SKIN[case.dimensions]
@@ -408,6 +411,10 @@ def _raise(err):
 
 def _check_consistency(case: Case) -> None:
     dim = case.dimensions
+    need = {"ritter": 1, "stoker": 2}.get(case.reference, 0)
+    if len(case.fluid) < need:
+        raise CaseError(f"reference = {case.reference!r} reads the dam break from {need} [[fluid]] block(s) "
+                        f"(the reservoir{' and the tailwater' if need == 2 else ''}); the case has {len(case.fluid)}")
     dom = case.domain
     if dim == 3 and dom["y"] is None:
         raise CaseError("domain.y is required for a 3-D case (dimensions = 3)")

@@ -1,6 +1,10 @@
 """The paper's figures from result files: axis profiles at chosen times (SPH, 1-D and measurements
 on one axes), hydrographs at gauges and observation points, wave-front position against time,
-cross-sections, and a calibration's fit history (``jaxsph plot``).
+cross-sections, and a calibration's fit history and fitted series (``jaxsph plot``).
+
+Where the result's case names a reference (:mod:`jaxsph.references`: Ritter's or Stoker's
+analytic profile, Lobovsky's measured gauges, Martin & Moyce's measured front) the figures
+overlay it, name it in the legend and give the first result's error against it in the title.
 
 Figures are built on :class:`matplotlib.figure.Figure` objects (no pyplot state, no display
 needed) and written atomically (a temporary file renamed into place), PNG or PDF. Every axis
@@ -14,7 +18,11 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from . import references
+
 MAX_PANELS = 6
+REFERENCE_STYLE = {"color": "k", "ls": "--", "lw": 1.0}
+MEASURED_STYLE = {"ls": "none", "marker": ".", "ms": 1.5}
 
 
 class PlotError(ValueError):
@@ -59,9 +67,19 @@ def default_times(results, observations, n=4) -> list:
     return [float(v) for v in t[np.unique(np.linspace(0, t.size - 1, n).round().astype(int))]]
 
 
-def profiles(results, observations=(), times=None):
+def reference_of(results) -> references.Reference | None:
+    """The reference of the first result whose case names one (:func:`references.for_result`)."""
+    for ds in results:
+        ref = references.for_result(ds)
+        if ref is not None:
+            return ref
+    return None
+
+
+def profiles(results, observations=(), times=None, reference=None):
     """Axis depth against x, one panel per time; observations within half an output
-    interval of the time as markers."""
+    interval of the time as markers; an analytic ``reference`` (:class:`references.Reference`)
+    at the first result's output time, its RMSE against that result in the title."""
     times = default_times(results, observations) if times is None else list(times)
     if not times:
         raise PlotError("no output time after t = 0 to plot a profile at")
@@ -70,6 +88,13 @@ def profiles(results, observations=(), times=None):
         for ds in results:
             snap = ds.sel(time=t, method="nearest")
             ax.plot(ds.x.values, snap.depth.values, label=f"{label(ds)} (t = {float(snap.time):.3g} s)")
+        title = f"t = {t:.3g} s"
+        if reference is not None and reference.depth is not None:
+            first = results[0].sel(time=t, method="nearest")
+            t_ref, x = float(first.time), results[0].x.values
+            ax.plot(x, reference.depth(x, t_ref), label=f"{reference.name} (t = {t_ref:.3g} s)", **REFERENCE_STYLE)
+            rmse = references.profile_rmse(x, first.depth.values, t_ref, reference)
+            title += f"; RMSE {label(results[0])} vs {reference.name}: {100 * rmse / reference.scale:.1f} % of H"
         half = _half_interval(results[0])
         for obs in observations:
             if obs.kind != "depth":
@@ -78,15 +103,17 @@ def profiles(results, observations=(), times=None):
             if m.any():
                 ax.errorbar(obs.x[m], obs.value[m], yerr=_sigma(obs, m), fmt="o", ms=3, color="k",
                             label=f"observed ({_name(obs)})")
-        ax.set_title(f"t = {t:.3g} s")
+        ax.set_title(title, fontsize="medium")
         ax.set_xlabel("x along the channel axis (m)")
         ax.set_ylabel("depth (m)")
         ax.legend(fontsize="small")
     return fig
 
 
-def hydrographs(results, observations=()):
-    """Depth against time at each gauge of the first result and at each observation point."""
+def hydrographs(results, observations=(), reference=None):
+    """Depth against time at each gauge of the first result and at each observation point;
+    a measured ``reference``'s series at a gauge of the same name, their mean RMSE against the
+    first result in the title."""
     first = results[0]
     points = [(str(g), float(x)) for g, x in zip(first.gauge.values, first.gauge_x.values)]
     for obs in observations:
@@ -110,18 +137,40 @@ def hydrographs(results, observations=()):
             if np.any(m):
                 ax.errorbar(obs.time[m], obs.value[m], yerr=_sigma(obs, m), fmt="o", ms=3, color="k",
                             label=f"observed ({_name(obs)})")
-        ax.set_title(name if name.startswith("x = ") else f"gauge {name} (x = {x:g} m)")
+        title = name if name.startswith("x = ") else f"gauge {name} (x = {x:g} m)"
+        measured = reference.gauges.get(name, []) if reference is not None else []
+        for k, series in enumerate(measured):
+            ax.plot(series.time, series.value, color=f"{0.3 + 0.3 * k:.1f}", label=series.label, **MEASURED_STYLE)
+        if measured and name in [str(g) for g in first.gauge.values]:
+            model = first.gauge_depth.sel(gauge=name).values
+            rmse = np.mean([references.series_rmse(first.time.values, model, m) for m in measured])
+            title += f"; RMSE {label(first)} vs measured: {100 * rmse / reference.scale:.1f} % of H"
+        ax.set_title(title, fontsize="medium")
         ax.set_xlabel("time (s)")
         ax.set_ylabel("depth (m)")
         ax.legend(fontsize="small")
     return fig
 
 
-def front(results, observations=()):
-    """Wave-front position against time."""
+def front(results, observations=(), reference=None):
+    """Wave-front position against time; a ``reference``'s analytic or measured front, with the
+    first result's error against it in the title."""
     fig, (ax,) = _figure(1, height=3.5)
     for ds in results:
         ax.plot(ds.time.values, ds.front_x.values, label=label(ds))
+    first = results[0]
+    if reference is not None and reference.front is not None:
+        t = first.time.values
+        ax.plot(t, reference.front(t), label=reference.name, **REFERENCE_STYLE)
+        ratio = (float(first.front_x[-1]) - reference.front(0.0)) / (reference.front(t[-1]) - reference.front(0.0))
+        ax.set_title(f"distance run by the front to t = {t[-1]:.3g} s, {label(first)} / analytic: {ratio:.2f}",
+                     fontsize="medium")
+    if reference is not None and reference.measured_front is not None:
+        m = reference.measured_front
+        ax.plot(m.time, m.value, color="k", label=m.label, **{**MEASURED_STYLE, "marker": "o", "ms": 3})
+        rel = references.front_error(first.time.values, first.front_x.values, m)
+        ax.set_title(f"RMS relative front error, {label(first)}: {100 * np.sqrt(np.mean(rel ** 2)):.1f} % "
+                     f"({rel.size} measured points)", fontsize="medium")
     for obs in observations:
         if obs.kind == "front":
             ax.errorbar(obs.time, obs.value, yerr=_sigma(obs, slice(None)), fmt="o", ms=3, color="k",
@@ -166,6 +215,32 @@ def fit_history(fit: xr.Dataset):
     for ax in axes:
         ax.set_xlabel("iteration (1)")
     axes[0].set_title(fit.attrs.get("title", "calibration"))
+    return fig
+
+
+def fit_series(fit: xr.Dataset):
+    """A calibration result's observed values against its simulated series at the fit (and at
+    the start), one panel per observation point (up to MAX_PANELS), the RMSE in the title."""
+    if "simulated" not in fit:
+        raise PlotError("the calibration result has no fitted series (a fit in progress, or one without a result)")
+    xs = np.unique(fit.obs_x.values)[:MAX_PANELS]
+    fig, axes = _figure(len(xs))
+    for ax, x in zip(axes, xs):
+        m = fit.obs_x.values == x
+        order = np.argsort(fit.obs_time.values[m])
+        t = fit.obs_time.values[m][order]
+        obs, sim = fit.observed.values[m][order], fit.simulated.values[m][order]
+        ax.plot(t, obs, color="k", label="observed (filtered)", **{**MEASURED_STYLE, "marker": "o", "ms": 2})
+        title = f"x = {x:g} m: RMSE"
+        if "simulated_start" in fit:
+            start = fit.simulated_start.values[m][order]
+            ax.plot(t, start, ls=":", color="C1", label="simulated at the start")
+            title += f" {1000 * np.sqrt(np.mean((start - obs) ** 2)):.1f} mm at the start,"
+        ax.plot(t, sim, "-", color="C0", label="simulated at the fit")
+        ax.set_title(f"{title} {1000 * np.sqrt(np.mean((sim - obs) ** 2)):.1f} mm at the fit", fontsize="medium")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel(f"filtered depth ({fit.observed.attrs.get('units', 'm')})")
+        ax.legend(fontsize="small")
     return fig
 
 
@@ -222,14 +297,17 @@ def plot_files(paths, out_dir, *, times=None, fmt: str = "png") -> dict:
     written = {}
     if results:
         times = default_times(results, observations) if times is None else list(times)
-        written["profiles"] = save(profiles(results, observations, times), out / f"profiles.{fmt}")
+        ref = reference_of(results)
+        written["profiles"] = save(profiles(results, observations, times, ref), out / f"profiles.{fmt}")
         try:
-            written["hydrographs"] = save(hydrographs(results, observations), out / f"hydrographs.{fmt}")
+            written["hydrographs"] = save(hydrographs(results, observations, ref), out / f"hydrographs.{fmt}")
         except PlotError:
             pass  # no gauge and no observation point: nothing to draw
-        written["front"] = save(front(results, observations), out / f"front.{fmt}")
+        written["front"] = save(front(results, observations, ref), out / f"front.{fmt}")
         if results[0].sizes.get("section", 0):
             written["sections"] = save(sections(results, times), out / f"sections.{fmt}")
     for k, fit in enumerate(fits):
         written[f"fit_history{k or ''}"] = save(fit_history(fit), out / f"fit_history{k or ''}.{fmt}")
+        if "simulated" in fit:
+            written[f"fit_series{k or ''}"] = save(fit_series(fit), out / f"fit_series{k or ''}.{fmt}")
     return written

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from . import analytic, cases as cases_mod, observations
+from . import analytic, cases as cases_mod, references
 
 G = 9.81
 ARRIVAL_FRACTION = 0.05  # the front has arrived at a gauge when its level exceeds 5 % of H
@@ -58,59 +58,55 @@ def _row(case, quantity, where, model, reference, error, units, error_units):
 
 # --- scores -------------------------------------------------------------------------
 
-def lobovsky_scores(ds: xr.Dataset, obs: xr.Dataset) -> list[dict]:
-    """Rows for a Lobovsky run ``ds`` against :func:`jaxsph.observations.lobovsky2014`:
-    the whole record's scores, and the RMSE over the first wave (t <= FIRST_WAVE_S)."""
-    rows = _lobovsky_scores(ds, obs)
-    first = _lobovsky_scores(ds.sel(time=slice(0.0, FIRST_WAVE_S)), obs)
+def lobovsky_scores(ds: xr.Dataset, ref: references.Reference) -> list[dict]:
+    """Rows for a Lobovsky run ``ds`` against its measured :class:`~jaxsph.references.Reference`
+    (``references.for_case``): the whole record's scores, and the RMSE over the first wave
+    (t <= FIRST_WAVE_S)."""
+    rows = _lobovsky_scores(ds, ref)
+    first = _lobovsky_scores(ds.sel(time=slice(0.0, FIRST_WAVE_S)), ref)
     for r in first:
         if r["quantity"] == "water level RMSE":
             rows.append({**r, "quantity": f"water level RMSE, first wave (t <= {FIRST_WAVE_S} s)"})
     return rows
 
 
-def _lobovsky_scores(ds, obs):
-    H = float(obs.attrs["H_m"])
+def _lobovsky_scores(ds, ref):
+    H = ref.scale
     t_model = ds.time.values
     rows = []
-    for gauge in sorted(set(obs.gauge.values.tolist())):
-        sel = obs.where(obs.gauge == gauge, drop=True)
+    for gauge in sorted(ref.gauges):
+        series = ref.gauges[gauge]
         model = ds.gauge_depth.sel(gauge=gauge).values
-        errs, series = [], []
-        for k in range(sel.sizes["series"]):
-            t, h = sel.time.values[k], sel.water_level.values[k]
-            ok = np.isfinite(t) & np.isfinite(h) & (t <= t_model[-1])
-            m = np.interp(t[ok], t_model, model)
-            errs.append(math.sqrt(np.mean((m - h[ok]) ** 2)) / H)
-            series.append((t[ok], h[ok]))
+        rmse = float(np.mean([references.series_rmse(t_model, model, m) for m in series])) / H
         scatter = float("nan")
-        if len(series) == 2:  # the repeated experiment against itself, on the first's times
-            (ta, ha), (tb, hb) = series
-            scatter = math.sqrt(np.mean((np.interp(ta, tb, hb) - ha) ** 2)) / H
-        rmse = float(np.mean(errs))
+        if len(series) == 2:  # the repeated experiments against each other, on the first's times in the model's span
+            a, b = series
+            span = a.time <= t_model[-1]
+            a = references.Measured(a.time[span], a.value[span], a.label)
+            scatter = references.series_rmse(b.time, b.value, a) / H
         rows.append(_row("lobovsky2014", "water level RMSE", gauge, 100 * rmse, 100 * scatter, 100 * rmse,
                          "% of H", "% of H"))
-        first = lambda t, h: float(t[np.argmax(h > ARRIVAL_FRACTION * H)]) if np.any(h > ARRIVAL_FRACTION * H) else float("nan")
-        if series[0][1][0] < ARRIVAL_FRACTION * H:  # a gauge on the dry bed (not H1, inside the column)
-            measured = float(np.mean([first(t, h) for t, h in series]))
+        level = ARRIVAL_FRACTION * H
+        first = lambda t, h: float(t[np.argmax(h > level)]) if np.any(h > level) else float("nan")
+        if series[0].value[0] < level:  # a gauge on the dry bed (not H1, inside the column)
+            measured = float(np.mean([first(m.time, m.value) for m in series]))
             arrival = first(t_model, model)
             rows.append(_row("lobovsky2014", "arrival time", gauge, arrival, measured, arrival - measured, "s", "s"))
     return rows
 
 
-def martin_moyce_scores(ds: xr.Dataset, obs: xr.Dataset) -> list[dict]:
-    """Rows for a Martin-Moyce run against :func:`jaxsph.observations.martin_moyce1952`."""
-    a = float(obs.attrs["a_m"])
-    t, z = obs.time.values, obs.front_x.values
-    ok = t <= float(ds.time[-1])
-    model = np.interp(t[ok], ds.time.values, ds.front_x.values)
-    rel = model / z[ok] - 1.0
-    T = obs.T.values[ok]
+def martin_moyce_scores(ds: xr.Dataset, ref: references.Reference) -> list[dict]:
+    """Rows for a Martin-Moyce run against its measured front (``references.for_case``)."""
+    a, m = ref.scale, ref.measured_front
+    rel = references.front_error(ds.time.values, ds.front_x.values, m)
+    ok = m.time <= float(ds.time[-1])
+    z = m.value[ok]
+    T = m.time[ok] * math.sqrt(2 * G / a)
     band = (T >= 2.0) & (T <= 5.0)
     k = int(np.argmax(np.where(band, np.abs(rel), -1.0)))
     return [
         _row("martin-moyce", "front Z = z/a, largest error", f"T = {T[k]:.2f} (2 <= T <= 5)",
-             model[k] / a, z[ok][k] / a, 100 * rel[k], "1", "%"),
+             (1 + rel[k]) * z[k] / a, z[k] / a, 100 * rel[k], "1", "%"),
         _row("martin-moyce", "front Z = z/a, RMS relative error", f"{ok.sum()} points, T <= {T.max():.2f}",
              float("nan"), float("nan"), 100 * math.sqrt(np.mean(rel**2)), "1", "%"),
     ]
@@ -158,53 +154,6 @@ def stoker_scores(case: cases_mod.Case, ds: xr.Dataset) -> tuple[float, float]:
     return plateau, float(np.mean(ratios))
 
 
-# --- figures ------------------------------------------------------------------------
-
-def _figure(n):
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(7.0, 0.8 + 2.3 * n), layout="constrained")
-    return fig, list(fig.subplots(n, 1, squeeze=False)[:, 0])
-
-
-def lobovsky_figure(ds, obs):
-    gauges = sorted(set(obs.gauge.values.tolist()))
-    fig, axes = _figure(len(gauges))
-    for ax, gauge in zip(axes, gauges):
-        sel = obs.where(obs.gauge == gauge, drop=True)
-        for k in range(sel.sizes["series"]):
-            ax.plot(sel.time.values[k], sel.water_level.values[k], ".", ms=1.5, color="0.5",
-                    label=f"measured ({sel.series.values[k]})")
-        ax.plot(ds.time.values, ds.gauge_depth.sel(gauge=gauge).values, "-", color="C0", label="SPH")
-        ax.set(title=f"{gauge} (x = {float(sel.gauge_x.values[0]):.4g} m)", xlabel="time (s)", ylabel="water level (m)")
-        ax.legend(fontsize=7)
-    return fig
-
-
-def martin_moyce_figure(ds, obs):
-    a = float(obs.attrs["a_m"])
-    fig, (ax,) = _figure(1)
-    T = ds.time.values * math.sqrt(2 * G / a)
-    ax.plot(obs.T.values, obs.Z.values, "o", color="0.4", label="Martin & Moyce (1952)")
-    ax.plot(T, ds.front_x.values / a, "-", color="C0", label="SPH")
-    ax.set(xlabel="T = t sqrt(2g/a)", ylabel="Z = front / a", title="surge front", xlim=(0, T.max()))
-    ax.legend(fontsize=8)
-    return fig
-
-
-def profile_figure(case, ds, reference, tstar=6.0, title=""):
-    H = case.fluid[0]["z"][1]
-    x_gate = case.fluid[0]["x"][1]
-    snap = ds.sel(time=tstar * math.sqrt(H / G), method="nearest")
-    t = float(snap.time)
-    fig, (ax,) = _figure(1)
-    ax.plot(ds.x.values, reference(ds.x.values - x_gate, t), "-", color="0.4", label=title)
-    ax.plot(ds.x.values, snap.depth.values, "-", color="C0", label="SPH")
-    ax.set(xlabel="x (m)", ylabel="depth (m)", title=f"t = {t:.3f} s (t sqrt(g/H) = {t * math.sqrt(G / H):.2f})")
-    ax.legend(fontsize=8)
-    return fig
-
-
 # --- the runner -----------------------------------------------------------------------
 
 def _run_case(name, d, progress):
@@ -217,28 +166,27 @@ def _run_case(name, d, progress):
 
 
 def score(name: str, case, ds) -> tuple[list[dict], object]:
-    """(rows, figure) of one finished run of the validation case ``name``."""
+    """(rows, figure) of one finished run of the validation case ``name``; the figure is
+    ``jaxsph plot``'s, with the case's reference (:mod:`jaxsph.references`) overlaid."""
+    from . import plot
+
+    ref = references.for_case(case)
     if name == "lobovsky2014":
-        obs = observations.lobovsky2014()
-        return lobovsky_scores(ds, obs), lobovsky_figure(ds, obs)
+        return lobovsky_scores(ds, ref), plot.hydrographs([ds], reference=ref)
     if name == "martin-moyce":
-        obs = observations.martin_moyce1952()
-        return martin_moyce_scores(ds, obs), martin_moyce_figure(ds, obs)
+        return martin_moyce_scores(ds, ref), plot.front([ds], reference=ref)
     if name == "ritter":
         H = case.fluid[0]["z"][1]
         rmse, front = ritter_scores(case, ds)
         rows = [_row("ritter", "depth RMSE within the rarefaction", "t sqrt(g/H) = 6", 100 * rmse, 0.0, 100 * rmse,
                      "% of H", "% of H"),
                 _row("ritter", "front / (2 c0 t)", "t sqrt(g/H) = 6", front, 1.0, 100 * (front - 1.0), "1", "%")]
-        return rows, profile_figure(case, ds, lambda x, t: analytic.ritter_depth(x, t, H), title="Ritter (1892)")
+        return rows, plot.profiles([ds], times=[6.0 * math.sqrt(H / G)], reference=ref)
     if name == "stoker":
-        h_l, h_r = case.fluid[0]["z"][1], case.fluid[1]["z"][1]
         plateau, bore = stoker_scores(case, ds)
         rows = [_row("stoker", "plateau depth / h_m", "t sqrt(g/H) = 6", plateau, 1.0, 100 * (plateau - 1.0), "1", "%"),
                 _row("stoker", "bore speed / s", "t sqrt(g/H) in [5, 6]", bore, 1.0, 100 * (bore - 1.0), "1", "%")]
-        fig = profile_figure(case, ds, lambda x, t: analytic.stoker_depth(x, t, h_l, h_r),
-                             tstar=float(ds.time[-1]) * math.sqrt(G / h_l), title="Stoker (1957)")
-        return rows, fig
+        return rows, plot.profiles([ds], times=[float(ds.time[-1])], reference=ref)
     raise ValueError(f"validation case {name!r}: accepted {[c.case for c in CASES]}")
 
 

@@ -2,7 +2,7 @@
 import numpy as np
 import xarray as xr
 
-from jaxsph import analytic, cli, io, plot, saint_venant as sv
+from jaxsph import analytic, cli, io, observations, plot, references, saint_venant as sv
 import jaxsph
 
 
@@ -55,3 +55,101 @@ def test_sections_figure_of_a_channel_result(tmp_path):
     assert len(fig.axes) == 3  # the case's three cross-sections
     _axes_have_units(fig)
     assert plot.save(fig, tmp_path / "s.pdf").read_bytes()[:4] == b"%PDF"
+
+
+def _line(ax, prefix):
+    (line,) = [ln for ln in ax.lines if ln.get_label().startswith(prefix)]
+    return line
+
+
+def test_a_ritter_result_is_drawn_against_ritters_solution():
+    """The profile panels carry Ritter's analytic depth at the result's output time, drawn from
+    the case the result records, and the title gives the RMSE of the drawn model line against it;
+    the front figure carries Ritter's front x_gate + 2 c0 t."""
+    case = jaxsph.load_case("ritter").with_overrides(t_end=0.4)
+    ds = sv.run(case, dx=0.008)
+    ref = plot.reference_of([ds])
+    assert ref is not None and ref.name.startswith("Ritter")
+    fig = plot.profiles([ds], times=[0.2, 0.4], reference=ref)
+    for ax, t in zip(fig.axes, (0.2, 0.4)):
+        snap = ds.sel(time=t, method="nearest")
+        model = _line(ax, plot.label(ds))
+        analytic_line = _line(ax, "Ritter (1892), analytic")
+        assert np.array_equal(model.get_ydata(), snap.depth.values)
+        exact = analytic.ritter_depth(ds.x.values - 0.8, float(snap.time), 0.1)
+        assert np.allclose(analytic_line.get_ydata(), exact, rtol=0, atol=1e-12)
+        rmse = np.sqrt(np.mean((snap.depth.values - exact) ** 2)) / 0.1
+        assert f"{100 * rmse:.1f} % of H" in ax.get_title()
+        assert "Ritter (1892), analytic" in [t.get_text().split(" (t =")[0] for t in ax.get_legend().get_texts()]
+    fig = plot.front([ds], reference=ref)
+    ax = fig.axes[0]
+    t = ds.time.values
+    assert np.allclose(_line(ax, "Ritter").get_ydata(), 0.8 + 2 * np.sqrt(9.81 * 0.1) * t)
+    ratio = (float(ds.front_x[-1]) - 0.8) / (2 * np.sqrt(9.81 * 0.1) * t[-1])
+    assert f"analytic: {ratio:.2f}" in ax.get_title()
+
+
+def test_lobovsky_gauges_and_martin_moyce_front_are_overlaid_with_their_errors():
+    """A result of the Lobovsky case gets the measured series at each gauge of the same name
+    (the shipped file's samples, in m and s), the RMSE in the title; a Martin-Moyce result gets
+    the measured front, the RMS relative error in the title. The model series here are test
+    inputs built from the measurement (offset by 1 cm; front 10 % ahead), so the errors are known."""
+    case = jaxsph.load_case("lobovsky2014")
+    ref = references.for_case(case)
+    obs = observations.lobovsky2014()
+    h1 = obs.isel(series=int(np.flatnonzero(obs.gauge.values == "H1")[0]))
+    ok = np.isfinite(h1.time.values)
+    t, level = h1.time.values[ok], h1.water_level.values[ok]
+    gauges = ["H1", "H2", "H3", "H4"]
+    ds = xr.Dataset({"gauge_depth": (("time", "gauge"), np.repeat((level + 0.01)[:, None], 4, axis=1))},
+                    coords={"time": t, "gauge": gauges, "gauge_x": ("gauge", [0.3, 0.865, 1.114, 1.3625])},
+                    attrs={"case_toml": case.to_toml(), "dimensions": 2, "case": case.name})
+    assert plot.reference_of([ds]).name == ref.name
+    fig = plot.hydrographs([ds], reference=ref)
+    assert len(fig.axes) == 4
+    ax = fig.axes[0]
+    measured = _line(ax, "Lobovsky et al. (2014)")
+    assert np.array_equal(measured.get_xdata(), t) and np.array_equal(measured.get_ydata(), level)
+    assert "RMSE SPH 2-D, lobovsky2014 vs measured: 3.3 % of H" in ax.get_title()  # 0.01 m / 0.3 m
+    for ax, g in zip(fig.axes[1:], gauges[1:]):  # two repeated series each
+        assert len([ln for ln in ax.lines if ln.get_label().startswith("Lobovsky")]) == 2, g
+
+    mm = jaxsph.load_case("martin-moyce")
+    front_obs = observations.martin_moyce1952()
+    ds = xr.Dataset({"front_x": ("time", 1.1 * front_obs.front_x.values)}, coords={"time": front_obs.time.values},
+                    attrs={"case_toml": mm.to_toml(), "dimensions": 2, "case": mm.name})
+    fig = plot.front([ds], reference=plot.reference_of([ds]))
+    ax = fig.axes[0]
+    measured = _line(ax, "Martin & Moyce (1952)")
+    assert np.array_equal(measured.get_xdata(), front_obs.time.values)
+    assert np.array_equal(measured.get_ydata(), front_obs.front_x.values)
+    assert "RMS relative front error" in ax.get_title() and ": 10.0 %" in ax.get_title()
+
+
+def test_a_fit_is_drawn_as_observed_against_fitted(tmp_path):
+    """A calibration result with its fitted series gets a figure per observation point:
+    the observed values, the series at the start and at the fit, the RMSE of each in the title;
+    ``jaxsph plot`` writes it beside the fit history."""
+    t = np.linspace(0.1, 1.0, 10)
+    obs_x = np.repeat([0.5, 1.0], 10)
+    obs_t = np.tile(t, 2)
+    observed = 0.1 * np.sin(obs_t) + obs_x / 10
+    fit = xr.Dataset({"theta": (("iteration", "parameter"), np.array([[0.002], [0.001]])),
+                      "loss": ("iteration", np.array([3e-4, 6e-5]), {"units": "1"}),
+                      "observed": ("obs", observed, {"units": "m"}),
+                      "simulated": ("obs", observed + 0.002, {"units": "m"}),
+                      "simulated_start": ("obs", observed - 0.005, {"units": "m"})},
+                     coords={"iteration": [0, 1], "parameter": ["bvis"], "obs_time": ("obs", obs_t),
+                             "obs_x": ("obs", obs_x)}, attrs={"title": "a fit"})
+    fig = plot.fit_series(fit)
+    _axes_have_units(fig)
+    assert len(fig.axes) == 2
+    for ax, x in zip(fig.axes, (0.5, 1.0)):
+        m = obs_x == x
+        assert np.allclose(_line(ax, "observed").get_ydata(), observed[m])
+        assert np.allclose(_line(ax, "simulated at the fit").get_ydata(), observed[m] + 0.002)
+        assert np.allclose(_line(ax, "simulated at the start").get_xdata(), t)
+        assert "5.0 mm at the start, 2.0 mm at the fit" in ax.get_title()
+    path = io.write_netcdf(fit, tmp_path / "fit.nc")
+    assert cli.main(["plot", str(path), "--out", str(tmp_path / "f")]) == 0
+    assert sorted(p.name for p in (tmp_path / "f").iterdir()) == ["fit_history.png", "fit_series.png"]

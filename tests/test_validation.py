@@ -2,12 +2,14 @@
 against their measurements, and the report it writes. The analytic cases' scores
 (``validation.ritter_scores``, ``stoker_scores``) are asserted in tests/test_dambreak.py
 on that file's finer runs, so the suite runs each of them once."""
+import dataclasses
+
 import numpy as np
 import pytest
 import xarray as xr
 
 import jaxsph
-from jaxsph import cli, observations, validation
+from jaxsph import cli, observations, references, validation
 
 
 MEASURED = ("lobovsky2014", "martin-moyce")
@@ -66,18 +68,20 @@ def test_lobovsky_first_wave_within_the_goal_and_arrivals_follow_the_front(quick
 def test_scores_are_what_they_say():
     """The Martin-Moyce score against a run that is the measurement itself is zero; the
     Lobovsky score of the measured series against itself is zero RMSE and zero arrival error."""
-    obs = observations.martin_moyce1952()
-    fake = xr.Dataset({"front_x": ("time", obs.front_x.values)}, coords={"time": obs.time.values})
-    rows = validation.martin_moyce_scores(fake, obs)
+    ref = references.for_case(jaxsph.load_case("martin-moyce"))
+    m = ref.measured_front
+    fake = xr.Dataset({"front_x": ("time", m.value)}, coords={"time": m.time})
+    rows = validation.martin_moyce_scores(fake, ref)
     assert abs(rows[0]["error"]) < 1e-9 and abs(rows[1]["error"]) < 1e-9
-    lob = observations.lobovsky2014()
-    one = lob.isel(series=[0])  # H1's single series
-    t = one.time.values[0]
-    ok = np.isfinite(t)
-    ds = xr.Dataset({"gauge_depth": (("time", "gauge"), one.water_level.values[0][ok][:, None])},
-                    coords={"time": t[ok], "gauge": ["H1"]})
-    rows = validation.lobovsky_scores(ds, one)  # the whole record and the first wave
+    lob = references.for_case(jaxsph.load_case("lobovsky2014"))
+    (h1,) = lob.gauges["H1"]  # H1's single series
+    ds = xr.Dataset({"gauge_depth": (("time", "gauge"), h1.value[:, None])}, coords={"time": h1.time, "gauge": ["H1"]})
+    rows = validation.lobovsky_scores(ds, dataclasses.replace(lob, gauges={"H1": [h1]}))  # the record, the first wave
     assert len(rows) == 2 and all(r["error"] == pytest.approx(0.0, abs=1e-9) for r in rows)
+    # the reference is the shipped file's series, in SI units of the case
+    obs = observations.lobovsky2014()
+    t = obs.time.values[int(np.flatnonzero(obs.gauge.values == "H1")[0])]
+    assert np.array_equal(h1.time, t[np.isfinite(t)]) and lob.scale == 0.3
 
 
 def test_validate_refuses_a_file_as_its_folder_and_an_unknown_case(tmp_path, capsys):
