@@ -4,10 +4,12 @@ the 1-D model and the full 3-D model of the same case.
     python benchmarks/convergence.py straight          # straight channel: 2-D (width, slab) vs full 3-D, same bvis
     python benchmarks/convergence.py widening          # widening channel: 2-D (width in the dynamics) vs 1-D
     python benchmarks/convergence.py martin-moyce      # front at T = 2..5 for slab and off at a/d = 10, 20, 40
+    python benchmarks/convergence.py lobovsky          # gauge RMSE and arrivals, width/slab/off at d = 20, 10, 5 mm
 
 Each part prints a Markdown table; paste it into benchmarks/RESULTS.md with the command and the
-machine. The measured box cases have no sourced tank width in data/, so their "width" option
-cannot be run without one (`--width` gives one, marked as an assumption in the table).
+machine. Martin & Moyce's tank width is not in the shared sources, so that case's "width" option
+cannot be run without one (`--width` gives one, marked as an assumption in the table); Lobovsky's
+case has the tank's 0.15 m (data/lobovsky2014/SOURCE.md).
 """
 from __future__ import annotations
 
@@ -91,13 +93,45 @@ def martin_moyce(width):
             sel = (oT >= 2) & (oT <= 5)
             err = f"{np.max(np.abs(np.interp(oT[sel], T, Z) / oZ[sel] - 1)):.3f}"
             label = mode + (f" (b = {width} m, ASSUMED)" if mode == "width" else "")
-            print(f"| {n} | {label} | {', '.join(f'{z:.2f}' for z in zs)} | {err} |")
+            print(f"| {n} | {label} | {', '.join(f'{z:.2f}' for z in zs)} | {err} |", flush=True)
+
+
+def lobovsky(ds_list, modes):
+    """Lobovsky H = 300 mm at the default coefficients: the validation's scores (RMSE in % of H
+    over the whole record and the first wave, arrival at H2-H4) per side-wall option and d."""
+    import time
+
+    import jaxsph
+    from jaxsph import references, validation
+
+    case0 = jaxsph.load_case("lobovsky2014")
+    ref = references.for_case(case0)
+    print("| d (m) | side walls | RMSE H1 / H2 / H3 / H4 (% of H) | first wave (t <= 0.8 s) | arrival H2 / H3 / H4 (s) | run (s) |")
+    print("|---|---|---|---|---|---|")
+    for d in ds_list:
+        for mode in modes:
+            t0 = time.perf_counter()
+            ds = jaxsph.run(case0.with_overrides(d=d, side_walls=mode))
+            wall = time.perf_counter() - t0
+            rows = validation.lobovsky_scores(ds, ref)
+            whole = {r["location"]: r["error"] for r in rows if r["quantity"] == "water level RMSE"}
+            first = {r["location"]: r["error"] for r in rows if "first wave" in r["quantity"]}
+            arrival = {r["location"]: r["model"] for r in rows if r["quantity"] == "arrival time"}
+            scatter = {r["location"]: r["reference"] for r in rows if r["quantity"] == "water level RMSE"}
+            join = lambda v, keys, f: " / ".join(format(v[k], f) for k in keys)
+            print(f"| {d} | {mode} | {join(whole, GAUGES, '.1f')} | {join(first, GAUGES, '.1f')} | "
+                  f"{join(arrival, GAUGES[1:], '.3f')} | {wall:.0f} |", flush=True)
+    print(f"| measured scatter | | — / {join(scatter, GAUGES[1:], '.1f')} | | mean of the repetitions | |")
+
+
+GAUGES = ("H1", "H2", "H3", "H4")
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("part", choices=["straight", "widening", "martin-moyce"])
+    ap.add_argument("part", choices=["straight", "widening", "martin-moyce", "lobovsky"])
     ap.add_argument("--d", type=float, nargs="+", help="particle sizes (m)")
+    ap.add_argument("--modes", nargs="+", default=["width", "slab", "off"], help="lobovsky: side-wall options")
     ap.add_argument("--width", type=float, help="martin-moyce: a tank width (m) to run 'width' with (an assumption)")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {platform.processor() or 'cpu'}; command: convergence.py {args.part}")
@@ -105,6 +139,8 @@ def main():
         straight(args.d or [0.04, 0.02, 0.01])
     elif args.part == "widening":
         widening(args.d or [0.02, 0.01, 0.005])
+    elif args.part == "lobovsky":
+        lobovsky(args.d or [0.02, 0.01, 0.005], args.modes)
     else:
         martin_moyce(args.width)
 

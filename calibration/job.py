@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -41,13 +40,14 @@ import xarray as xr
 
 import jaxsph
 from jaxsph import io as io_mod
+from jaxsph.cases import read_toml
 
 from . import datasets
 from .estimators import EnsembleDifference, ForwardMode, RestartedTangents
 from .fit import (EnsembleNoise, FitResult, FixedNoise, Iteration, adam, lbfgs, levenberg_marquardt,
                   nelder_mead)
 from .parallel import Dask, InProcess, LocalProcesses, Runner
-from .observations import load_csv, select
+from .observations import ObservationError, load_csv, select
 from .parameters import space_from_dict
 from .results import fit_dataset
 from .rollout import Problem
@@ -131,6 +131,10 @@ def job_from_dict(raw: dict, base_dir: Path | None = None) -> Job:
         for req in ("case", "observations"):
             if req not in entry:
                 raise JobError(f"missing required field 'cases[{k}].{req}'")
+        for key in ("case", "observations"):
+            if not isinstance(entry[key], str):
+                raise JobError(f"cases[{k}].{key}: expected a string (a built-in name or a file), got "
+                               f"{type(entry[key]).__name__} {entry[key]!r}")
         case_ref = entry["case"]
         if base_dir and str(case_ref).endswith(".toml") and not Path(case_ref).is_absolute():
             case_ref = base_dir / case_ref
@@ -147,7 +151,10 @@ def job_from_dict(raw: dict, base_dir: Path | None = None) -> Job:
             obs = BUILTIN_OBSERVATIONS[ref]()
         else:
             path = Path(ref) if Path(ref).is_absolute() or base_dir is None else base_dir / ref
-            obs = load_csv(path)
+            try:
+                obs = load_csv(path)
+            except ObservationError as err:
+                raise JobError(f"cases[{k}].observations: {err}") from None
         # observations beyond a shortened run are dropped, never extrapolated
         obs = select(obs, obs.time <= case.time["t_end"] * (1 + 1e-9))
         if obs.size == 0:
@@ -225,12 +232,7 @@ def executor_for(job: Job):
 
 def load_job(path) -> Job:
     path = Path(path)
-    if not path.exists():
-        raise JobError(f"job file not found: {path}")
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as err:
-        raise JobError(f"{path}: malformed TOML: {err}") from None
+    raw = read_toml(path, what="job file", error=JobError)
     try:
         return job_from_dict(raw, base_dir=path.parent)
     except JobError as err:

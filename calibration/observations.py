@@ -63,27 +63,29 @@ class Observations:
         return dataclasses.replace(self, sigma=s)
 
     def validate_for(self, case) -> "Observations":
-        """Check that every observation lies inside the case's domain and time span."""
+        """Check that every observation lies inside the case's domain and time span; the error
+        names the observation file and the case."""
+        where = f"{self.source or 'observations'} for case '{case.name}'"
         t_end = case.time["t_end"]
         bad = np.flatnonzero((self.time < 0) | (self.time > t_end * (1 + 1e-9)))
         if bad.size:
-            raise ObservationError(f"{bad.size} observation time(s) outside the case's time span [0, {t_end}] s, "
-                                   f"first: row {bad[0] + 1}, time_s = {self.time[bad[0]]}")
+            raise ObservationError(f"{where}: {bad.size} observation time(s) outside the case's time span "
+                                   f"[0, {t_end}] s, first: row {bad[0] + 1}, time_s = {self.time[bad[0]]}")
         if self.kind == "depth":
             lo, hi = case.domain["x"]
             bad = np.flatnonzero((self.x < lo) | (self.x > hi))
             if bad.size:
-                raise ObservationError(f"{bad.size} observation point(s) outside domain.x = [{lo}, {hi}] m, "
+                raise ObservationError(f"{where}: {bad.size} observation point(s) outside domain.x = [{lo}, {hi}] m, "
                                        f"first: row {bad[0] + 1}, x_m = {self.x[bad[0]]}")
             if case.dimensions == 3:
                 lo, hi = case.domain["y"]
                 y = np.nan_to_num(self.y)
                 bad = np.flatnonzero((y < lo) | (y > hi))
                 if bad.size:
-                    raise ObservationError(f"observation y_m = {y[bad[0]]} (row {bad[0] + 1}) outside "
+                    raise ObservationError(f"{where}: y_m = {y[bad[0]]} (row {bad[0] + 1}) outside "
                                            f"domain.y = [{lo}, {hi}] m")
             elif np.any(np.isfinite(self.y) & (self.y != 0)):
-                raise ObservationError("y_m given for a 2-D case: the 2-D model is the channel axis only")
+                raise ObservationError(f"{where}: y_m given for a 2-D case: the 2-D model is the channel axis only")
         return self
 
     def to_dataset(self) -> xr.Dataset:
@@ -135,10 +137,13 @@ def _check_values(obs: Observations, where: str):
 def load_csv(path) -> Observations:
     """Read a long-format observation CSV (depth or front, told apart by its columns)."""
     path = Path(path)
-    if not path.exists():
-        raise ObservationError(f"{path}: file not found")
-    with path.open(newline="") as f:
-        rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
+    if not path.is_file():
+        raise ObservationError(f"{path}: file not found" if not path.exists() else f"{path}: not a file")
+    try:  # utf-8-sig: spreadsheet programs start their CSVs with a byte-order mark
+        with path.open(newline="", encoding="utf-8-sig") as f:
+            rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
+    except UnicodeDecodeError as err:
+        raise ObservationError(f"{path}: not UTF-8 text (byte {err.start}); save the CSV as UTF-8") from None
     if not rows:
         raise ObservationError(f"{path}: empty file")
     header = [h.strip() for h in rows[0]]

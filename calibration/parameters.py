@@ -55,7 +55,7 @@ class ParameterSpace:
         if len(set(names)) != len(names):
             raise ParameterError(f"parameters listed twice: {names}")
         if not names:
-            raise ParameterError("at least one parameter must be fitted")
+            raise ParameterError("parameters: at least one parameter must be fitted (avis, bvis or h_over_d)")
 
     @property
     def names(self) -> list[str]:
@@ -115,6 +115,12 @@ class ParameterSpace:
         return corners
 
 
+def _number(field, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ParameterError(f"{field}: expected a finite number, got {type(value).__name__} {value!r}")
+    return float(value)
+
+
 def space_from_dict(spec: dict) -> ParameterSpace:
     """``{name: {lower=, upper=, start=}}`` (the job file's [parameters] table)."""
     params = []
@@ -124,10 +130,11 @@ def space_from_dict(spec: dict) -> ParameterSpace:
         unknown = set(entry) - {"lower", "upper", "start"}
         if unknown:
             raise ParameterError(f"parameters.{name}: unknown key(s) {sorted(unknown)}; accepted: lower, upper, start")
-        try:
-            lo, hi = float(entry["lower"]), float(entry["upper"])
-        except KeyError as err:
-            raise ParameterError(f"parameters.{name}: missing '{err.args[0]}'") from None
-        start = float(entry.get("start", math.sqrt(lo * hi) if lo > 0 else 0.5 * (lo + hi)))
+        for key in ("lower", "upper"):
+            if key not in entry:
+                raise ParameterError(f"parameters.{name}: missing '{key}'")
+        lo, hi = _number(f"parameters.{name}.lower", entry["lower"]), _number(f"parameters.{name}.upper", entry["upper"])
+        start = (_number(f"parameters.{name}.start", entry["start"]) if "start" in entry
+                 else math.sqrt(lo * hi) if lo > 0 else 0.5 * (lo + hi))
         params.append(Parameter(name, lo, hi, start))
     return ParameterSpace(tuple(params))

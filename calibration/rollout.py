@@ -35,7 +35,8 @@ def gaussian_filter_matrix(t: np.ndarray, tau: float) -> np.ndarray:
     """
     if tau <= 0:
         return np.eye(t.size)
-    w = np.exp(-0.5 * ((t[:, None] - t[None, :]) / tau) ** 2)
+    with np.errstate(over="ignore"):  # a tau far below the sampling interval: the identity, as it should
+        w = np.exp(-0.5 * ((t[:, None] - t[None, :]) / tau) ** 2)
     return w / w.sum(1, keepdims=True)
 
 

@@ -295,6 +295,8 @@ class Case:
         if d is not None:
             raw.setdefault("particles", {})["d"] = d
         if t_end is not None:
+            if isinstance(t_end, bool) or not isinstance(t_end, (int, float)):
+                raise CaseError(f"time.t_end: expected a number of seconds, got {type(t_end).__name__} {t_end!r}")
             tm = raw.setdefault("time", {})
             tm["t_end"] = t_end
             # a shorter run keeps at least one output interval
@@ -379,12 +381,13 @@ def case_from_dict(raw: dict, path: str | None = None) -> Case:
 def _with_channel_domain(raw: dict) -> dict:
     """A channel case may leave [domain] out: x, z (and y in 3-D) then come from the channel."""
     ch = raw.get("channel")
-    if not isinstance(ch, dict) or not isinstance(raw.get("particles"), dict):
-        return raw
+    if (not isinstance(ch, dict) or not isinstance(raw.get("particles"), dict) or "d" not in raw["particles"]
+            or raw.get("dimensions") not in (2, 3) or isinstance(raw.get("dimensions"), bool)):
+        return raw  # without d or valid dimensions the schema check names what is wrong
     section = _check_section("channel.", SCHEMA["channel"], ch)
-    chan = _channel(section, _number(1e-4, 10.0)("particles.d", raw["particles"].get("d", 1.0)))
+    chan = _channel(section, _number(1e-4, 10.0)("particles.d", raw["particles"]["d"]))
     dom = dict(raw.get("domain", {}))
-    for axis, interval in chan.domain(int(raw.get("dimensions", 2))).items():
+    for axis, interval in chan.domain(raw["dimensions"]).items():
         dom.setdefault(axis, interval)
     return {**raw, "domain": dom}
 
@@ -411,6 +414,13 @@ def _raise(err):
 
 def _check_consistency(case: Case) -> None:
     dim = case.dimensions
+    for i, a in enumerate(case.fluid):
+        for j in range(i + 1, len(case.fluid)):
+            b = case.fluid[j]
+            axes = [ax for ax in ("x", "y", "z") if a.get(ax) is not None and b.get(ax) is not None]
+            if all(min(a[ax][1], b[ax][1]) - max(a[ax][0], b[ax][0]) > 1e-9 for ax in axes):
+                raise CaseError(f"fluid[{i}] and fluid[{j}] overlap ({', '.join(f'{ax} {a[ax]} and {b[ax]}' for ax in axes)}): "
+                                "their particles would lie on top of each other; blocks may touch but not overlap")
     need = {"ritter": 1, "stoker": 2}.get(case.reference, 0)
     if len(case.fluid) < need:
         raise CaseError(f"reference = {case.reference!r} reads the dam break from {need} [[fluid]] block(s) "
@@ -529,6 +539,24 @@ def gauge_positions(case: Case) -> tuple[list[str], np.ndarray]:
     return names, np.asarray(pos, float).reshape(len(names), case.dimensions - 1)
 
 
+def read_toml(path, *, what: str = "file", error: type = CaseError) -> dict:
+    """The table of a TOML file; a missing file, a folder, text that is not UTF-8 or malformed
+    TOML raise ``error`` with the path and what is wrong."""
+    p = Path(path)
+    if not p.exists():
+        raise error(f"{what} not found: {p}")
+    if p.is_dir():
+        raise error(f"{p}: is a folder; give a {what} (.toml)")
+    try:
+        return tomllib.loads(p.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as err:
+        raise error(f"{p}: malformed TOML: {err}") from None
+    except UnicodeDecodeError as err:
+        raise error(f"{p}: not UTF-8 text (byte {err.start}); TOML files are UTF-8") from None
+    except OSError as err:
+        raise error(f"{p}: cannot be read: {err.strerror}") from None
+
+
 def load_case(path_or_name: str | os.PathLike) -> Case:
     """Load a TOML case file, or a built-in case by name (see :func:`builtin_cases`)."""
     p = Path(path_or_name)
@@ -537,12 +565,7 @@ def load_case(path_or_name: str | os.PathLike) -> Case:
         if str(path_or_name) not in builtins:
             raise CaseError(f"unknown case '{path_or_name}': give a .toml file or one of {', '.join(sorted(builtins))}")
         p = builtins[str(path_or_name)]
-    if not p.exists():
-        raise CaseError(f"case file not found: {p}")
-    try:
-        raw = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as err:
-        raise CaseError(f"{p}: malformed TOML: {err}") from None
+    raw = read_toml(p, what="case file")
     try:
         return case_from_dict(raw, path=str(p))
     except CaseError as err:

@@ -276,8 +276,10 @@ def channel_from_dict(raw: dict, d: float) -> Channel:
     if out_x is not None:
         if raw["downstream"] != "outflow":
             raise ChannelError("channel.outflow_x is given but channel.downstream is not \"outflow\"")
-        if not (gate or xs[0]) < out_x <= xs[-1]:
-            raise ChannelError(f"channel.outflow_x = {out_x} m: accepted ({gate or xs[0]}, {xs[-1]}] m")
+        lower = xs[0] if gate is None else gate  # x_gate = 0.0 is a gate like any other
+        if not lower < out_x <= xs[-1]:
+            raise ChannelError(f"channel.outflow_x = {out_x} m: accepted ({lower}, {xs[-1]}] m "
+                               f"(downstream of {'channel.x_gate' if gate is not None else 'the channel start'})")
     if raw["downstream"] == "outflow" and out_x is None:
         out_x = xs[-1]
     return Channel(width=tuple((float(x), float(b)) for x, b in width), slope=float(raw["slope"]),

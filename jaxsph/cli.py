@@ -14,6 +14,16 @@ def _positive(text):
     return value
 
 
+def _positive_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text}")
+    return value
+
+
 def _parser():
     ap = argparse.ArgumentParser(prog="jaxsph", description="Tis Isat weakly compressible SPH in JAX.")
     ap.add_argument("--version", action="version", version=f"jaxsph {__version__}")
@@ -34,7 +44,7 @@ def _parser():
                         "whose water rests on its bed; cell size [oned] dx, default d/2)")
     r.add_argument("--dx", type=_positive, metavar="METRES", help="1-D model: cell size (m)")
     r.add_argument("--snapshots", action="store_true", help="store particle positions/velocities at outputs")
-    r.add_argument("--checkpoint-every", type=int, metavar="N",
+    r.add_argument("--checkpoint-every", type=_positive_int, metavar="N",
                    help="write a restart file OUT.restart.npz every N output intervals (and on interruption)")
     r.add_argument("--resume", action="store_true",
                    help="continue from OUT.restart.npz (written by --checkpoint-every or an interruption)")
@@ -106,6 +116,7 @@ def _run(args) -> int:
     from . import cases, io, simulate
 
     case = cases.load_case(args.case)
+    io.check_writable(args.out)  # before the run, not after it
     raw = case.raw
     if args.precision:
         raw.setdefault("time", {})["precision"] = args.precision
@@ -132,7 +143,8 @@ def _run(args) -> int:
 
         ck = None
         if args.checkpoint_every is not None or args.resume:
-            ck = restart.Checkpoint(f"{args.out}.restart.npz", every=args.checkpoint_every or 10)
+            every = 10 if args.checkpoint_every is None else args.checkpoint_every
+            ck = restart.Checkpoint(f"{args.out}.restart.npz", every=every)
         if args.model == "coupled":
             from . import coupled
 
@@ -171,10 +183,14 @@ def _run(args) -> int:
     except (simulate.SimulationError, saint_venant_error()) as err:
         print(f"error: {err}", file=sys.stderr)
         if err.partial is not None:
-            io.write_netcdf(err.partial, args.out)
-            print(f"partial result written to {args.out}", file=sys.stderr)
+            where, failed = io.write_or_keep(err.partial, args.out)
+            print(f"partial result written to {where}" + (f" (could not write {failed})" if failed else ""),
+                  file=sys.stderr)
         return 3
-    io.write_netcdf(ds, args.out)
+    where, failed = io.write_or_keep(ds, args.out)
+    if failed:
+        print(f"error: could not write {failed}; the result is kept in {where}", file=sys.stderr)
+        return 2
     if not args.quiet:
         print(f"wrote {args.out}: {ds.attrs['n_steps']} steps in {ds.attrs['wall_time_s']:.1f} s "
               f"(+{ds.attrs['compile_time_s']:.1f} s compile), "
@@ -250,6 +266,7 @@ def _plot(args) -> int:
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     from .cases import CaseError
+    from .io import ResultFileError
 
     if args.command in ("run", "calibrate", "gradient-report", "validate"):
         from . import xla_cache
@@ -259,10 +276,16 @@ def main(argv=None) -> int:
         if args.command == "run":
             return _run(args)
         if args.command == "calibrate":
+            from pathlib import Path
+
             from calibration import job as job_mod
+
+            from . import io
 
             try:
                 job = job_mod.load_job(args.job)
+                if not (args.resume and Path(args.out).is_file()):
+                    io.check_writable(args.out)  # before the first iteration, not after it
                 result = job_mod.run_job(job, args.out, resume=args.resume, progress=not args.quiet)
             except (job_mod.JobError, ValueError) as err:
                 print(f"error in job: {err}", file=sys.stderr)
@@ -296,7 +319,7 @@ def main(argv=None) -> int:
             try:
                 pvd = vtk.write_snapshots(io.read_netcdf(src), Path(args.out) if args.out else
                                           src.with_name(src.stem + "_vtk"))
-            except vtk.VTKError as err:
+            except (vtk.VTKError, io.ResultFileError) as err:
                 print(f"error: {err}", file=sys.stderr)
                 return 2
             print(f"wrote {pvd} (open it in ParaView)", file=sys.stderr)
@@ -316,6 +339,12 @@ def main(argv=None) -> int:
     except CaseError as err:
         print(f"error in case: {err}", file=sys.stderr)
         return 2
+    except ResultFileError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:  # before a run's own handler is in place (start-up, compilation)
+        print("interrupted (Ctrl-C): nothing more is written", file=sys.stderr)
+        return 130
     return 1
 
 

@@ -158,7 +158,45 @@ def write_text(path, text: str) -> Path:
     return Path(path)
 
 
+class ResultFileError(ValueError):
+    """A file that cannot be read as a netCDF result; the message names it."""
+
+
+def check_writable(path) -> Path:
+    """``path`` if a file can be created there (checked before a run, so that a run's result is
+    not computed for an output that cannot be written); else :class:`ResultFileError` saying why."""
+    path = Path(path)
+    if path.is_dir():
+        raise ResultFileError(f"{path}: is a folder; give a file name, e.g. {path / 'result.nc'}")
+    folder = path.parent
+    while not folder.exists():
+        folder = folder.parent
+    if not folder.is_dir():
+        raise ResultFileError(f"{path}: {folder} is a file, not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise ResultFileError(f"{path}: the folder {folder} is not writable")
+    return path
+
+
+def write_or_keep(ds: xr.Dataset, path) -> tuple[Path, str | None]:
+    """Write ``ds`` to ``path``; if that fails (disk full, permissions changed during the run),
+    write it to a file in the temporary folder instead: (where it is, the failure or None)."""
+    try:
+        return write_netcdf(ds, path), None
+    except OSError as err:
+        fd, spare = tempfile.mkstemp(prefix=f"jaxsph-{Path(path).stem}-", suffix=".nc")
+        os.close(fd)
+        return write_netcdf(ds, spare), f"{path}: {err.strerror or err}"
+
+
 def read_netcdf(path) -> xr.Dataset:
-    """Open a result file fully into memory (the file is closed afterwards)."""
-    with xr.open_dataset(path, engine="netcdf4") as ds:
-        return ds.load()
+    """Open a result file fully into memory (the file is closed afterwards); a missing file or
+    one that is not netCDF raises :class:`ResultFileError`."""
+    path = Path(path)
+    if not path.is_file():
+        raise ResultFileError(f"{path}: no such file" if not path.exists() else f"{path}: not a file")
+    try:
+        with xr.open_dataset(path, engine="netcdf4") as ds:
+            return ds.load()
+    except (OSError, ValueError) as err:
+        raise ResultFileError(f"{path}: not a readable netCDF file ({err})") from None

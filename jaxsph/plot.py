@@ -282,7 +282,12 @@ def plot_files(paths, out_dir, *, times=None, fmt: str = "png") -> dict:
         if p.suffix == ".csv":
             observations.append(obs_mod.load_csv(p))
         elif p.suffix == ".nc":
-            ds = xr.load_dataset(p)
+            from .io import ResultFileError, read_netcdf
+
+            try:
+                ds = read_netcdf(p)
+            except ResultFileError as err:
+                raise PlotError(str(err)) from None
             if is_fit(ds):
                 fits.append(ds)
             elif "depth" in ds:

@@ -98,6 +98,9 @@ def _domain_walls(case, dim, chan=None):
     return planes
 
 
+DT_TOLERANCE = 1.0001  # a time step this much above the stability bound is accepted as within it
+
+
 def setup(case: cases_mod.Case, params: Params | None = None, *, h_over_d_max: float | None = None,
           builder_factory: Callable | None = None, dt: float | None = None, channel=None,
           capacity: int | None = None, width_dynamics: bool = True) -> Setup:
@@ -144,12 +147,18 @@ def setup(case: cases_mod.Case, params: Params | None = None, *, h_over_d_max: f
         + float(params.bvis) * d * v_ref / walls_mod.L_MIN_FRACTION
     accel_max = g + float(np.linalg.norm(body))
     dt_cfl = float(integrator.time_step(h=h, c_s=c_s, nu_max=nu_max, accel_max=accel_max, cfl=case.time["cfl"]))
+    # evenly spaced outputs, the last at t_end: the interval is t_end / ceil(t_end / output_interval)
+    # (never longer than asked) and dt the largest stable step that divides it (stable: within
+    # the tolerance DT_TOLERANCE an imposed dt is held to)
+    n_outputs = max(1, int(np.ceil(case.time["t_end"] / case.time["output_interval"] - 1e-9)))
+    interval = case.time["t_end"] / n_outputs
     if dt is None:
-        dt = dt_cfl
-    elif not 0 < dt <= 1.0001 * dt_cfl:
+        output_every = max(1, int(np.ceil(interval / (DT_TOLERANCE * dt_cfl))))
+        dt = interval / output_every
+    elif not 0 < dt <= DT_TOLERANCE * dt_cfl:
         raise ValueError(f"dt = {dt} s: accepted range (0, {dt_cfl:.6g}] s (the stability limit for these parameters)")
-    output_every = max(1, int(round(case.time["output_interval"] / dt)))
-    n_outputs = max(1, int(np.ceil(case.time["t_end"] / (output_every * dt) - 1e-9)))  # the run covers t_end
+    else:
+        output_every = max(1, int(round(interval / dt)))
     if chan is not None:
         pos, rho = chan.fill(dim, d, rho0=ph["rho0"], c_s=c_s, gamma=ph["gamma"], g=g)
         pos = lattice.jittered(pos, d, case.particles["jitter"], case.particles["seed"])
