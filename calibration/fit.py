@@ -329,7 +329,8 @@ def _progress(on, start, it, loss, theta, ctx):
 
 # --- optimisers as generators ---------------------------------------------------------
 def _levenberg_marquardt(ctx, theta, *, start_index, max_iter, tol, damping, history, n_done, callback,
-                         progress):
+                         progress, recorded=False):
+    """recorded: the first iterate is already in ``history`` (a resumed iteration)."""
     sp = ctx.space
     u = sp.to_unconstrained(theta)
     lam = damping
@@ -339,7 +340,8 @@ def _levenberg_marquardt(ctx, theta, *, start_index, max_iter, tol, damping, his
     for it in range(n_done, max_iter):
         g, ju = ctx.gradient(theta, est, r)
         a = ju.T @ ju / r.size
-        ctx.record(history, callback, theta, loss, g, est.jacobian, True, lam, start_index)
+        if not (recorded and it == n_done):
+            ctx.record(history, callback, theta, loss, g, est.jacobian, True, lam, start_index)
         _progress(progress, start_index, it, loss, theta, ctx)
         improved = False
         for _ in range(6):
@@ -364,16 +366,14 @@ def _levenberg_marquardt(ctx, theta, *, start_index, max_iter, tol, damping, his
 
 
 def _record_final(ctx, history, callback, theta, loss, est, r, damping, start_index):
-    """Record the final iterate of a start unless it is already the last one recorded.
-    It carries no gradient: iterations are counted by their gradients, so a resumed
-    fit continues from here with the iterations it has left."""
-    mine = [it for it in history if it.start == start_index and it.accepted]
-    if not mine or not np.allclose(mine[-1].theta, theta, rtol=0, atol=0):
-        ctx.record(history, callback, theta, loss, None, est.jacobian, True, damping, start_index)
+    """Record the final iterate of a start: accepted, without a gradient (iterations are
+    counted by their gradients). It marks the start as finished, so that a resumed fit
+    does not run it again."""
+    ctx.record(history, callback, theta, loss, None, est.jacobian, True, damping, start_index)
 
 
 def _first_order(ctx, theta, transform, *, start_index, max_iter, tol, history, n_done, callback, progress,
-                 line_search):
+                 line_search, recorded=False):
     """optax transforms on the unconstrained coordinates. With ``line_search`` the
     transform's output is a direction (L-BFGS) and the step length is backtracked
     on the loss; without, its update is taken as it is (Adam)."""
@@ -387,7 +387,8 @@ def _first_order(ctx, theta, transform, *, start_index, max_iter, tol, history, 
     best = (theta, loss, est, r)
     for it in range(n_done, max_iter):
         g, _ = ctx.gradient(theta, est, r)
-        ctx.record(history, callback, theta, loss, g, est.jacobian, True, 1.0, start_index)
+        if not (recorded and it == n_done):
+            ctx.record(history, callback, theta, loss, g, est.jacobian, True, 1.0, start_index)
         _progress(progress, start_index, it, loss, theta, ctx)
         updates, state = transform.update(jnp.asarray(g), state, u)
         step = np.clip(np.asarray(updates, float), -2.0, 2.0)
@@ -458,25 +459,44 @@ def _drive(ctx, gens):
 def _fit(problems, estimator, optimiser, *, starts, start, noise, runner, callback, progress, history, seed,
          **kw) -> FitResult:
     ctx = _Context(problems, estimator, runner)
-    history = list(history or [])
+    history = resumable(history or [])
     if history:
         ctx.offset_s, ctx.offset_sims = history[-1].wall_time_s, history[-1].simulations
     points = multistart_points(ctx.space, starts, start, seed)
     # the noise model is evaluated once, at the first start, and then fixed
     first = ctx.first(points[0], noise)
-    gens = {}
+    gens, finals = {}, {}
     for k, p in enumerate(points):
         mine = [it for it in history if it.start == k]
         accepted = [it for it in mine if it.accepted]
+        if accepted and accepted[-1].gradient is None:  # the start finished: its final iterate
+            finals[k] = (accepted[-1].theta, accepted[-1].loss, None, None)
+            continue
         theta = accepted[-1].theta if accepted else p
         n_done = sum(1 for it in mine if it.gradient is not None)
+        # an unfinished iteration continues from its recorded iterate, without recording it again
         extra = {"damping": accepted[-1].damping} if (accepted and "damping" in kw) else {}
-        gens[k] = optimiser(ctx, theta, start_index=k, history=history, n_done=n_done, callback=callback,
-                            progress=progress, **{**kw, **extra})
-    finals = _drive(ctx, gens)
+        gens[k] = optimiser(ctx, theta, start_index=k, history=history, n_done=max(n_done - 1, 0),
+                            callback=callback, progress=progress, recorded=bool(accepted), **{**kw, **extra})
+    finals.update(_drive(ctx, gens))
     best_k = min(finals, key=lambda k: finals[k][1])
     theta = finals[best_k][0]
     return _assessed(ctx, theta, history, best_k, first)
+
+
+def resumable(history: list) -> list:
+    """The iterations of an interrupted fit that a resumed one keeps: for each start whose last
+    accepted iterate began an iteration (it has a gradient), the trial steps recorded after
+    it are dropped, since the resumed fit recomputes them (the runs are deterministic); a
+    start whose last accepted iterate is its final one (no gradient) is kept whole."""
+    history = list(history)
+    drop = set()
+    for k in {it.start for it in history}:
+        idx = [i for i, it in enumerate(history) if it.start == k]
+        acc = [i for i in idx if history[i].accepted]
+        if acc and history[acc[-1]].gradient is not None:
+            drop.update(i for i in idx if i > acc[-1])
+    return [it for i, it in enumerate(history) if i not in drop]
 
 
 def _assessed(ctx, theta, history, start_index, first) -> FitResult:

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -44,7 +45,7 @@ from jaxsph.cases import read_toml
 
 from . import datasets
 from .estimators import EnsembleDifference, ForwardMode, RestartedTangents
-from .fit import (EnsembleNoise, FitResult, FixedNoise, Iteration, adam, lbfgs, levenberg_marquardt,
+from .fit import (EnsembleNoise, FitResult, FixedNoise, Iteration, adam, lbfgs, levenberg_marquardt, resumable,
                   nelder_mead)
 from .parallel import Dask, InProcess, LocalProcesses, Runner
 from .observations import ObservationError, load_csv, select
@@ -254,8 +255,7 @@ def _dump(raw):
     return _dump_toml(raw)
 
 
-def _read_history(path) -> list:
-    ds = io_mod.read_netcdf(path)
+def _history_from(ds) -> list:
     out = []
     for k in range(ds.sizes["iteration"]):
         g = ds.gradient.values[k]
@@ -266,9 +266,54 @@ def _read_history(path) -> list:
     return out
 
 
+def _resumed(job: Job, out: Path) -> xr.Dataset:
+    """The fit stored in ``out``, checked to be this job's: refused if it is not a calibration
+    result or was written by another job (its stored job differs)."""
+    try:
+        ds = io_mod.read_netcdf(out)
+    except io_mod.ResultFileError as err:
+        raise JobError(f"--resume: {err}") from None
+    if "loss" not in ds or "iteration" not in ds.dims:
+        raise JobError(f"--resume: {out} is not a calibration result (no loss history): give the fit's own file")
+    if ds.attrs.get("job_toml") != _dump(job.raw):
+        raise JobError(f"--resume: {out} was written by another job (job '{ds.attrs.get('title', '?')}'; its stored "
+                       f"job file differs from this one): resume it with its own job file, or write to a new --out")
+    return ds
+
+
+def result_from_dataset(ds: xr.Dataset) -> FitResult:
+    """The :class:`FitResult` of a finished fit's file, without any simulation."""
+    history = _history_from(ds)
+    best = int(ds.attrs.get("best_start", 0))
+    final = [it for it in history if it.start == best and it.accepted]
+    opt = lambda name: ds[name].values if name in ds else None
+    return FitResult([str(p) for p in ds.parameter.values], ds.theta_fit.values, final[-1].loss if final else
+                     float(np.nanmin(ds.loss.values)), history, covariance=opt("covariance"),
+                     interval95=opt("interval95"), correlation=opt("correlation"),
+                     identifiable=None if "identifiable" not in ds else ds.identifiable.values.astype(bool),
+                     simulations=history[-1].simulations, wall_time_s=history[-1].wall_time_s,
+                     y=opt("simulated"), y_obs=opt("observed"), sigma=opt("sigma"), start=best,
+                     y_start=opt("simulated_start"), jacobian=opt("jacobian"), jacobian_se=opt("jacobian_se"))
+
+
 def run_job(job: Job, out, *, resume: bool = False, progress: bool = True) -> FitResult:
+    """Run the fit, its history written to ``out`` after every iteration. ``resume``: continue
+    the fit stored in ``out`` exactly where it stopped (an unfinished iteration is recomputed,
+    not recorded twice); a finished fit is returned as it is, with no simulation."""
     out = Path(out)
-    history = _read_history(out) if resume and out.exists() else []
+    history = []
+    if resume and out.exists():
+        ds = _resumed(job, out)
+        if ds.attrs.get("status") == "complete":
+            if progress:
+                print(f"{out}: the fit is complete; nothing to resume", file=sys.stderr)
+            return result_from_dataset(ds)
+        history = _history_from(ds)
+    if history and job.optimizer.get("kind") == "nelder-mead":
+        if progress:
+            print(f"{out}: a Nelder-Mead fit cannot continue its simplex; it starts again", file=sys.stderr)
+        history = []
+    history = resumable(history)  # the fit continues from these; the file is rewritten with them
     log = list(history)
 
     # deterministic (the 1-D model is), so a resumed job recomputes the same start

@@ -573,9 +573,10 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
                 msg += _one_way_hint(int(f_set), int(f_code), bad, st, iface, ret)
                 raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("stopped: " + msg), snaps),
                                       step=f_step, time=f_step * cs_.dt, particles=bad)
-            cs, nb2, nb3 = new, nb2n, nb3n
-            step += cs_.output_every
-            record(cs, step)
+            with restart.deferred_interrupts():  # state and outputs advance together
+                cs, nb2, nb3 = new, nb2n, nb3n
+                step += cs_.output_every
+                record(cs, step)
             # the 3-D buffer follows its content (the step costs by slots, used or not): larger
             # before the next interval's water arrives (twice what it needs: a growing flow keeps
             # growing), smaller once the reach drains, where that saves more than a compilation
@@ -595,7 +596,8 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
                 compiled = lower(cs, nb2, nb3, step)
             prog.update(step)
             if checkpoint is not None and (chunk + 1) % checkpoint.every == 0:
-                save_checkpoint()
+                with restart.deferred_interrupts():
+                    save_checkpoint()
     except KeyboardInterrupt:
         save_checkpoint()
         msg = restart.interrupted_message(times[-1], step, checkpoint)

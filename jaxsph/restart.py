@@ -8,9 +8,12 @@ summation order grows through the chaotic particle dynamics (see
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
+import signal
 import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +40,27 @@ def interrupted_message(t_kept: float, step: int, checkpoint) -> str:
     """What an interrupted run says (and records as its status)."""
     return (f"interrupted at t = {t_kept:.6g} s (step {step}); results up to there are kept"
             + (f", restart file {checkpoint.path}" if checkpoint is not None else ""))
+
+
+@contextlib.contextmanager
+def deferred_interrupts():
+    """SIGINT and SIGTERM that arrive inside the block take effect at its end (each re-raised
+    to the handler that was in place), so that a run's state, its recorded outputs and its
+    restart file are updated together or not at all. Outside the main thread (no signal
+    handlers there) the block runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending = []
+    old = {sig: signal.signal(sig, lambda signum, frame: pending.append(signum))
+           for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+        for sig in dict.fromkeys(pending):
+            signal.raise_signal(sig)
 
 
 class RestartError(ValueError):

@@ -546,12 +546,14 @@ def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: b
                     "reallocations": reallocations}
     try:
         for chunk in range(step // s.output_every, s.n_outputs):
-            state, nbrs, compiled, wall, reallocations = _chunk(
-                s, compiled, advance, state, nbrs, params, step, wall, reallocations, times, records, snap_list, meta)
-            step += s.output_every
-            record(state, step)
-            if checkpoint is not None and (chunk + 1) % checkpoint.every == 0:
-                save_checkpoint()
+            new = _chunk(s, compiled, advance, state, nbrs, params, step, wall, reallocations, times, records,
+                         snap_list, meta)  # an interrupt in here leaves the run as it was
+            with restart.deferred_interrupts():  # state, outputs and restart file advance together
+                state, nbrs, compiled, wall, reallocations = new
+                step += s.output_every
+                record(state, step)
+                if checkpoint is not None and (chunk + 1) % checkpoint.every == 0:
+                    save_checkpoint()
             prog.update(step)
     except KeyboardInterrupt:
         save_checkpoint()

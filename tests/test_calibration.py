@@ -165,26 +165,61 @@ def test_job_file_is_validated_with_named_fields(tmp_path):
 
 
 @pytest.mark.filterwarnings("ignore:parameter 'h_over_d' is not identifiable")
-def test_job_writes_every_iteration_and_resumes(tmp_path):
+def test_job_writes_every_iteration_and_resumes_exactly_where_it_stopped(tmp_path, monkeypatch):
+    """A fit killed after its first iteration was written, then resumed: the history is the
+    uninterrupted fit's, entry for entry (nothing recorded twice, no iteration lost). Resuming
+    a complete fit runs nothing; another job's file and a run result are refused."""
     from calibration import job as job_mod
 
     raw = _job(cases=[{"case": "lobovsky2014", "observations": "lobovsky2014", "d": 0.05, "t_end": 0.1}],
                parameters={"h_over_d": {"lower": 1.0, "upper": 1.5, "start": 1.4}},
-               estimator={"kind": "ensemble-difference", "members": 1}, optimizer={"max_iter": 1},
+               estimator={"kind": "ensemble-difference", "members": 1}, optimizer={"max_iter": 2},
                observable={"noise": "fixed", "noise_floor": 0.005}, parallel={"workers": 1})
+    whole = job_mod.run_job(job_mod.job_from_dict(raw), tmp_path / "whole.nc", progress=False)
+    ref = jaxsph.read_netcdf(tmp_path / "whole.nc")
+    assert ref.attrs["status"] == "complete" and "interval95" in ref and ref.sizes["iteration"] >= 3
+
+    class Killed(Exception):
+        pass
+
     out = tmp_path / "fit.nc"
-    first = job_mod.run_job(job_mod.job_from_dict(raw), out, progress=False)
-    ds1 = jaxsph.read_netcdf(out)
-    assert ds1.attrs["status"] == "complete" and "interval95" in ds1
-    n1 = ds1.sizes["iteration"]
-    raw["optimizer"] = {"max_iter": 2}
-    second = job_mod.run_job(job_mod.job_from_dict(raw), out, resume=True, progress=False)
-    ds2 = jaxsph.read_netcdf(out)
-    assert ds2.sizes["iteration"] > n1
-    # the resumed history starts with the stored one, unchanged
-    np.testing.assert_allclose(ds2.theta.values[:n1], ds1.theta.values)
-    assert second.loss <= first.loss
-    assert ds2.simulated.attrs["units"] == "m" and ds2.sizes["obs"] == ds2.observed.size
+    real, writes = job_mod.io_mod.write_netcdf, {"n": 0}
+
+    def write_then_die(ds, path):
+        written = real(ds, path)
+        writes["n"] += 1
+        if writes["n"] == 1:  # the first iteration is on disk: the process dies here
+            raise Killed
+        return written
+
+    with monkeypatch.context() as m:
+        m.setattr(job_mod.io_mod, "write_netcdf", write_then_die)
+        with pytest.raises(Killed):
+            job_mod.run_job(job_mod.job_from_dict(raw), out, progress=False)
+    assert jaxsph.read_netcdf(out).sizes["iteration"] == 1
+    resumed = job_mod.run_job(job_mod.job_from_dict(raw), out, resume=True, progress=False)
+    ds = jaxsph.read_netcdf(out)
+    assert ds.attrs["status"] == "complete" and ds.sizes["iteration"] == ref.sizes["iteration"]
+    for name in ("theta", "loss", "accepted", "start"):
+        np.testing.assert_array_equal(ds[name].values, ref[name].values, err_msg=name)
+    np.testing.assert_array_equal(ds.theta_fit.values, ref.theta_fit.values)
+    assert resumed.loss == whole.loss
+    assert ds.simulated.attrs["units"] == "m" and ds.sizes["obs"] == ds.observed.size
+
+    # a complete fit: returned from the file, nothing run
+    with monkeypatch.context() as m:
+        m.setattr(job_mod, "Runner", lambda *a, **k: pytest.fail("a complete fit was run again"))
+        again = job_mod.run_job(job_mod.job_from_dict(raw), out, resume=True, progress=False)
+    np.testing.assert_array_equal(again.theta, resumed.theta)
+    assert jaxsph.read_netcdf(out).sizes["iteration"] == ref.sizes["iteration"]
+    # another job's file, and a file that is not a fit
+    other = {**raw, "optimizer": {"max_iter": 3}}
+    with pytest.raises(job_mod.JobError, match="written by another job"):
+        job_mod.run_job(job_mod.job_from_dict(other), out, resume=True, progress=False)
+    run_file = jaxsph.write_netcdf(jaxsph.run(jaxsph.load_case("hydrostatic").with_overrides(t_end=0.01, d=0.05)),
+                                   tmp_path / "run.nc")
+    with pytest.raises(job_mod.JobError, match="not a calibration result"):
+        job_mod.run_job(job_mod.job_from_dict(raw), run_file, resume=True, progress=False)
 
 
 # --- noise model, multi-start, executors ------------------------------------------

@@ -40,6 +40,41 @@ def test_interrupted_run_resumes_to_the_uninterrupted_result_bit_for_bit(tmp_pat
     assert resumed.attrs["n_steps"] == whole.attrs["n_steps"]
 
 
+def test_a_signal_while_an_output_is_recorded_takes_effect_where_state_and_outputs_agree(tmp_path, monkeypatch):
+    """Ctrl-C that arrives after a chunk has advanced the state, while its output is being
+    recorded: the partial result, its step count and the restart file all stop after that
+    output, and the resumed run is the uninterrupted one, every output present."""
+    import signal
+
+    case = jaxsph.load_case("ritter").with_overrides(d=0.02, t_end=0.15)
+    whole = jaxsph.run(case)
+    real, calls = simulate.make_observe, {"n": 0}
+
+    def make_observe(s):
+        observe = real(s)
+
+        def interrupted(st, params):
+            calls["n"] += 1
+            if calls["n"] == 4:  # the third output after t = 0
+                signal.raise_signal(signal.SIGINT)
+            return observe(st, params)
+        return interrupted
+
+    ck = restart.Checkpoint(tmp_path / "r.ckpt.npz", every=100)
+    with monkeypatch.context() as m:
+        m.setattr(simulate, "make_observe", make_observe)
+        with pytest.raises(jaxsph.SimulationError, match="interrupted") as info:
+            jaxsph.run(case, checkpoint=ck)
+    part = info.value.partial
+    every = simulate.setup(case).output_every
+    assert part.sizes["time"] == 4 and part.attrs["n_steps"] == 3 * every
+    np.testing.assert_array_equal(part.depth.values, whole.depth.values[:4])
+    resumed = jaxsph.run(case, checkpoint=ck, resume=True)
+    assert resumed.sizes["time"] == whole.sizes["time"]
+    for name in ("depth", "front_x", "total_mass"):
+        np.testing.assert_array_equal(resumed[name].values, whole[name].values, err_msg=name)
+
+
 def test_restart_file_of_another_case_is_refused(tmp_path):
     # the CLI test's run (the same compiled chunk: the XLA cache serves both)
     case = jaxsph.load_case("hydrostatic").with_overrides(t_end=0.2, d=0.02)
