@@ -265,13 +265,12 @@ def _plot(args) -> int:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    from .cases import CaseError
-    from .io import ResultFileError
-
     if args.command in ("run", "calibrate", "gradient-report", "validate"):
         from . import xla_cache
 
         xla_cache.enable()  # the same programs come back: the same case again, a fit's workers
+    from .cases import CaseError
+    from .io import ResultFileError
     try:
         if args.command == "run":
             return _run(args)

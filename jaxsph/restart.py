@@ -10,9 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import os
 import signal
-import tempfile
 import threading
 from pathlib import Path
 
@@ -112,7 +110,7 @@ def _nb_from(z, prefix: str, builder, dtype):
 
 def save(path, *, state, nbrs, step: int, times, records, snapshots, wall: float, reallocations: int,
          case_toml: str, params: dict, counters: dict | None = None):
-    """Write a checkpoint atomically (a temporary file renamed into place).
+    """Write a checkpoint atomically (:func:`jaxsph.io.atomic_path`).
 
     state: the run's state pytree (a ParticleState, or a coupled run's CoupledState); nbrs: its
     neighbour list, or a dict of them by name; counters: further integers to restore."""
@@ -134,14 +132,10 @@ def save(path, *, state, nbrs, step: int, times, records, snapshots, wall: float
     if snapshots:
         for key in snapshots[0]:
             arrays[f"snap_{key}"] = _stack(snapshots, key)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", suffix=".npz", dir=path.parent)
-    os.close(fd)
-    try:
-        np.savez(tmp, **arrays)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    from .io import atomic_path
+
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:  # a file object: savez adds no suffix
+        np.savez(f, **arrays)
     return path
 
 

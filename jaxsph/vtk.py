@@ -16,14 +16,14 @@ written atomically (a temporary file renamed into place).
 from __future__ import annotations
 
 import base64
-import os
 import struct
-import tempfile
 import tomllib
 from pathlib import Path
 
 import numpy as np
 import xarray as xr
+
+from .io import write_text
 
 
 class VTKError(ValueError):
@@ -64,20 +64,6 @@ def collection(entries) -> str:
     rows = "".join(f'<DataSet timestep="{t:.9g}" group="" part="0" file="{f}"/>' for t, f in entries)
     return ('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">'
             f'<Collection>{rows}</Collection></VTKFile>\n')
-
-
-def _write_atomic(path: Path, text: str):
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
 
 
 def column_depth(position: np.ndarray, mass: np.ndarray, active: np.ndarray, *, d: float, rho0: float):
@@ -139,8 +125,8 @@ def write_snapshots(ds: xr.Dataset, folder, *, name: str | None = None) -> Path:
             "set": st,
         }
         fname = f"{name}_{k:04d}.vtp"
-        _write_atomic(folder / fname, polydata(pts, data))
+        write_text(folder / fname, polydata(pts, data))
         entries.append((float(ds.time.values[k]), fname))
     pvd = folder / f"{name}.pvd"
-    _write_atomic(pvd, collection(entries))
+    write_text(pvd, collection(entries))
     return pvd

@@ -20,7 +20,7 @@ from pathlib import Path
 
 ENV = "JAXSPH_CACHE_DIR"
 MAX_BYTES = 2 * 1024**3
-MIN_COMPILE_S = 0.2
+MIN_COMPILE_S = 0.0  # every program: jax-md alone compiles ~120 small ones on import (~3 s together)
 
 
 def default_dir() -> Path:
@@ -47,7 +47,7 @@ def enable(path: str | os.PathLike | None = None) -> Path | None:
     from jax.experimental.compilation_cache import compilation_cache
 
     jax.config.update("jax_compilation_cache_dir", str(folder))
-    # a run compiles many sub-second programs too (observables, list sizing): keep those as well
+    # a run compiles many sub-second programs too (observables, list sizing, jax-md's on import)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_S)
     os.environ["JAX_COMPILATION_CACHE_DIR"] = str(folder)
     os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = str(MIN_COMPILE_S)

@@ -40,8 +40,9 @@ def test_twin_fit_recovers_bvis_from_50_percent_off():
     res = levenberg_marquardt(pr, EnsembleDifference(members=4), noise=EnsembleNoise(0.001), progress=False)
     lo, hi = res.interval95[0]
     assert lo <= 0.001 <= hi
-    if hi - lo < 2 * 0.05 * res.theta[0]:
-        assert res.theta[0] == pytest.approx(0.001, rel=0.05)
+    # the point estimate: measured 4 % off the truth; the bound is 3x that (the interval above is
+    # the statistical statement, +-50 %, this one guards the optimiser's convergence)
+    assert res.theta[0] == pytest.approx(0.001, rel=0.12)
     # the fit moved decisively from the start: the loss fell by more than half
     assert res.loss < 0.5 * res.history[0].loss
     assert res.identifiable[0]

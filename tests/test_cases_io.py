@@ -112,7 +112,7 @@ def test_netcdf_round_trip_keeps_values_and_attributes(short_run, tmp_path):
     back = io.read_netcdf(path)
     for name in ds.data_vars:
         np.testing.assert_array_equal(back[name].values, ds[name].values)
-        assert back[name].attrs["units"] == ds[name].attrs["units"] if "units" in ds[name].attrs else True
+        assert back[name].attrs.get("units") == ds[name].attrs.get("units"), name
     for key in ("case_toml", "jaxsph_version", "param_avis", "param_bvis", "param_h_over_d",
                 "n_steps", "n_particles", "wall_time_s", "particle_steps_per_s", "status"):
         assert back.attrs[key] == ds.attrs[key]
@@ -129,7 +129,7 @@ def test_write_is_atomic_when_writing_fails(short_run, tmp_path):
     before = path.read_bytes()
     bad = short_run.copy()
     bad.attrs["unserialisable"] = {"a": 1}  # netCDF attributes cannot hold dicts
-    with pytest.raises(Exception):
+    with pytest.raises(TypeError, match="unserialisable|dict"):  # xarray's refusal, raised inside the temporary write
         io.write_netcdf(bad, path)
     assert path.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["r.nc"]  # no temporary left behind

@@ -20,12 +20,13 @@ def _case(name_or_raw, **overrides):
 
 
 def test_ritter_within_the_sph_tolerances_and_converging():
-    """The SPH bounds (test_dambreak): depth RMSE < 8 % of H, front >= 0.8 of 2 sqrt(gH) t.
-    Measured: RMSE 0.26 % (dx = H/100), front 0.89 (its threshold 1e-3 H lies in the
-    first-order scheme's smeared toe). A finer grid must be closer to Ritter."""
+    """Ritter's profile at t* = 6. Measured: RMSE 0.26 % of H (dx = H/100), front 0.89 of
+    2 sqrt(gH) t (its threshold 1e-3 H lies in the first-order scheme's smeared toe); the
+    bounds are 3x the RMSE and the SPH tests' front bound (test_dambreak). A finer grid must
+    be closer to Ritter."""
     fine, coarse = (ritter_metrics(c, sv.run(c, dx=dx)) for c, dx in
                     ((jaxsph.load_case("ritter"), 0.001), (jaxsph.load_case("ritter"), 0.004)))
-    assert fine[0] < 0.08 and fine[1] >= 0.8
+    assert fine[0] < 0.008 and fine[1] >= 0.8
     assert fine[0] < coarse[0]
     # measured 0.849, 0.868, 0.890 at dx = 4, 2, 1 mm: the smeared toe sharpens towards 2 sqrt(gH) t
     assert coarse[1] < fine[1] <= 1.0

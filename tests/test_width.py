@@ -134,9 +134,11 @@ def test_a_dam_break_into_a_widening_spreads_and_thins_as_the_1d_model():
     With b(x) in the dynamics the water below the start of the widening thins as the 1-D
     model's does (same friction law, the SPH 2-D one): at gauges 0.1 and 0.3 m into the
     widening the depth stays within d of the 1-D model's at every output to 1 s (the issue's
-    goal; measured at d = 0.01 m: 0.47 d and 0.68 d), while the model without the width in
-    the dynamics (the former 2-D model) stays up to 1.3 d deeper (measured 0.81 d and 1.32 d);
-    the mass per metre of the reference width is conserved to float32 round-off."""
+    goal; measured at d = 0.01 m: at most 0.44 d and 0.69 d). Once the wave has filled the
+    widening (t >= 0.7 s) the model without the width in the dynamics (the former 2-D model)
+    is 2.5-2.7x further from the 1-D model on average (measured 0.60 d and 0.88 d against
+    0.22 d and 0.36 d); the bound is 2x. The mass per metre of the reference width is
+    conserved to float32 round-off."""
     d = 0.01
     case = _taper(d, 1.0, reservoir=0.15)
     one = sv.run(case)
@@ -148,7 +150,8 @@ def test_a_dam_break_into_a_widening_spreads_and_thins_as_the_1d_model():
     err_former = np.abs(former.gauge_depth.values - ref)
     assert np.nanmax(ref) > 3 * d  # the wave arrived at the gauges
     assert np.nanmax(err) < d
-    assert np.nanmax(err_former) > 1.5 * np.nanmax(err)
+    late = t >= 0.7
+    assert np.all(err_former[late].mean(0) > 2.0 * err[late].mean(0))
     assert two.attrs["section_width_dynamics"] == 1 and two.attrs["section_reference_width_m"] == 0.2
     np.testing.assert_allclose(two.total_mass + two.outflow_mass, float(two.total_mass[0]), rtol=1e-6)
 
@@ -157,10 +160,11 @@ def test_still_water_across_a_widening_stays_at_rest_and_level():
     """Level water at rest over the whole widening (masses m = rho0 d^2 b(x)/b_ref, the
     fluid sums per local width m / beta): the width changes nothing at rest, so the pool
     stays at rest within the WCSPH noise floor of a resting column (tests/test_hydrostatic.py)
-    and its surface level within d/2."""
+    and its surface stays at the fill's level (0.1 m: the level fill holds the volume) within
+    d/10, the depth reading's accuracy at rest (tests/test_depth.py); measured 1e-6 m."""
     d = 0.02
     ds = simulate.run(_taper(d, 0.3, reservoir=0.1, tail=0.1, downstream="wall"))
-    h = 0.1 + 0.5 * d
+    h = 0.1
     v_rms = np.sqrt(2.0 * ds.kinetic_energy.values.max() / float(ds.total_mass[0]))
     assert v_rms < 0.05 * np.sqrt(9.81 * h)
-    assert np.all(np.abs(ds.gauge_depth.values[-1] - h) < 0.5 * d)
+    assert np.all(np.abs(ds.gauge_depth.values - h) < 0.1 * d)
