@@ -289,6 +289,10 @@ def main(argv=None) -> int:
             except (job_mod.JobError, ValueError) as err:
                 print(f"error in job: {err}", file=sys.stderr)
                 return 2
+            except OSError as err:  # the result file became unwritable during the fit (disk full, permissions)
+                print(f"error: could not write {args.out}: {err.strerror or err}; the iterations written before "
+                      "are in it (continue with --resume once it can be written)", file=sys.stderr)
+                return 2
             print(result.summary(), file=sys.stderr)
             return 0
         if args.command == "gradient-report":
