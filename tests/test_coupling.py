@@ -276,7 +276,7 @@ def test_still_tailwater_stays_still_across_the_interface():
     as the 2-D set's ghosts of their 3-D copies (setup_coupled), so the 2-D model's open
     end at x_c sees the water below it from t = 0; without them the 2-D water drains
     into x_c, piles up on the 3-D water and pushes it back upstream under the images
-    (Rajar case 4, session 9). Bounds: a particle of still water that moves d/2 has left
+    (seen in Rajar case 4). Bounds: a particle of still water that moves d/2 has left
     its lattice cell (flow, not settling); the axis depth is that of the still water
     within one d (the issue's bound), no step at x_c, nothing goes back upstream."""
     raw = jaxsph.load_case(CASE).raw
