@@ -16,14 +16,3 @@ import jax  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 os.environ.setdefault("JAXSPH_TEST", "1")
 
-# The files that take longest run first: the parallel runner (--dist loadfile) hands out whole
-# files in collection order, so a long file collected last would leave the other worker idle
-# while it finishes (longest-first scheduling). Measured durations: benchmarks/RESULTS.md.
-LONGEST_FIRST = ("test_coupling.py", "test_chain.py", "test_example_coupled.py", "test_dambreak.py",
-                 "test_calibration.py", "test_restart.py", "test_width.py", "test_verification.py",
-                 "test_example_calibration.py", "test_calibration_twin.py", "test_hydrostatic.py")
-
-
-def pytest_collection_modifyitems(session, config, items):
-    rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keep their order
