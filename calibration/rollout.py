@@ -135,7 +135,7 @@ class Problem:
             h = params.h_over_d * d
             mass = width_mod.local_mass(st.mass, st.position, s.model.section)
             dep = depth_mod.depth_at(pts, st.position, mass, st.active, rho0=rho0, h=h, dim=dim, walls=s.model.walls, d=d)
-            front = jnp.max(jnp.where(st.active, st.position[:, 0], -jnp.inf)) + 0.5 * d
+            front = depth_mod.wave_front(st.position[:, 0], st.active, d)
             return dep, front
 
         def series(theta, state0, nbrs0):

@@ -396,12 +396,14 @@ def _channel(section: dict, d: float):
     """The Channel of a schema-checked [channel] section (its errors as CaseError)."""
     if section["width"] is None:
         raise CaseError("missing required field 'channel.width'")
-    with _channel_errors():
+    with channel_errors():
         return channels.channel_from_dict(section, d)
 
 
 @contextlib.contextmanager
-def _channel_errors():
+def channel_errors():
+    """A block in which a channel geometry's error (:class:`jaxsph.channels.ChannelError`)
+    becomes a :class:`CaseError` (what a user of a case file sees)."""
     try:
         yield
     except channels.ChannelError as err:
@@ -466,7 +468,7 @@ def _check_consistency(case: Case) -> None:
             raise CaseError("a channel case fills its water from [channel] (reservoir_depth, tailwater_depth); "
                             "remove the [[fluid]] blocks")
         if dim == 3:
-            with _channel_errors():
+            with channel_errors():
                 if xi is None:
                     chan.walls(3)  # refuses what 3-D cannot do yet, with the reason
                 else:  # only the coupled model's 3-D part must be possible in 3-D

@@ -24,16 +24,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-import time as _time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from . import cases as cases_mod, compiler
-from . import collapse, coupling, depth as depth_mod, io, kernels, neighbors as nb_mod, simulate
-from .simulate import SimulationError
+from . import collapse, coupling, depth as depth_mod, driver, faults, io, kernels, neighbors as nb_mod, simulate, stepping
 from .state import Params
 
 
@@ -139,7 +136,7 @@ def setup_coupled(case: cases_mod.Case, params: Params | None = None, *,
     # tailwater below x_c from t = 0 (without them the 2-D tailwater drains into x_c and
     # piles up on the 3-D water at rest, which then goes back upstream under the images).
     seeded = xi + iface.window
-    with cases_mod._channel_errors():
+    with cases_mod.channel_errors():
         # a chain's 2-D set simulates both straight reaches: the whole channel, no water between
         part2 = chan if xr is not None else chan.part(None, seeded, margin2 - iface.window)  # box: x_c + margin2
         part3 = chan.part(xi, xr, margin3)
@@ -224,8 +221,8 @@ def _hint2(s2, ret: collapse.Return) -> np.ndarray:
 
 def make_coupled_step(cs_: CoupledSetup):
     s2, s3, iface, ret = cs_.two, cs_.three, cs_.iface, cs_.ret
-    init2, step2 = simulate.make_step(s2.model, s2.domain, s2.builder, cs_.dt, escape=False)
-    init3, step3 = simulate.make_step(s3.model, s3.domain, s3.builder, cs_.dt, escape=False)
+    init2, step2 = stepping.make_step(s2.model, s2.domain, s2.builder, cs_.dt, escape=False)
+    init3, step3 = stepping.make_step(s3.model, s3.domain, s3.builder, cs_.dt, escape=False)
     reach = s3.builder.cutoff + s3.builder.skin
 
     def init_fn(cs, nb2, nb3, params):
@@ -267,8 +264,8 @@ def make_advance(cs_: CoupledSetup, n_steps: int):
         def step(carry, k, moving):
             c, b2, b3, f_step, f_code, f_set, f2, f3 = carry
             c, b2, b3 = step_fn(c, b2, b3, params, moving)
-            code2, bad2 = simulate.fault_check(c.two, m2, d2)
-            code3, bad3 = simulate.fault_check(c.three, m3, d3)
+            code2, bad2 = faults.fault_check(c.two, m2, d2)
+            code3, bad3 = faults.fault_check(c.three, m3, d3)
             code = code2 | code3
             first = (f_step < 0) & (code > 0)
             f_step = jnp.where(first, step0 + k, f_step)
@@ -281,7 +278,7 @@ def make_advance(cs_: CoupledSetup, n_steps: int):
         z = lambda n: jnp.zeros((n,), bool)
         init = (cs, nb2, nb3, jnp.asarray(-1, jnp.int32), jnp.asarray(0, jnp.int32), jnp.asarray(0, jnp.int32),
                 z(cs.two.capacity), z(cs.three.capacity))
-        return simulate.scan_steps(step, init, n_steps, jnp.asarray(start, bool))
+        return stepping.scan_steps(step, init, n_steps, jnp.asarray(start, bool))
 
     return compiler.jit(advance)
 
@@ -328,8 +325,8 @@ def make_observe(cs_: CoupledSetup):
         ke = 0.5 * (jnp.sum(m2 * jnp.sum(two.velocity**2, -1)) + jnp.sum(m3 * jnp.sum(three.velocity**2, -1)))
         pe = -(jnp.sum(m2 * (two.position @ g2)) + jnp.sum(m3 * (three.position @ g3)))
         whole2 = real2 if ret is None else real2 & (cs.phase != collapse.NURSERY)
-        front = jnp.maximum(jnp.max(jnp.where(whole2, two.position[:, 0], -jnp.inf)),
-                            jnp.max(jnp.where(real3, three.position[:, 0], -jnp.inf))) + 0.5 * d
+        front = jnp.maximum(depth_mod.wave_front(two.position[:, 0], whole2, d),
+                            depth_mod.wave_front(three.position[:, 0], real3, d))
         speed2 = jnp.sqrt(jnp.sum(two.velocity**2, -1))
         speed3 = jnp.sqrt(jnp.sum(three.velocity**2, -1))
         # the flow arriving at the interface: 2-D particles in the last 2 d before x_c
@@ -433,6 +430,143 @@ _EXTRA = {
 }
 
 
+def program(cs_: CoupledSetup) -> driver.Program:
+    """The coupled run of ``cs_`` as the driver takes it: the carry is (coupled state, 2-D
+    neighbour list, 3-D neighbour list). The 3-D buffer follows its content: it grows when
+    it runs out of free slots within a chunk (the chunk is redone) and before the next
+    interval's water arrives, and shrinks once the reach drains, where that saves more than
+    a compilation (``buffer_resizes_3d``)."""
+    case, params = cs_.case, cs_.params
+    s2, s3, iface, ret = cs_.two, cs_.three, cs_.iface, cs_.ret
+    observe = make_observe(cs_)
+    advances = {}
+
+    def advance_for(capacity):
+        """The compiled chunk for a 3-D buffer of ``capacity`` slots (its wall tables sized for it)."""
+        if capacity not in advances:
+            three = dataclasses.replace(s3, model=_with_wall_capacity(s3.model, capacity))
+            advances[capacity] = make_advance(dataclasses.replace(cs_, three=three), cs_.output_every)
+        return advances[capacity]
+
+    park = np.array([0.5 * (lo + hi) for lo, hi in zip(s3.domain.lower, s3.domain.upper)])
+    park[-1] = s3.domain.upper[-1]
+
+    def list3(c, extra=0):
+        hint = dense_block(c.three.capacity, iface, s3.domain, s3.model.d, case.max_fluid_height)
+        return s3.builder.allocate(c.three.position, extra_capacity=extra, active=c.three.active,
+                                   sized_for=jnp.asarray(hint, s3.dtype))
+
+    horizon = cs_.output_every * cs_.dt
+    c_wave = celerity(case)
+
+    def wanted(c):
+        return slots_wanted(c.two, c.phase, int(np.sum(np.asarray(c.three.active))), iface, horizon, c_wave)
+
+    def resize(c, capacity):
+        """The 3-D buffer at ``capacity`` slots (coupling.resize_three) and its list."""
+        c = coupling.resize_three(c, min(cs_.max_capacity3, capacity), park, s3.model.rho0)
+        return c, list3(c)
+
+    def initial():
+        nb2 = s2.builder.allocate(s2.initial.position if ret is None else jnp.asarray(_hint2(s2, ret), s2.dtype))
+        cs = coupling.init_state(s2.initial, s3.initial, iface)
+        if ret is not None:
+            cs = collapse.attach(cs, ret)
+        cs, _ = coupling.exchange(cs, iface)  # the initial window's images, the seeded band's ghosts
+        cs = cs.replace(handed=jnp.zeros_like(cs.handed))  # the seeded water was not handed over: no flux
+        return cs, nb2, list3(cs)  # the first chunk sets the initial rates (stepping.scan_steps)
+
+    start_carry = initial()
+
+    def compile_(carry, step):
+        args = lambda c, st: (*c, params, jnp.asarray(st, jnp.int32), jnp.asarray(st == 0))
+        exe = advance_for(carry[0].three.capacity).lower(*args(carry, step)).compile()
+
+        def chunk(carry, step):
+            c, b2, b3, *report = exe(*args(carry, step))
+            return (c, b2, b3), report
+
+        return chunk
+
+    def check(start, end, report, step, attempt, counters):
+        new, nb2n, nb3n = end
+        c0, b20, b30 = start
+        f_step, f_code, f_set, f2, f3 = report
+        f_step = int(f_step)
+        o2, o3 = s2.builder.overflowed(nb2n), s3.builder.overflowed(nb3n)
+        short = bool(new.short) and c0.three.capacity < cs_.max_capacity3
+        if (o2 or o3 or short) and not (attempt >= 1 and f_step >= 0):
+            if short:  # the 3-D buffer ran out of free slots: a larger one, the chunk again
+                c0, b30 = resize(c0, bucket(max(3 * c0.three.capacity // 2, 5 * wanted(c0) // 4)))
+                counters["buffer_resizes_3d"] += 1
+            if o2 and ret is None:
+                b20 = s2.builder.reallocate(b20, extra_capacity=int(2 ** attempt))
+            elif o2:  # where the list was built, its free slots spread as in _hint2
+                hint = np.where(np.asarray(c0.two.active)[:, None], np.asarray(b20.reference_position),
+                                _hint2(c0.two, ret))
+                b20 = s2.builder.allocate(jnp.asarray(hint, s2.dtype), extra_capacity=int(2 ** attempt))
+            if o3:
+                b30 = list3(c0, extra=int(2 ** (attempt + 1)))
+            return driver.Redo((c0, b20, b30))
+        t_kept = step * cs_.dt
+        if ret is not None and (bool(new.ret.short) or bool(new.ret.overflow)):
+            what = (f"no free 2-D slot for a new 2-D particle ({s2.initial.capacity} slots)" if bool(new.ret.short)
+                    else "more particles near it than its work arrays hold")
+            return driver.Fault(f"return interface at x = {ret.x} m: {what}; results after t = {t_kept:.6g} s "
+                                "would be wrong")
+        if bool(new.overflow):
+            return driver.Fault(f"coupling interface at x = {iface.x} m: more than {iface.buffer} 2-D particles in "
+                                f"its band (the interface buffer); results after t = {t_kept:.6g} s would be wrong")
+        if f_step >= 0:
+            which = "2-D" if int(f_set) == 2 else "3-D"
+            st = new.two if int(f_set) == 2 else new.three
+            bad = np.flatnonzero(np.asarray(f2 if int(f_set) == 2 else f3))
+            msg = f"{which} set: " + faults.fault_message(f_step, cs_.dt, int(f_code), bad, st, t_kept)
+            msg += _one_way_hint(int(f_set), int(f_code), bad, st, iface, ret)
+            return driver.Fault(msg, f_step, bad)
+        return None
+
+    def after_output(carry, chunk, counters):
+        # the 3-D buffer follows its content (the step costs by slots, used or not): larger
+        # before the next interval's water arrives (twice what it needs: a growing flow keeps
+        # growing), smaller once the reach drains, where that saves more than a compilation
+        cs, nb2, _ = carry
+        want, cap = wanted(cs), cs.three.capacity
+        new_cap = cap
+        if want > cap:
+            new_cap = min(cs_.max_capacity3, bucket(2 * want))
+        elif 2 * cap > 5 * want:
+            small = bucket(5 * want // 4)
+            if shrink_pays(cap, small, cs_.n_steps - (chunk + 1) * cs_.output_every):
+                new_cap = small
+        if new_cap == cap:
+            return None
+        counters["buffer_resizes_3d"] += 1
+        cs, nb3 = resize(cs, new_cap)
+        return cs, nb2, nb3
+
+    def finish(ds, carry):
+        ds.attrs["buffer_slots_3d"] = int(carry[0].three.capacity)
+        coupling.warn_if_not_one_way(ds.interface_froude.values, ds.interface_depth.values,
+                                     int(ds.backflow_particles.values[-1]), case.d, iface.x)
+        if ret is not None:
+            collapse.warn_if_backflow(int(ds.return_backflow_particles.values[-1]), ret.x)
+        return ds
+
+    restartable = driver.Restartable(
+        builders={"nb2": s2.builder, "nb3": s3.builder},
+        split=lambda c: (c[0], {"nb2": c[1], "nb3": c[2]}),
+        join=lambda st, lists, counters: (st, lists["nb2"], lists["nb3"]),
+        template=start_carry[0], case_toml=case.to_toml(), params=params.as_dict())
+    return driver.Program(
+        dt=cs_.dt, output_every=cs_.output_every, n_outputs=cs_.n_outputs,
+        particles=int(np.sum(np.asarray(s2.initial.active))), init=lambda: start_carry, compile=compile_,
+        check=check, observe=lambda c: observe(c[0], params),
+        dataset=lambda times, records, snaps, meta: _dataset(cs_, times, records, meta, snaps),
+        snapshot=(lambda c: snapshot(c[0], ret)) if case.output["snapshots"] else None,
+        after_output=after_output, finish=finish, restart=restartable, counters=("buffer_resizes_3d",))
+
+
 def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, progress: bool = False,
                 setup_: CoupledSetup | None = None, return_state: bool = False, checkpoint=None,
                 resume: bool = False):
@@ -443,181 +577,17 @@ def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, pro
     neighbour lists, the 3-D buffer at its size then); a resumed run is the uninterrupted
     one bit for bit. Raises :class:`SimulationError` on a fault or an interruption, with the
     outputs so far in ``.partial``."""
-    from . import restart
-
     if isinstance(case, str):
         case = cases_mod.load_case(case)
     cs_ = setup_ or setup_coupled(case, params)
-    params = cs_.params
-    s2, s3, iface, ret = cs_.two, cs_.three, cs_.iface, cs_.ret
-    advance = make_advance(cs_, cs_.output_every)
-    observe = make_observe(cs_)
-
-    nb2 = s2.builder.allocate(s2.initial.position if ret is None else jnp.asarray(_hint2(s2, ret), s2.dtype))
-    park = np.array([0.5 * (lo + hi) for lo, hi in zip(s3.domain.lower, s3.domain.upper)])
-    park[-1] = s3.domain.upper[-1]
-
-    def list3(c, extra=0):
-        hint = dense_block(c.three.capacity, iface, s3.domain, s3.model.d, case.max_fluid_height)
-        return s3.builder.allocate(c.three.position, extra_capacity=extra, active=c.three.active,
-                                   sized_for=jnp.asarray(hint, s3.dtype))
-
-    horizon = cs_.output_every * cs_.dt
-
-    def resize(c, capacity):
-        """The 3-D buffer at ``capacity`` slots (coupling.resize_three), its model, list and program."""
-        nonlocal advance
-        capacity = min(cs_.max_capacity3, capacity)
-        c = coupling.resize_three(c, capacity, park, s3.model.rho0)
-        cs_.three.model = _with_wall_capacity(cs_.three.model, capacity)
-        advance = make_advance(cs_, cs_.output_every)
-        return c, list3(c)
-
-    c_wave = celerity(case)
-
-    def wanted(c):
-        return slots_wanted(c.two, c.phase, int(np.sum(np.asarray(c.three.active))), iface, horizon, c_wave)
-
-    cs = coupling.init_state(s2.initial, s3.initial, iface)
-    if ret is not None:
-        cs = collapse.attach(cs, ret)
-    cs, _ = coupling.exchange(cs, iface)  # the initial window's images, the seeded band's ghosts
-    cs = cs.replace(handed=jnp.zeros_like(cs.handed))  # the seeded water was not handed over: no flux
-    nb3 = list3(cs)  # the first chunk sets the initial rates (simulate.scan_steps)
-    records, times, snaps = [], [], []
-    want_snaps = bool(case.output["snapshots"])
-
-    def record(c, step):
-        records.append(jax.device_get(observe(c, params)))
-        times.append(step * cs_.dt)
-        if want_snaps:
-            snaps.append(snapshot(c, ret))
-
-    wall, reallocations, resizes, step = 0.0, 0, 0, 0
-    if resume and checkpoint is None:
-        raise ValueError("resume=True needs checkpoint= (the restart file to continue from)")
-    if resume and os.path.exists(checkpoint.path):
-        if not (hasattr(s2.builder, "_list") and hasattr(s3.builder, "_list")):
-            raise ValueError("resume: only the 'cells' neighbour builder can be restored from a restart file")
-        c, nbs, step, times[:], records[:], snaps[:], wall, reallocations = restart.load(
-            checkpoint.path, state_template=cs, builder={"nb2": s2.builder, "nb3": s3.builder},
-            case_toml=case.to_toml(), params=params.as_dict())
-        resizes = restart.load_counters(checkpoint.path).get("resizes", 0)
-        cs, nb2, nb3 = c, nbs["nb2"], nbs["nb3"]
-        cs_.three.model = _with_wall_capacity(cs_.three.model, cs.three.capacity)
-        advance = make_advance(cs_, cs_.output_every)
-    else:
-        record(cs, 0)
-
-    def save_checkpoint():
-        if checkpoint is not None:
-            restart.save(checkpoint.path, state=cs, nbrs={"nb2": nb2, "nb3": nb3}, step=step, times=times,
-                         records=records, snapshots=_padded(snaps) if snaps else [], wall=wall,
-                         reallocations=reallocations, case_toml=case.to_toml(), params=params.as_dict(),
-                         counters={"resizes": resizes})
-
-    t_compile = _time.perf_counter()
-    lower = lambda c, b2, b3, st: advance.lower(c, b2, b3, params, jnp.asarray(st, jnp.int32),
-                                                jnp.asarray(st == 0)).compile()
-    compiled = lower(cs, nb2, nb3, step)
-    compile_s = _time.perf_counter() - t_compile
-    prog = simulate.Progress(cs_.n_steps, cs_.dt, int(np.sum(np.asarray(s2.initial.active))), enabled=progress)
-    meta = lambda status="complete": {"wall_time_s": wall, "compile_time_s": compile_s, "n_steps": step,
-                                      "reallocations": reallocations, "buffer_resizes_3d": resizes,
-                                      "status": status}
-    try:
-        for chunk in range(step // cs_.output_every, cs_.n_outputs):
-            c0, b20, b30 = cs, nb2, nb3
-            for attempt in range(simulate.MAX_REALLOCATIONS + 1):
-                t0 = _time.perf_counter()
-                out = compiled(c0, b20, b30, params, jnp.asarray(step, jnp.int32), jnp.asarray(step == 0))
-                jax.block_until_ready(out)
-                wall += _time.perf_counter() - t0
-                new, nb2n, nb3n, f_step, f_code, f_set, f2, f3 = out
-                o2, o3 = nb_mod.overflowed(nb2n), nb_mod.overflowed(nb3n)
-                short = bool(new.short) and c0.three.capacity < cs_.max_capacity3
-                if not (o2 or o3 or short) or (attempt >= 1 and int(f_step) >= 0):
-                    break
-                reallocations += 1
-                if short:  # the 3-D buffer ran out of free slots: a larger one, the chunk again
-                    c0, b30 = resize(c0, bucket(max(3 * c0.three.capacity // 2, 5 * wanted(c0) // 4)))
-                    resizes += 1
-                if o2 and ret is None:
-                    b20 = s2.builder.reallocate(b20, extra_capacity=int(2 ** attempt))
-                elif o2:  # where the list was built, its free slots spread as in _hint2
-                    hint = np.where(np.asarray(c0.two.active)[:, None], np.asarray(b20.reference_position),
-                                    _hint2(c0.two, ret))
-                    b20 = s2.builder.allocate(jnp.asarray(hint, s2.dtype), extra_capacity=int(2 ** attempt))
-                if o3:
-                    b30 = list3(c0, extra=int(2 ** (attempt + 1)))
-                compiled = lower(c0, b20, b30, step)
-            else:
-                raise SimulationError(f"neighbour buffer still overflowing after {simulate.MAX_REALLOCATIONS} "
-                                      "re-allocations")
-            if ret is not None and (bool(new.ret.short) or bool(new.ret.overflow)):
-                what = (f"no free 2-D slot for a new 2-D particle ({s2.initial.capacity} slots)" if bool(new.ret.short)
-                        else "more particles near it than its work arrays hold")
-                msg = (f"return interface at x = {ret.x} m: {what}; results after t = {times[-1]:.6g} s would be "
-                       "wrong")
-                raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("stopped: " + msg), snaps))
-            if bool(new.overflow):
-                msg = (f"coupling interface at x = {iface.x} m: more than {iface.buffer} 2-D particles in its band "
-                       "(the interface buffer); results after t = {:.6g} s would be wrong".format(times[-1]))
-                raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("stopped: " + msg), snaps))
-            f_step = int(f_step)
-            if f_step >= 0:
-                which = "2-D" if int(f_set) == 2 else "3-D"
-                st = new.two if int(f_set) == 2 else new.three
-                bad = np.flatnonzero(np.asarray(f2 if int(f_set) == 2 else f3))
-                msg = f"{which} set: " + simulate.fault_message(f_step, cs_.dt, int(f_code), bad, st, times[-1])
-                msg += _one_way_hint(int(f_set), int(f_code), bad, st, iface, ret)
-                raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("stopped: " + msg), snaps),
-                                      step=f_step, time=f_step * cs_.dt, particles=bad)
-            with restart.deferred_interrupts():  # state and outputs advance together
-                cs, nb2, nb3 = new, nb2n, nb3n
-                step += cs_.output_every
-                record(cs, step)
-            # the 3-D buffer follows its content (the step costs by slots, used or not): larger
-            # before the next interval's water arrives (twice what it needs: a growing flow keeps
-            # growing), smaller once the reach drains, where that saves more than a compilation
-            want, cap = wanted(cs), cs.three.capacity
-            new_cap = cap
-            if chunk == cs_.n_outputs - 1:
-                pass  # the run is over
-            elif want > cap:
-                new_cap = min(cs_.max_capacity3, bucket(2 * want))
-            elif 2 * cap > 5 * want:
-                small = bucket(5 * want // 4)
-                if shrink_pays(cap, small, cs_.n_steps - step):
-                    new_cap = small
-            if new_cap != cap:
-                cs, nb3 = resize(cs, new_cap)
-                resizes += 1
-                compiled = lower(cs, nb2, nb3, step)
-            prog.update(step)
-            if checkpoint is not None and (chunk + 1) % checkpoint.every == 0:
-                with restart.deferred_interrupts():
-                    save_checkpoint()
-    except KeyboardInterrupt:
-        save_checkpoint()
-        msg = restart.interrupted_message(times[-1], step, checkpoint)
-        raise SimulationError(msg, partial=_dataset(cs_, times, records, meta("interrupted: " + msg), snaps),
-                              step=step, time=step * cs_.dt) from None
-    prog.update(step, final=True)
-    ds = _dataset(cs_, times, records, meta(), snaps)
-    ds.attrs["buffer_slots_3d"] = int(cs.three.capacity)
-    coupling.warn_if_not_one_way(ds.interface_froude.values, ds.interface_depth.values,
-                                 int(ds.backflow_particles.values[-1]), cs_.case.d, iface.x)
-    if ret is not None:
-        collapse.warn_if_backflow(int(ds.return_backflow_particles.values[-1]), ret.x)
+    ds, (cs, _, _) = driver.run(program(cs_), progress=progress, checkpoint=checkpoint, resume=resume)
     return (ds, cs) if return_state else ds
-
 
 
 def _one_way_hint(which: int, code: int, bad, state, iface: coupling.Interface, ret) -> str:
     """Why a particle left its set's box upstream of an interface: the flow there went
     back, which the one-way coupling cannot carry (the paper's open problem)."""
-    if not code & simulate.FAULT_OUTSIDE or len(bad) == 0:
+    if not code & faults.FAULT_OUTSIDE or len(bad) == 0:
         return ""
     x = np.asarray(state.position)[bad, 0]
     if which == 3 and np.any(x < iface.x):
@@ -651,18 +621,8 @@ def snapshot(cs: coupling.CoupledState, ret=None) -> dict:
             "set": np.concatenate([np.full(n2, 2, np.int8), np.full(real3.size, 3, np.int8)])}
 
 
-def _padded(snaps):
-    """Snapshots padded to one particle count (the 3-D buffer may have grown): inactive slots."""
-    n = max(s["active"].size for s in snaps)
-    out = []
-    for s in snaps:
-        k = n - s["active"].size
-        out.append({key: np.concatenate([v, np.zeros((k,) + v.shape[1:], v.dtype)]) for key, v in s.items()})
-    return out
-
-
 def _dataset(cs_: CoupledSetup, times, records, meta, snaps=()):
-    snaps = _padded(snaps) if snaps else []
+    snaps = io.pad_snapshots(snaps)
     ds = io.make_dataset(cs_.three, times, records, snaps, meta)
     if snaps:
         ds["particle_mass"] = (("time", "particle"), np.stack([s["mass"] for s in snaps]),

@@ -33,6 +33,13 @@ OMEGA_MIN = 0.1  # below this (a point behind a wall), no correction: the sum th
 H_OVER_D_MAX = 2.0  # the largest h/d a case accepts (physics.h_over_d)
 
 
+def wave_front(x, active, d: float):
+    """Wave-front position (m): the downstream-most particle's x plus half a particle size
+    (the edge of the volume it stands for); ``x`` (N,), ``active`` (N,) bool. -inf where
+    no particle is active."""
+    return jnp.max(jnp.where(active, x, -jnp.inf)) + 0.5 * d
+
+
 def depth_at(points, position, mass, active, *, rho0, h, dim: int, walls=None, d=None):
     """Depth (m) at horizontal ``points`` (M, D-1) from particles (N, D).
 

@@ -15,8 +15,19 @@ from ._version import __version__
 CONVENTIONS = "CF-1.8"
 
 
-def _attrs(units, long_name, **extra):
+def cf_attrs(units, long_name, **extra):
+    """A variable's CF attributes: ``units``, ``long_name`` and any others."""
     return {"units": units, "long_name": long_name, **extra}
+
+
+def pad_snapshots(snapshots):
+    """Snapshots padded to one particle count (a buffer that grew during the run): the added
+    slots are zero, i.e. inactive."""
+    if not snapshots:
+        return []
+    n = max(s["active"].size for s in snapshots)
+    return [{key: np.concatenate([v, np.zeros((n - s["active"].size,) + v.shape[1:], v.dtype)])
+             for key, v in s.items()} for s in snapshots]
 
 
 def make_dataset(setup_, times, records, snapshots, meta) -> xr.Dataset:
@@ -31,56 +42,56 @@ def make_dataset(setup_, times, records, snapshots, meta) -> xr.Dataset:
     stack = lambda key: np.stack([np.asarray(r[key]) for r in records])
     t = np.asarray(times, float)
     coords = {
-        "time": ("time", t, _attrs("s", "time after the gate is removed", standard_name="time", axis="T")),
-        "x": ("x", setup_.profile_x, _attrs("m", "distance along the channel axis", axis="X")),
+        "time": ("time", t, cf_attrs("s", "time after the gate is removed", standard_name="time", axis="T")),
+        "x": ("x", setup_.profile_x, cf_attrs("m", "distance along the channel axis", axis="X")),
         "gauge": ("gauge", np.asarray(setup_.gauge_names, dtype=object), {"long_name": "gauge name"}),
         "gauge_x": ("gauge", setup_.gauge_xy[:, 0] if len(setup_.gauge_names) else np.zeros(0),
-                    _attrs("m", "gauge position along the channel")),
+                    cf_attrs("m", "gauge position along the channel")),
     }
     coords["section_x"] = ("section", np.asarray(setup_.section_x, float),
-                           _attrs("m", "cross-section position along the channel"))
-    coords["y"] = ("y", np.asarray(setup_.section_y, float), _attrs("m", "distance across the channel from its axis",
+                           cf_attrs("m", "cross-section position along the channel"))
+    coords["y"] = ("y", np.asarray(setup_.section_y, float), cf_attrs("m", "distance across the channel from its axis",
                                                                   axis="Y"))
     if dim == 3:
         coords["gauge_y"] = ("gauge", setup_.gauge_xy[:, 1] if len(setup_.gauge_names) else np.zeros(0),
-                             _attrs("m", "gauge position across the channel"))
+                             cf_attrs("m", "gauge position across the channel"))
     data = {
         "depth": (("time", "x"), stack("depth"),
-                  _attrs("m", "water depth on the channel axis (Eqs. 10-11)")),
+                  cf_attrs("m", "water depth on the channel axis (Eqs. 10-11)")),
         "gauge_depth": (("time", "gauge"), stack("gauge_depth").reshape(len(t), -1),
-                        _attrs("m", "water depth at gauges (Eqs. 10-11)")),
-        "front_x": ("time", stack("front_x"), _attrs("m", "wave-front position (foremost particle edge)")),
+                        cf_attrs("m", "water depth at gauges (Eqs. 10-11)")),
+        "front_x": ("time", stack("front_x"), cf_attrs("m", "wave-front position (foremost particle edge)")),
         "depth_section": (("time", "section", "y"), stack("depth_section").reshape(len(t), len(setup_.section_x), len(setup_.section_y)),
-                          _attrs("m", "water depth across cross-sections (Eqs. 10-11; NaN outside the local width"
+                          cf_attrs("m", "water depth across cross-sections (Eqs. 10-11; NaN outside the local width"
                                  + ("; 2-D: the width-averaged axis depth" if dim == 2 else "") + ")")),
         "total_mass": ("time", stack("total_mass"),
-                       _attrs(mass_u, "total fluid mass" + (per if per_width else ""))),
+                       cf_attrs(mass_u, "total fluid mass" + (per if per_width else ""))),
         "outflow_mass": ("time", stack("outflow_mass"),
-                         _attrs(mass_u, "mass that left through the open downstream end"
+                         cf_attrs(mass_u, "mass that left through the open downstream end"
                                 + (per if per_width else ""))),
         **({"escaped_mass": ("time", stack("escaped_mass"),
-                             _attrs(mass_u, "mass that left through a face of the domain that is not a wall"
+                             cf_attrs(mass_u, "mass that left through a face of the domain that is not a wall"
                                     + (per if per_width else ""))),
             "escaped_particles": ("time", stack("escaped_particles").astype(np.int32),
-                                  _attrs("1", "number of particles that left through a face that is not a wall"))}
+                                  cf_attrs("1", "number of particles that left through a face that is not a wall"))}
            if "escaped_mass" in records[0] else {}),
-        "kinetic_energy": ("time", stack("kinetic_energy"), _attrs(energy_u, "kinetic energy")),
+        "kinetic_energy": ("time", stack("kinetic_energy"), cf_attrs(energy_u, "kinetic energy")),
         "potential_energy": ("time", stack("potential_energy"),
-                             _attrs(energy_u, "gravitational potential energy above z = 0")),
+                             cf_attrs(energy_u, "gravitational potential energy above z = 0")),
         "active_particles": ("time", stack("active_particles").astype(np.int32),
-                             _attrs("1", "number of active particles")),
-        "max_speed": ("time", stack("max_speed"), _attrs("m s-1", "largest particle speed")),
+                             cf_attrs("1", "number of active particles")),
+        "max_speed": ("time", stack("max_speed"), cf_attrs("m s-1", "largest particle speed")),
     }
     if snapshots:
         axes = ["x", "y", "z"][:3] if dim == 3 else ["x", "z"]
         coords["component"] = ("component", np.asarray(axes, dtype=object))
         data["particle_position"] = (("time", "particle", "component"),
-                                     np.stack([s["position"] for s in snapshots]), _attrs("m", "particle position"))
+                                     np.stack([s["position"] for s in snapshots]), cf_attrs("m", "particle position"))
         data["particle_velocity"] = (("time", "particle", "component"),
                                      np.stack([s["velocity"] for s in snapshots]),
-                                     _attrs("m s-1", "particle velocity"))
+                                     cf_attrs("m s-1", "particle velocity"))
         data["particle_density"] = (("time", "particle"), np.stack([s["density"] for s in snapshots]),
-                                    _attrs("kg m-3", "particle density"))
+                                    cf_attrs("kg m-3", "particle density"))
         data["particle_active"] = (("time", "particle"),
                                    np.stack([s["active"] for s in snapshots]).astype(np.int8),
                                    {"long_name": "slot in use", "flag_values": np.array([0, 1], np.int8),

@@ -1,15 +1,24 @@
-"""Neighbour search behind a small swappable interface, built on jax-md.
+"""Neighbour search behind one small interface, built on jax-md's neighbour-list types.
 
-A builder has ``allocate(position, extra_capacity=0) -> NeighborList`` (host side,
-sizes the buffer), ``reallocate(neighbors, extra_capacity)`` (host side, a larger list
-built where ``neighbors`` was) and ``update(position, neighbors) -> NeighborList``
-(jittable, fixed shape). Lists are jax-md ``NeighborList`` objects in the ``OrderedSparse``
-format (each pair once, sentinel index N for empty slots), so jax-md tooling keeps
-working and a faster builder can replace this one without touching the physics.
+A builder (:class:`CellListNeighbors`, the default; :class:`JaxMDNeighbors`, jax-md's
+own) has
+
+- ``allocate(position, extra_capacity=0) -> NeighborList``: host side, sizes the buffers;
+- ``reallocate(neighbors, extra_capacity)``: host side, a larger list built where
+  ``neighbors`` was (the driver's answer to an overflow, see :mod:`jaxsph.driver`);
+- ``update(position, neighbors, active=None) -> NeighborList``: jittable, fixed shapes;
+- ``pairs(neighbors)``: the pair layout :func:`jaxsph.forces.rates` takes;
+- ``overflowed(neighbors) -> bool``: host side, whether a list lost pairs;
+- ``restorable`` and ``restore(arrays, dtype)``: a list again from :func:`list_arrays`
+  (restart files).
+
+Lists are jax-md ``NeighborList`` objects in the ``OrderedSparse`` format (each pair once,
+sentinel index N for empty slots), so jax-md tooling keeps working and a faster builder
+can replace this one without touching the physics. Nothing outside this module reads a
+builder's private fields.
 
 jax-md's cell list wants coordinates in [0, box); the builder shifts by the
-domain's lower corner. ``did_buffer_overflow`` is checked by the driver between
-chunks of steps, which then re-allocates and re-runs the chunk.
+domain's lower corner.
 """
 from __future__ import annotations
 
@@ -116,6 +125,21 @@ class JaxMDNeighbors:
     def update(self, position, neighbors, active=None):
         """``active`` is ignored: jax-md lists inactive slots too (the pair loop masks them)."""
         return self._fns.update(self._shift(position), neighbors)
+
+    def pairs(self, neighbors):
+        """The list's (2, M) pair indices (see :func:`pairs`)."""
+        return neighbors.idx
+
+    @staticmethod
+    def overflowed(neighbors) -> bool:
+        """Whether ``neighbors`` lost pairs (host side, after a chunk)."""
+        return overflowed(neighbors)
+
+    restorable = False  # jax-md's list carries functions made at allocation: not restored from arrays
+
+    def restore(self, arrays: dict, dtype):
+        raise ValueError("the jax-md neighbour builder's lists cannot be restored from a restart file; "
+                         "use the 'cells' builder")
 
 
 # Rows are sized about the mean row, not the longest: a flowing set's longest row is 1.5-2x its
@@ -603,6 +627,33 @@ class CellListNeighbors:
         return self._list(position, idx, count, over, cap,
                           neighbors.max_occupancy, neighbors.error)
 
+    def pairs(self, neighbors):
+        """The list's pairs as :func:`jaxsph.forces.rates` takes them (see :func:`pairs`)."""
+        if not self.rows:
+            return neighbors.idx
+        from .forces import PairRows
+
+        n = neighbors.reference_position.shape[0]
+        width, _ = self._row_width(n, neighbors.cell_list_capacity, neighbors.max_occupancy)
+        lo, hi = (neighbors.idx[k, :n * width].reshape(n, width) for k in (0, 1))
+        row = jnp.arange(n, dtype=lo.dtype)[:, None]
+        return PairRows(jnp.where(lo < n, lo + hi - row, n), neighbors.idx[:, n * width:])
+
+    @staticmethod
+    def overflowed(neighbors) -> bool:
+        """Whether ``neighbors`` lost pairs (host side, after a chunk)."""
+        return overflowed(neighbors)
+
+    restorable = True  # a list is its arrays (list_arrays) and this builder (restore)
+
+    def restore(self, arrays: dict, dtype):
+        """The list stored as :func:`list_arrays` gave it (a restart file), as it was: its
+        pairs in their order, its buffer sizes, its build positions (``dtype``)."""
+        err = partition.PartitionError(jnp.asarray(arrays["error"]))
+        cap = tuple(int(c) for c in np.atleast_1d(arrays["cell_list_capacity"]))
+        return self._list(jnp.asarray(arrays["reference_position"], dtype), jnp.asarray(arrays["idx"]),
+                          jnp.zeros((), jnp.int32), jnp.zeros((), bool), cap, int(arrays["max_occupancy"]), err)
+
     def _update_fn(self, position, neighbors, **kwargs):
         return self.update(position, neighbors)
 
@@ -621,15 +672,16 @@ def pairs(neighbors, builder=None):
     :class:`CellListNeighbors`), :class:`jaxsph.forces.PairRows`: slot k < N width of the
     list is in row k // width, and its partner is the one of its two indices that is not
     the row; the slots after them are the spill list, (i, j) pairs as they are."""
-    if not getattr(builder, "rows", False):
-        return neighbors.idx
-    from .forces import PairRows
+    return neighbors.idx if builder is None else builder.pairs(neighbors)
 
-    n = neighbors.reference_position.shape[0]
-    width, _ = builder._row_width(n, neighbors.cell_list_capacity, neighbors.max_occupancy)
-    lo, hi = (neighbors.idx[k, :n * width].reshape(n, width) for k in (0, 1))
-    row = jnp.arange(n, dtype=lo.dtype)[:, None]
-    return PairRows(jnp.where(lo < n, lo + hi - row, n), neighbors.idx[:, n * width:])
+
+def list_arrays(neighbors) -> dict:
+    """A neighbour list's arrays by name (host numpy), for a restart file; a builder's
+    ``restore`` makes the list again from them."""
+    return {"idx": np.asarray(neighbors.idx), "reference_position": np.asarray(neighbors.reference_position),
+            "error": np.asarray(neighbors.error.code),
+            "cell_list_capacity": np.asarray(neighbors.cell_list_capacity, np.int64),
+            "max_occupancy": np.asarray(neighbors.max_occupancy, np.int64)}
 
 
 def overflowed(neighbors) -> bool:

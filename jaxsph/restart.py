@@ -91,34 +91,19 @@ def _tree_from(z, prefix: str, template):
     return jax.tree_util.tree_unflatten(treedef, new)
 
 
-def _nb_arrays(prefix: str, nbrs) -> dict:
-    return {f"{prefix}_idx": np.asarray(nbrs.idx), f"{prefix}_reference_position": np.asarray(nbrs.reference_position),
-            f"{prefix}_error": np.asarray(nbrs.error.code),
-            f"{prefix}_cell_list_capacity": np.asarray(nbrs.cell_list_capacity, np.int64),
-            f"{prefix}_max_occupancy": np.asarray(nbrs.max_occupancy, np.int64)}
-
-
-def _nb_from(z, prefix: str, builder, dtype):
-    from jax_md import partition
-    import jax.numpy as jnp
-
-    err = partition.PartitionError(jnp.asarray(z[f"{prefix}_error"]))
-    cap = tuple(int(c) for c in np.atleast_1d(z[f"{prefix}_cell_list_capacity"]))
-    return builder._list(jnp.asarray(z[f"{prefix}_reference_position"], dtype), jnp.asarray(z[f"{prefix}_idx"]),
-                         jnp.zeros((), jnp.int32), jnp.zeros((), bool), cap, int(z[f"{prefix}_max_occupancy"]), err)
-
-
-def save(path, *, state, nbrs, step: int, times, records, snapshots, wall: float, reallocations: int,
+def save(path, *, state, lists: dict, step: int, times, records, snapshots, wall: float, reallocations: int,
          case_toml: str, params: dict, counters: dict | None = None):
     """Write a checkpoint atomically (:func:`jaxsph.io.atomic_path`).
 
-    state: the run's state pytree (a ParticleState, or a coupled run's CoupledState); nbrs: its
-    neighbour list, or a dict of them by name; counters: further integers to restore."""
+    state: the run's state pytree (a ParticleState, or a coupled run's CoupledState); lists:
+    its neighbour lists by name; counters: further integers to restore."""
+    from .neighbors import list_arrays
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = _tree_arrays("state", state)
-    for name, nb in (nbrs if isinstance(nbrs, dict) else {"nb": nbrs}).items():
-        arrays.update(_nb_arrays(name, nb))
+    for name, nb in lists.items():
+        arrays.update({f"{name}_{key}": value for key, value in list_arrays(nb).items()})
     arrays.update({
         "step": np.asarray(step, np.int64), "times": np.asarray(times, float),
         "wall": np.asarray(wall, float), "reallocations": np.asarray(reallocations, np.int64),
@@ -130,6 +115,9 @@ def save(path, *, state, nbrs, step: int, times, records, snapshots, wall: float
     for key in records[0]:
         arrays[f"rec_{key}"] = _stack(records, key)
     if snapshots:
+        from .io import pad_snapshots
+
+        snapshots = pad_snapshots(snapshots)
         for key in snapshots[0]:
             arrays[f"snap_{key}"] = _stack(snapshots, key)
     from .io import atomic_path
@@ -139,10 +127,10 @@ def save(path, *, state, nbrs, step: int, times, records, snapshots, wall: float
     return path
 
 
-def load(path, *, state_template, builder, case_toml: str, params: dict):
-    """(state, nbrs, step, times, records, snapshots, wall, reallocations) of a checkpoint
-    written by :func:`save` for the same case and parameters. ``builder``: the neighbour
-    builder, or a dict of them by the names ``save`` was given (nbrs is then a dict too).
+def load(path, *, state_template, builders: dict, case_toml: str, params: dict):
+    """(state, lists, step, times, records, snapshots, wall, reallocations) of a checkpoint
+    written by :func:`save` for the same case and parameters. ``builders``: the neighbour
+    builders by the names ``save`` was given their lists under (lists: a dict by those names).
     The counters: :func:`load_counters`."""
     path = Path(path)
     try:
@@ -159,16 +147,17 @@ def load(path, *, state_template, builder, case_toml: str, params: dict):
     import jax
 
     dtype = next(leaf.dtype for leaf in jax.tree_util.tree_leaves(state) if leaf.dtype.kind == "f")
-    if isinstance(builder, dict):
-        nbrs = {name: _nb_from(z, name, b, dtype) for name, b in builder.items()}
-    else:
-        nbrs = _nb_from(z, "nb", builder, dtype)
+    keys = ("idx", "reference_position", "error", "cell_list_capacity", "max_occupancy")
+    try:
+        lists = {name: b.restore({key: z[f"{name}_{key}"] for key in keys}, dtype) for name, b in builders.items()}
+    except KeyError as err:
+        raise RestartError(f"restart file lacks {err}: written by another model or version") from None
     times = [float(t) for t in z["times"]]
     keys = [k[4:] for k in z.files if k.startswith("rec_")]
     records = [{k: z[f"rec_{k}"][i] for k in keys} for i in range(len(times))]
     skeys = [k[5:] for k in z.files if k.startswith("snap_")]
     snaps = [{k: z[f"snap_{k}"][i] for k in skeys} for i in range(len(times))] if skeys else []
-    return state, nbrs, int(z["step"]), times, records, snaps, float(z["wall"]), int(z["reallocations"])
+    return state, lists, int(z["step"]), times, records, snaps, float(z["wall"]), int(z["reallocations"])
 
 
 def load_counters(path) -> dict:

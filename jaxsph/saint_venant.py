@@ -27,14 +27,13 @@ differentiable in the friction coefficient (n or bvis) and the initial depths.
 from __future__ import annotations
 
 import math
-import time as _time
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import cases as cases_mod, compiler, friction as friction_mod
+from . import cases as cases_mod, compiler, driver, friction as friction_mod
 
 DRY_DEPTH_FRACTION = 1e-6  # a cell shallower than this fraction of the largest depth is dry (u = 0)
 FRONT_DEPTH_FRACTION = 1e-3  # front_x: the downstream-most face of a cell deeper than this fraction of H
@@ -349,55 +348,54 @@ def make_observe(s: Setup):
     return compiler.jit(observe)
 
 
-class OneDError(RuntimeError):
-    """A 1-D run that cannot go on (Courant limit exceeded, non-finite state); ``partial``
-    holds the outputs computed before."""
+class OneDError(driver.SimulationError):
+    """A 1-D run that cannot go on (Courant limit exceeded, non-finite state, interrupted);
+    ``partial`` holds the outputs computed before."""
 
-    def __init__(self, message, partial=None):
-        super().__init__(message)
-        self.partial = partial
+
+def program(s: Setup) -> driver.Program:
+    """The 1-D run of ``s`` as the driver takes it: the carry is the 1-D state; a chunk that
+    ends non-finite or above MAX_COURANT is a fault."""
+    advance = make_advance(s, s.output_every)
+    observe = make_observe(s)
+    coefficient = jnp.asarray(s.friction.coefficient, s.initial.area.dtype)
+    worst = [0.0]  # the largest Courant number so far
+
+    def compile_(state, step):
+        exe = advance.lower(state, coefficient).compile()
+        return lambda state, step: exe(state, coefficient)
+
+    def check(start, end, cmax, step, attempt, counters):
+        cmax = float(cmax)
+        bad = not (np.isfinite(cmax) and bool(np.all(np.isfinite(np.asarray(end.area)))))
+        if bad or cmax > MAX_COURANT:
+            what = "a non-finite state" if bad else f"Courant number {cmax:.3g} > {MAX_COURANT}"
+            return driver.Fault(f"1-D run stopped in the output interval ending at t = "
+                                f"{(step + s.output_every) * s.dt:.6g} s: {what} (dt = {s.dt:.3g} s from 2 sqrt(g H); "
+                                f"lower oned.cfl); results up to t = {step * s.dt:.6g} s are kept")
+        worst[0] = max(worst[0], cmax)
+        return None
+
+    def dataset(times, records, snaps, meta):
+        return make_dataset(s, times, records, meta["wall_time_s"], meta["compile_time_s"], meta["n_steps"],
+                            worst[0], meta["status"])
+
+    return driver.Program(dt=s.dt, output_every=s.output_every, n_outputs=s.n_outputs, particles=s.grid.x.size,
+                          init=lambda: s.initial, compile=compile_, check=check, observe=observe,
+                          dataset=dataset, unit="cell")
 
 
 def run(case: cases_mod.Case | str, *, dx: float | None = None, progress: bool = False,
         setup_: Setup | None = None, return_state: bool = False):
     """Run the 1-D model of a case to its end time; the result Dataset has the SPH runs'
     layout (``depth(time, x)``, ``gauge_depth``, ``front_x``, ``depth_section``, masses,
-    energies) with ``model = "1-D Saint-Venant"``."""
-    from . import simulate
-
+    energies) with ``model = "1-D Saint-Venant"``. Raises :class:`OneDError` (a
+    :class:`jaxsph.driver.SimulationError`) on a fault, with the outputs so far in ``.partial``."""
     s = setup_ or setup(case, dx=dx)
-    advance = make_advance(s, s.output_every)
-    observe = make_observe(s)
-    state = s.initial
-    records, times = [jax.device_get(observe(state))], [0.0]
-    t0 = _time.perf_counter()
-    coefficient = jnp.asarray(s.friction.coefficient, state.area.dtype)
-    compiled = advance.lower(state, coefficient).compile()
-    compile_s = _time.perf_counter() - t0
-    prog = simulate.Progress(s.n_steps, s.dt, s.grid.x.size, enabled=progress, unit="cell")
-    wall, step, worst = 0.0, 0, 0.0
-    for _ in range(s.n_outputs):
-        t0 = _time.perf_counter()
-        new, cmax = compiled(state, coefficient)
-        jax.block_until_ready(new)
-        wall += _time.perf_counter() - t0
-        cmax = float(cmax)
-        bad = not (np.isfinite(cmax) and bool(np.all(np.isfinite(np.asarray(new.area)))))
-        if bad or cmax > MAX_COURANT:
-            what = "a non-finite state" if bad else f"Courant number {cmax:.3g} > {MAX_COURANT}"
-            msg = (f"1-D run stopped in the output interval ending at t = {(step + s.output_every) * s.dt:.6g} s: "
-                   f"{what} (dt = {s.dt:.3g} s from 2 sqrt(g H); lower oned.cfl); results up to "
-                   f"t = {times[-1]:.6g} s are kept")
-            raise OneDError(msg, partial=make_dataset(s, times, records, wall, compile_s, step, worst,
-                                                      "stopped: " + msg))
-        worst = max(worst, cmax)
-        state = new
-        step += s.output_every
-        records.append(jax.device_get(observe(state)))
-        times.append(step * s.dt)
-        prog.update(step)
-    prog.update(step, final=True)
-    ds = make_dataset(s, times, records, wall, compile_s, step, worst, "complete")
+    try:
+        ds, state = driver.run(program(s), progress=progress)
+    except driver.SimulationError as err:
+        raise OneDError(str(err), partial=err.partial, step=err.step, time=err.time) from None
     return (ds, state) if return_state else ds
 
 
@@ -412,7 +410,7 @@ def make_dataset(s: Setup, times, records, wall, compile_s, n_steps, courant, st
     stack = lambda key: np.stack([np.asarray(r[key]) for r in records])
     mass_u = "kg m-1" if s.per_width else "kg"
     energy_u = "J m-1" if s.per_width else "J"
-    a = io._attrs
+    a = io.cf_attrs
     t = np.asarray(times, float)
     sec = stack("section_depth").reshape(len(t), len(s.section_x))
     section = np.where(s.section_inside[None], sec[:, :, None], np.nan) if len(s.section_x) else \

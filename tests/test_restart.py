@@ -1,4 +1,6 @@
 """Long runs: restart checkpoints, --resume, and interruption leaving valid output."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -8,15 +10,25 @@ from jaxsph import cli, io, restart, simulate
 
 def _interrupt_after(monkeypatch, n_chunks):
     """Make the n-th output interval raise KeyboardInterrupt (what Ctrl-C / SIGTERM does)."""
-    real, calls = simulate._chunk, {"n": 0}
+    real, calls = simulate.program, {"n": 0}
 
-    def chunk(*args, **kw):
-        calls["n"] += 1
-        if calls["n"] > n_chunks:
-            raise KeyboardInterrupt
-        return real(*args, **kw)
+    def program(*args, **kw):
+        p = real(*args, **kw)
 
-    monkeypatch.setattr(simulate, "_chunk", chunk)
+        def compile_(carry, step):
+            chunk = p.compile(carry, step)
+
+            def counted(carry, step):
+                calls["n"] += 1
+                if calls["n"] > n_chunks:
+                    raise KeyboardInterrupt
+                return chunk(carry, step)
+
+            return counted
+
+        return dataclasses.replace(p, compile=compile_)
+
+    monkeypatch.setattr(simulate, "program", program)
 
 
 def test_interrupted_run_resumes_to_the_uninterrupted_result_bit_for_bit(tmp_path, monkeypatch):

@@ -1,0 +1,251 @@
+"""The run loop every model shares (the SPH 2-D/3-D model, the coupled model, the 1-D model).
+
+A model describes one run as a :class:`Program`: its carry (the state and whatever travels
+with it, e.g. neighbour lists), a compiled chunk that advances the carry by one output
+interval, a check of the chunk's outcome, its observables and the Dataset they make. The
+driver (:func:`run`) owns what every run needs the same way:
+
+- the chunks between outputs, timed (``wall_time_s`` is stepping only; the first
+  compilation is ``compile_time_s``);
+- a buffer that overflowed in a chunk (a neighbour list, a coupled model's 3-D slots): the
+  check answers :class:`Redo` with re-allocated buffers, and the driver runs the chunk again
+  from its start, so an overflow never changes a result;
+- a fault (NaN, a particle behind a wall, ...): the check answers :class:`Fault`, and the
+  driver raises :class:`SimulationError` with the outputs so far in ``.partial``;
+- restart checkpoints every N outputs and on an interruption, and resuming from them
+  bit for bit (:mod:`jaxsph.restart`); the state, its outputs and its restart file advance
+  together or not at all (:func:`jaxsph.restart.deferred_interrupts`);
+- the progress line.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+import time as _time
+from typing import Any, Callable
+
+import jax
+import numpy as np
+
+from . import restart
+
+MAX_REALLOCATIONS = 8
+
+
+class SimulationError(RuntimeError):
+    """A run that blew up. ``partial`` holds the Dataset of the outputs before it."""
+
+    def __init__(self, message, partial=None, step=None, time=None, particles=None):
+        super().__init__(message)
+        self.partial = partial
+        self.step = step
+        self.time = time
+        self.particles = particles
+
+
+@dataclasses.dataclass(frozen=True)
+class Redo:
+    """The chunk's buffers were too small: run it again from ``carry`` (the chunk's start
+    with larger buffers). Counted in ``reallocations``."""
+
+    carry: Any
+
+
+@dataclasses.dataclass(frozen=True)
+class Fault:
+    """The chunk went wrong: stop with ``message``; ``step``, ``particles``: where and who
+    (None where it is no particle's fault, e.g. an interface buffer)."""
+
+    message: str
+    step: int | None = None
+    particles: np.ndarray | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Restartable:
+    """How a program's carry goes into a restart file and back.
+
+    builders: the neighbour builders by the names the file stores their lists under (each
+    must be ``restorable``). split(carry) -> (state pytree, {name: neighbour list});
+    join(state, lists, counters) -> carry (a model whose buffers can be resized re-builds
+    what depends on their size here). template: a state pytree of the stored structure.
+    identity: the case (TOML) and parameters (dict) the file must have been written for.
+    """
+
+    builders: dict
+    split: Callable
+    join: Callable
+    template: Any
+    case_toml: str
+    params: dict
+
+
+@dataclasses.dataclass
+class Program:
+    """One run as the driver sees it.
+
+    init() -> carry: the initial carry (its first chunk sets the initial rates).
+    compile(carry, step) -> chunk: a compiled ``chunk(carry, step) -> (carry, report)``
+    for the carry's buffer sizes, advancing ``output_every`` steps from global step ``step``.
+    check(start, end, report, step, attempt, counters) -> None | :class:`Redo` | :class:`Fault`:
+    the outcome of a chunk run from ``start`` at global step ``step`` (``attempt``: how often
+    it was redone).
+    observe(carry) -> dict of host arrays: one output's records.
+    dataset(times, records, snapshots, meta) -> Dataset: the result (``meta``: wall and
+    compile times, steps, counters, status).
+    snapshot(carry) -> dict: particle fields at an output (None: no snapshots).
+    after_output(carry, chunk, counters) -> carry or None: a carry with resized buffers
+    (compiled again) after output ``chunk``, or None to go on as it is.
+    finish(ds, carry) -> ds: attributes and warnings of a completed run.
+    counters: integer counters of the run besides ``reallocations`` (recorded in meta and
+    restart files), updated by the hooks.
+    """
+
+    dt: float
+    output_every: int
+    n_outputs: int
+    particles: int
+    init: Callable
+    compile: Callable
+    check: Callable
+    observe: Callable
+    dataset: Callable
+    snapshot: Callable | None = None
+    after_output: Callable | None = None
+    finish: Callable | None = None
+    restart: Restartable | None = None
+    counters: tuple = ()
+    unit: str = "particle"
+
+    @property
+    def n_steps(self) -> int:
+        return self.output_every * self.n_outputs
+
+
+class Progress:
+    """One-line progress display on stderr: steps, simulated time, particle-steps/s, ETA."""
+
+    def __init__(self, total_steps, dt, n_particles, enabled=True, stream=None, unit="particle"):
+        self.total, self.dt, self.n, self.unit = total_steps, dt, n_particles, unit
+        self.enabled = enabled
+        self.stream = stream or sys.stderr
+        self.tty = getattr(self.stream, "isatty", lambda: False)()
+        self.t0 = _time.perf_counter()
+        self.last = -1e9
+
+    def update(self, steps, final=False):
+        if not self.enabled:
+            return
+        now = _time.perf_counter()
+        if not final and now - self.last < (0.5 if self.tty else 10.0):
+            return
+        self.last = now
+        el = max(now - self.t0, 1e-9)
+        rate = steps * self.n / el
+        eta = (self.total - steps) * el / max(steps, 1)
+        line = (f"step {steps}/{self.total}  t = {steps * self.dt:.4f} s  "
+                f"{rate:.3g} {self.unit}-steps/s  ETA {eta:.0f} s")
+        end = "\n" if (final or not self.tty) else ""
+        self.stream.write(("\r" if self.tty else "") + line + end)
+        self.stream.flush()
+
+
+def run(program: Program, *, progress: bool = False, checkpoint=None, resume: bool = False):
+    """Run ``program`` to its last output; returns (Dataset, final carry).
+
+    checkpoint: a :class:`jaxsph.restart.Checkpoint`; with ``resume=True`` the run continues
+    from its file when it exists (the program must be :class:`Restartable`).
+    Raises :class:`SimulationError` on a fault, on a buffer that keeps overflowing and on an
+    interruption (KeyboardInterrupt), with the outputs so far in ``.partial``.
+    """
+    p = program
+    rs = p.restart
+    counters = {"reallocations": 0, **{name: 0 for name in p.counters}}
+    times, records, snaps = [], [], []
+    step, wall = 0, 0.0
+
+    def record(carry):
+        records.append(jax.device_get(p.observe(carry)))
+        times.append(step * p.dt)
+        if p.snapshot is not None:
+            snaps.append(p.snapshot(carry))
+
+    if resume and checkpoint is None:
+        raise ValueError("resume=True needs checkpoint= (the restart file to continue from)")
+    if checkpoint is not None and rs is None:
+        raise ValueError("checkpoint: this model's runs cannot be written to a restart file")
+    if resume and os.path.exists(checkpoint.path):
+        if not all(getattr(b, "restorable", False) for b in rs.builders.values()):
+            raise ValueError("resume: only the 'cells' neighbour builder can be restored from a restart file")
+        state, lists, step, times[:], records[:], snaps[:], wall, counters["reallocations"] = restart.load(
+            checkpoint.path, state_template=rs.template, builders=rs.builders, case_toml=rs.case_toml,
+            params=rs.params)
+        for name, value in restart.load_counters(checkpoint.path).items():
+            if name in counters:
+                counters[name] = value
+        carry = rs.join(state, lists, counters)
+    else:
+        carry = p.init()
+        record(carry)
+
+    def save_checkpoint():
+        if checkpoint is not None:
+            state, lists = rs.split(carry)
+            restart.save(checkpoint.path, state=state, lists=lists, step=step, times=times, records=records,
+                         snapshots=snaps, wall=wall, reallocations=counters["reallocations"],
+                         case_toml=rs.case_toml, params=rs.params,
+                         counters={k: v for k, v in counters.items() if k != "reallocations"})
+
+    def meta(status="complete"):
+        return {"wall_time_s": wall, "compile_time_s": compile_s, "n_steps": step, **counters, "status": status}
+
+    def stop(msg, status, **where):
+        return SimulationError(msg, partial=p.dataset(times, records, snaps, meta(status + msg)), **where)
+
+    t0 = _time.perf_counter()
+    chunk_fn = p.compile(carry, step)
+    compile_s = _time.perf_counter() - t0
+    prog = Progress(p.n_steps, p.dt, p.particles, enabled=progress, unit=p.unit)
+    try:
+        for chunk in range(step // p.output_every, p.n_outputs):
+            start = carry
+            for attempt in range(MAX_REALLOCATIONS + 1):  # an interrupt in here leaves the run as it was
+                t0 = _time.perf_counter()
+                end, report = chunk_fn(start, step)
+                jax.block_until_ready((end, report))
+                wall += _time.perf_counter() - t0
+                verdict = p.check(start, end, report, step, attempt, counters)
+                if not isinstance(verdict, Redo):
+                    break
+                counters["reallocations"] += 1
+                start = verdict.carry
+                chunk_fn = p.compile(start, step)
+            else:
+                raise stop(f"buffers still overflowing after {MAX_REALLOCATIONS} re-allocations", "stopped: ",
+                           step=step, time=step * p.dt)
+            if isinstance(verdict, Fault):
+                at = {} if verdict.step is None else {"step": verdict.step, "time": verdict.step * p.dt}
+                raise stop(verdict.message, "stopped: ", particles=verdict.particles, **at)
+            with restart.deferred_interrupts():  # the state and its outputs advance together
+                carry = end
+                step += p.output_every
+                record(carry)
+            if p.after_output is not None and chunk < p.n_outputs - 1:
+                resized = p.after_output(carry, chunk, counters)
+                if resized is not None:
+                    carry = resized
+                    chunk_fn = p.compile(carry, step)
+            prog.update(step)
+            if checkpoint is not None and (chunk + 1) % checkpoint.every == 0:
+                with restart.deferred_interrupts():
+                    save_checkpoint()
+    except KeyboardInterrupt:
+        save_checkpoint()
+        msg = restart.interrupted_message(times[-1], step, checkpoint)
+        raise stop(msg, "interrupted: ", step=step, time=step * p.dt) from None
+    prog.update(step, final=True)
+    ds = p.dataset(times, records, snaps, meta())
+    if p.finish is not None:
+        ds = p.finish(ds, carry)
+    return ds, carry
