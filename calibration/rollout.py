@@ -3,9 +3,11 @@
 ``Problem`` fixes everything that must not change with the parameters: the time
 step (that of the most restrictive corner of the parameter box), the neighbour
 cutoff (for the largest h/d), the output grid, the observation points and the
-time filter. ``Problem.predict(theta, member)`` runs the whole event under
-``lax.scan`` and returns the filtered predictions at the observation rows; it is
-a pure function of ``theta`` and can be differentiated with ``jax.jvp``.
+time filter. ``Problem.predict(theta, member)`` runs the whole event and returns the
+filtered predictions at the observation rows; a run is the SPH model's through the
+shared driver (:mod:`jaxsph.driver`: chunks of compiled steps between outputs, an
+overflowing neighbour list re-allocated and its chunk redone, a blow-up stopped at its
+step), and forward-mode derivatives (``jax.jvp``) travel with the state through the chunks.
 
 Realisations ("members") differ only by the seed of a small lattice jitter, so an
 ensemble samples the particle-scale chaos at fixed parameters.
@@ -20,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import cases as cases_mod, compiler, depth as depth_mod, simulate, width as width_mod
+from jaxsph import cases as cases_mod, compiler, driver, simulate
 from jaxsph.state import Params
 
 from .observations import Observations
@@ -38,6 +40,12 @@ def gaussian_filter_matrix(t: np.ndarray, tau: float) -> np.ndarray:
     with np.errstate(over="ignore"):  # a tau far below the sampling interval: the identity, as it should
         w = np.exp(-0.5 * ((t[:, None] - t[None, :]) / tau) ** 2)
     return w / w.sum(1, keepdims=True)
+
+
+def _inexact(state):
+    """The fields of a state that carry tangents (all but the integer/bool ones), by name."""
+    return {f.name: getattr(state, f.name) for f in dataclasses.fields(state)
+            if jnp.issubdtype(getattr(state, f.name).dtype, jnp.inexact)}
 
 
 def interpolation_matrix(t_grid: np.ndarray, t_obs: np.ndarray) -> np.ndarray:
@@ -98,7 +106,7 @@ class Problem:
         self.filter = gaussian_filter_matrix(self.t_grid, self.tau)
         self.interp = interpolation_matrix(self.t_grid, obs.time)
         self._dim = s0.model.dim
-        self._jit_cache = {}
+        self._chunk_fns = None
         self._templates = {}
 
     def __reduce__(self):
@@ -109,10 +117,8 @@ class Problem:
 
     # --- realisations -------------------------------------------------------
     def member_case(self, member: int):
-        raw = self.case.raw
-        raw.setdefault("particles", {})["jitter"] = self.jitter
-        raw["particles"]["seed"] = int(member)
-        return cases_mod.case_from_dict(raw, path=self.case.path)
+        """The case of realisation ``member``: the lattice jittered by ``jitter`` with seed ``member``."""
+        return self.case.with_lattice(jitter=self.jitter, seed=int(member))
 
     def setup(self, member: int):
         if member not in self._setups:
@@ -125,100 +131,125 @@ class Problem:
         return self.n_outputs * self.output_every
 
     # --- the differentiable run ---------------------------------------------
-    def _series_fn(self, s, n_outputs, restart=0):
-        init_fn, step_fn = simulate.make_step(s.model, s.domain, s.builder, s.dt)
-        dim, d, rho0 = s.model.dim, s.model.d, s.model.rho0
-        pts = jnp.asarray(self.points[:, : dim - 1], s.dtype)
-        space, base, every = self.space, self.base, self.output_every
-
-        def observe(st, params):
-            h = params.h_over_d * d
-            mass = width_mod.local_mass(st.mass, st.position, s.model.section)
-            dep = depth_mod.depth_at(pts, st.position, mass, st.active, rho0=rho0, h=h, dim=dim, walls=s.model.walls, d=d)
-            front = depth_mod.wave_front(st.position[:, 0], st.active, d)
-            return dep, front
-
-        def series(theta, state0, nbrs0):
-            params = space.params([theta[k] for k in range(space.size)], base)
-            st = init_fn(state0, nbrs0, params)
-            dep0, front0 = observe(st, params)
-
-            def outer(carry, k):
-                def inner(c, _):
-                    return step_fn(c[0], c[1], params), None
-
-                if restart:  # restarted tangents: the state's tangent is reset every `restart` outputs
-                    reset = (k > 0) & (k % restart == 0)
-                    st0 = jax.tree.map(lambda a: jnp.where(reset, jax.lax.stop_gradient(a), a)
-                                       if jnp.issubdtype(a.dtype, jnp.inexact) else a, carry[0])
-                    carry = (st0, carry[1])
-                (st, nb), _ = jax.lax.scan(inner, carry, None, length=every)
-                return (st, nb), observe(st, params)
-
-            (st, nb), (dep, front) = jax.lax.scan(outer, (st, nbrs0), jnp.arange(n_outputs))
-            dep = jnp.concatenate([dep0[None], dep], 0)
-            front = jnp.concatenate([front0[None], front], 0)
-            ok = jnp.all(jnp.isfinite(st.position)) & jnp.all(jnp.isfinite(st.velocity))
-            return dep, front, ok, nb.did_buffer_overflow
-
-        return series
-
-    def _compiled(self, n_outputs, kind, restart=0):
-        # One compiled function for all members: they differ only in the initial
-        # state (same model, domain, cutoff); jit re-specialises if a buffer size differs.
-        key = (n_outputs, kind, restart)
-        if key not in self._jit_cache:
+    def _fns(self):
+        """The compiled pieces of a member's run, shared by all members (same model, domain,
+        builder; jit re-specialises where a buffer size differs): a chunk of ``output_every``
+        steps at parameters theta, its forward-mode derivative, and the observations."""
+        if self._chunk_fns is None:
             s = self.setup(0)
-            series = self._series_fn(s, n_outputs, restart)
-            if kind == "value":
-                fn = compiler.jit(series)
-            else:
-                def fn(theta, tangent, state0, nbrs0):
-                    return jax.jvp(lambda th: series(th, state0, nbrs0)[:2], (theta,), (tangent,))
-                fn = compiler.jit(fn)
-            self._jit_cache[key] = fn
-        return self._jit_cache[key]
+            advance = simulate.make_advance(s.model, s.domain, s.builder, s.dt, self.output_every)
+            observe = simulate.observe_points(s, self.points)
+            space, base = self.space, self.base
+            params_of = lambda theta: space.params([theta[k] for k in range(space.size)], base)
 
-    def _neighbors(self, member, extra=0):
-        # jax-md's allocate creates a new cell-list function (a static field of the
-        # NeighborList) on every call, which would recompile the rollout. So one list
-        # is allocated per buffer size and each member's list is an *update* of it: the
-        # members' lattices differ by < skin/2, so the updated list is valid, and
-        # jax-md rebuilds it whenever a particle moves further.
-        if extra not in self._templates:
-            s0 = self.setup(0)
-            self._templates[extra] = s0.builder.allocate(s0.initial.position, extra_capacity=extra)
-            self._update = compiler.jit(s0.builder.update)
-        nbrs = self._update(self.setup(member).initial.position, self._templates[extra])
-        return nbrs
+            def value(theta, state, nbrs, step0, start):
+                return advance(state, nbrs, params_of(theta), step0, start)
+
+            def tangent(theta, v, state, t_state, nbrs, step0, start):
+                """The chunk and the derivative of its end state along (v, t_state): t_state
+                holds the tangents of the state's inexact fields."""
+                def f(th, fields):
+                    out = advance(state.replace(**fields), nbrs, params_of(th), step0, start)
+                    return _inexact(out[0]), out
+
+                _, t_end, out = jax.jvp(f, (theta, _inexact(state)), (v, t_state), has_aux=True)
+                return out, t_end
+
+            def observed(theta, v, state, t_state):
+                """Observations (depths at the points (P,), front) and their derivatives."""
+                f = lambda th, fields: observe(state.replace(**fields), params_of(th))
+                return jax.jvp(f, (theta, _inexact(state)), (v, t_state))
+
+            self._chunk_fns = (compiler.jit(value), compiler.jit(tangent), compiler.jit(observed),
+                               compiler.jit(lambda theta, state: observe(state, params_of(theta))))
+        return self._chunk_fns
+
+    def _program(self, theta, member: int, n_outputs: int, v=None, restart: int = 0):
+        """A member's run at ``theta`` for :func:`jaxsph.driver.run`: carry (state, list) or,
+        along the tangent ``v``, (state, list, state tangent)."""
+        s0, s = self.setup(0), self.setup(member)
+        value, tangent, observed, observe = self._fns()
+        builder = s0.builder
+        args = lambda step: (jnp.asarray(step, jnp.int32), jnp.asarray(step == 0))
+
+        def init():
+            # jax-md's allocate makes a new cell-list function per call (a new compilation): every
+            # member's list is an update of one allocated list (the lattices differ by < skin/2)
+            if "list" not in self._templates:
+                self._templates["list"] = builder.allocate(s0.initial.position)
+                self._templates["update"] = compiler.jit(builder.update)
+            nbrs = self._templates["update"](s.initial.position, self._templates["list"])
+            if v is None:
+                return s.initial, nbrs
+            return s.initial, nbrs, jax.tree.map(jnp.zeros_like, _inexact(s.initial))
+
+        def compile_(carry, step):
+            if v is None:
+                return lambda c, st: (lambda out: ((out[0], out[1]), out[2:]))(value(theta, *c, *args(st)))
+
+            def chunk(c, st):
+                out, t_end = tangent(theta, v, c[0], c[2], c[1], *args(st))
+                return (out[0], out[1], t_end), out[2:]
+
+            return chunk
+
+        def check(start, end, report, step, attempt, counters):
+            f_step = int(report[0])
+            if builder.overflowed(end[1]) and not (attempt >= 1 and f_step >= 0):
+                return driver.Redo((start[0], builder.reallocate(start[1], extra_capacity=int(2 ** attempt)))
+                                   + tuple(start[2:]))
+            if f_step >= 0:
+                bad = np.flatnonzero(np.asarray(report[2]))
+                return driver.Fault(simulate.fault_message(f_step, s.dt, int(report[1]), bad, end[0], step * s.dt),
+                                    f_step, bad)
+            return None
+
+        def observe_carry(c):
+            if v is None:
+                return observe(theta, c[0])
+            obs, t_obs = observed(theta, v, c[0], c[2])
+            return {**obs, **{"d_" + k: t for k, t in t_obs.items()}}
+
+        def after_output(c, chunk, counters):
+            if v is not None and restart and (chunk + 1) % restart == 0:  # restarted tangents
+                return c[0], c[1], jax.tree.map(jnp.zeros_like, c[2])
+            return None
+
+        def series(times, records, snaps, meta):
+            out = {k: np.stack([np.asarray(r[k], float) for r in records]) for k in records[0]}
+            if meta["status"] != "complete":
+                return None
+            return out
+
+        return driver.Program(dt=s.dt, output_every=self.output_every, n_outputs=n_outputs,
+                              particles=int(np.sum(np.asarray(s.initial.active))), init=init, compile=compile_,
+                              check=check, observe=observe_carry, dataset=series, after_output=after_output)
 
     def raw_series(self, theta, member: int = 0, tangents=None, n_outputs=None, restart: int = 0):
         """(depth (T, P), front (T,)) on the output grid, unfiltered; with ``tangents``
         (P_theta, n) also their directional derivatives (forward mode, exact; with
-        ``restart`` > 0 the state's tangent is reset to zero every ``restart`` outputs)."""
+        ``restart`` > 0 the state's tangent is reset to zero every ``restart`` outputs).
+        Raises :class:`FaultError` where a run blows up."""
         n_outputs = n_outputs or self.n_outputs
-        s = self.setup(member)
-        theta = jnp.asarray(theta, s.dtype)
-        for extra in (0, 2, 4, 8, 16):
-            nbrs = self._neighbors(member, extra)
-            out = self._compiled(n_outputs, "value")(theta, s.initial, nbrs)
-            dep, front, ok, overflow = out
-            if not bool(overflow):
-                break
-        else:
-            raise FaultError("neighbour buffer still overflowing after re-allocation")
-        if not bool(ok):
-            raise FaultError(f"run blew up (non-finite state) at theta = {np.asarray(theta).tolist()}, "
-                             f"member {member}")
+        theta = jnp.asarray(theta, self.setup(member).dtype)
+
+        def run(v=None):
+            try:
+                out, _ = driver.run(self._program(theta, member, n_outputs, v, restart))
+            except driver.SimulationError as err:
+                raise FaultError(f"run blew up at theta = {np.asarray(theta).tolist()}, member {member}: {err}") \
+                    from None
+            return out
+
+        out = run()
         if tangents is None:
-            return np.asarray(dep, float), np.asarray(front, float)
-        fn = self._compiled(n_outputs, "jvp", restart)
+            return out["depth"], out["front_x"]
         d_dep, d_front = [], []
         for v in np.atleast_2d(tangents):
-            (_, _), (ddep, dfront) = fn(theta, jnp.asarray(v, s.dtype), s.initial, nbrs)
-            d_dep.append(np.asarray(ddep, float))
-            d_front.append(np.asarray(dfront, float))
-        return np.asarray(dep, float), np.asarray(front, float), np.stack(d_dep), np.stack(d_front)
+            t = run(jnp.asarray(v, theta.dtype))
+            d_dep.append(t["d_depth"])
+            d_front.append(t["d_front_x"])
+        return out["depth"], out["front_x"], np.stack(d_dep), np.stack(d_front)
 
     def to_observations(self, dep, front):
         """Filter the output-grid series in time and sample them at the observation rows (K,)."""

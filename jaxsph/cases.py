@@ -307,6 +307,17 @@ class Case:
                 raw.setdefault("physics", {})[k] = v
         return case_from_dict(raw, path=self.path)
 
+    def with_lattice(self, *, jitter: float | None = None, seed: int | None = None) -> "Case":
+        """A copy whose initial lattice has another ``jitter`` (fraction of d) or ``seed``
+        (validated): another realisation of the same case."""
+        raw = copy.deepcopy(self.raw)
+        part = raw.setdefault("particles", {})
+        if jitter is not None:
+            part["jitter"] = jitter
+        if seed is not None:
+            part["seed"] = seed
+        return case_from_dict(raw, path=self.path)
+
     @functools.cached_property
     def channel_geometry(self):
         """The :class:`jaxsph.channels.Channel` of a channel case, else None."""

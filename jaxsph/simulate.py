@@ -31,8 +31,31 @@ from .stepping import make_advance, make_step, scan_steps  # noqa: F401
 
 __all__ = ["FAULT_BEHIND_WALL", "FAULT_NONFINITE", "FAULT_OUTSIDE", "DT_TOLERANCE", "MAX_REALLOCATIONS",
            "Progress", "Setup", "SimulationError", "fault_check", "fault_message", "make_advance", "make_observe",
-           "make_step", "params_from_case", "program", "run", "scan_steps", "section_grid", "section_of", "setup",
+           "make_step", "observe_points", "depth_of", "params_from_case", "program", "run", "scan_steps", "section_grid", "section_of", "setup",
            "wall_capacity"]
+
+
+def depth_of(model):
+    """``depth(points, state, params) -> (P,)``: the water depth (m) at ``points`` (P, dim - 1)
+    from the kernel sums of Eqs. 10-11 (:func:`jaxsph.depth.depth_at`, the walls' kernel
+    volume included; a width-averaged model's particles at their section's local mass)."""
+    def depth(points, state: ParticleState, params: Params):
+        h = params.h_over_d * model.d
+        m_local = width_mod.local_mass(state.mass, state.position, model.section)
+        return depth_mod.depth_at(points, state.position, m_local, state.active, rho0=model.rho0, h=h,
+                                  dim=model.dim, walls=model.walls, d=model.d)
+
+    return depth
+
+
+def observe_points(setup_: Setup, points):
+    """Pure ``observe(state, params) -> {"depth": (P,), "front_x": ()}``: the depth at
+    ``points`` (P, >= dim - 1; their first dim - 1 coordinates, m) and the wave front (m)."""
+    model = setup_.model
+    pts = jnp.asarray(np.asarray(points)[:, : model.dim - 1], setup_.dtype)
+    depth = depth_of(model)
+    return lambda state, params: {"depth": depth(pts, state, params),
+                                  "front_x": depth_mod.wave_front(state.position[:, 0], state.active, model.d)}
 
 
 def make_observe(setup_: Setup):
@@ -52,11 +75,10 @@ def make_observe(setup_: Setup):
     sec = jnp.asarray(sec, setup_.dtype)
     inside = jnp.asarray(setup_.section_inside)
 
+    depth = depth_of(model)
+
     def observe(state: ParticleState, params: Params):
-        h = params.h_over_d * d
-        m_local = width_mod.local_mass(state.mass, state.position, model.section)
-        dep = lambda pts: depth_mod.depth_at(pts, state.position, m_local, state.active,
-                                             rho0=model.rho0, h=h, dim=dim, walls=model.walls, d=d)
+        dep = lambda pts: depth(pts, state, params)
         act = state.active
         m = jnp.where(act, state.mass, 0.0)
         front = depth_mod.wave_front(state.position[:, 0], act, d)
