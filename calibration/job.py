@@ -250,9 +250,9 @@ def _history_dataset(job: Job, history: list, result: FitResult | None, first=No
 
 
 def _dump(raw):
-    from jaxsph.cases import _dump_toml
+    from jaxsph.cases import dump_toml
 
-    return _dump_toml(raw)
+    return dump_toml(raw)
 
 
 def _history_from(ds) -> list:

@@ -354,7 +354,7 @@ class Case:
         return mode
 
     def to_toml(self) -> str:
-        return _dump_toml(self.raw)
+        return dump_toml(self.raw)
 
 
 def case_from_dict(raw: dict, path: str | None = None) -> Case:
@@ -599,7 +599,7 @@ def builtin_cases() -> dict[str, Path]:
     return {p.stem: p for p in found}
 
 
-def _dump_toml(raw: dict) -> str:
+def dump_toml(raw: dict) -> str:
     """Minimal TOML writer for case tables (provenance attribute of results)."""
     lines = []
 

@@ -254,7 +254,9 @@ def _plot(args) -> int:
         print(f"error: --out {out}: exists and is not a folder", file=sys.stderr)
         return 2
     try:
-        written = plot.plot_files(args.files, out, times=args.times, fmt=args.format)
+        from calibration.observations import load_csv
+
+        written = plot.plot_files(args.files, out, times=args.times, fmt=args.format, read_observations=load_csv)
     except (plot.PlotError, ObservationError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -268,11 +268,10 @@ def save(fig, path: Path) -> Path:
     return path
 
 
-def plot_files(paths, out_dir, *, times=None, fmt: str = "png") -> dict:
+def plot_files(paths, out_dir, *, times=None, fmt: str = "png", read_observations=None) -> dict:
     """Figures from result files (``*.nc``: runs or a fit) and observation CSVs (``*.csv``,
-    the calibration format): {name: written path}."""
-    from calibration import observations as obs_mod
-
+    read by ``read_observations``, e.g. :func:`calibration.observations.load_csv`, which
+    the command line passes): {name: written path}."""
     if fmt not in ("png", "pdf"):
         raise PlotError(f"--format {fmt}: accepted png, pdf")
     results, fits, observations = [], [], []
@@ -280,7 +279,10 @@ def plot_files(paths, out_dir, *, times=None, fmt: str = "png") -> dict:
         if not p.exists():
             raise PlotError(f"{p}: no such file")
         if p.suffix == ".csv":
-            observations.append(obs_mod.load_csv(p))
+            if read_observations is None:
+                raise PlotError(f"{p}: an observation file needs read_observations= (the calibration package's "
+                                "calibration.observations.load_csv)")
+            observations.append(read_observations(p))
         elif p.suffix == ".nc":
             from .io import ResultFileError, read_netcdf
 
