@@ -218,6 +218,7 @@ def rates(state: ParticleState, pairs, params: Params, model: Model, density_ste
     kappa = viscous_kappa(dim)
     x, v, m, act = state.position, state.velocity, state.mass, state.active
     dynamic = dim == 2 and width_mod.is_dynamic(model.section)
+    beta = None
     if dynamic:
         # width-averaged model: the fluid sums take each particle's mass per metre of its
         # local width, m / beta(x) (docs/physics.md, "Width in the dynamics")
@@ -226,11 +227,27 @@ def rates(state: ParticleState, pairs, params: Params, model: Model, density_ste
     rho0_state = state.density
     xc = [x[:, a] for a in range(dim)]
     vc = [v[:, a] for a in range(dim)]
-    eta2 = (0.1 * h) ** 2
     sets = [_PairGeometry(_PairAccess(p, n, act), xc, vc, m, h, dim, periodic_box) for p in _pair_sets(pairs)]
 
-    # Continuity, Eq. (5), and optional delta-SPH diffusion (Molteni & Colagrossi 2009).
-    rho = rho0_state
+    drho = _continuity(sets, rho0_state, v, x, params, model, h, beta)
+    g = jnp.asarray(model.gravity, dtype)
+    wgeom = walls_mod.wall_geometry(x, model.walls, h, dim, model.wall_capacity)
+    drho = jnp.where(act, drho + walls_mod.wall_density_rate(wgeom, v, rho0_state, model.walls), 0.0)
+    rho = _momentum_density(rho0_state, drho, density_step, wgeom, act, model)
+    p = eos.pressure(rho, model.rho0, model.c_s, model.gamma)
+    accel = _pair_momentum(sets, rho, p, m, wgeom, params, model, h, kappa)
+    accel = _boundary_accelerations(accel, wgeom, x, v, rho, p, g, params, model, h, kappa)
+    accel = accel + g + jnp.asarray(model.body_force, dtype)
+    accel = jnp.where(act[:, None], accel, 0.0)
+    return accel, drho, rho
+
+
+def _continuity(sets, rho, v, x, params: Params, model: Model, h, beta):
+    """The fluid's density rate (N,): Eq. (5) over the pairs, the delta-SPH diffusion
+    (Molteni & Colagrossi 2009) and, where the section width enters the dynamics (``beta``
+    not None), its stretching. The walls' part is added by the caller."""
+    dim = model.dim
+    eta2 = (0.1 * h) ** 2
     drho = 0.0
     for g_ in sets:
         gi, gj = g_.pa.gi, g_.pa.gj
@@ -243,20 +260,29 @@ def rates(state: ParticleState, pairs, params: Params, model: Model, density_ste
         to_i = jnp.where(g_.pa.valid, g_.m_j * div + diff * g_.m_j / rho_j, 0.0)
         to_j = jnp.where(g_.pa.valid, g_.m_i * div - diff * g_.m_i / rho_i, 0.0)
         drho = drho + g_.pa.sums([to_i], [to_j])[:, 0]
-    if dynamic:  # the section's stretching: d(rho b)/dt = -rho b div v
+    if beta is not None:  # the section's stretching: d(rho b)/dt = -rho b div v
         drho = drho - rho * v[:, 0] * width_mod.ratio_slope(model.section, x[:, 0]) / beta
-    g = jnp.asarray(model.gravity, dtype)
-    wgeom = walls_mod.wall_geometry(x, model.walls, h, dim, model.wall_capacity)
-    drho = jnp.where(act, drho + walls_mod.wall_density_rate(wgeom, v, rho, model.walls), 0.0)
+    return drho
+
+
+def _momentum_density(rho0_state, drho, density_step, wgeom, act, model: Model):
+    """The density the momentum equation uses (N,): advanced by ``density_step`` (the
+    step's dt, so that pressure and position are at the same time level), and at least
+    rho0 for a particle held at a wall's contact (a film thinner than d: no tension there,
+    its spreading would otherwise drive its density far below rho0)."""
     rho = rho0_state + density_step * drho
     if model.walls.count:
-        # a particle held at contact (walls.contact_velocity) is a film thinner than d:
-        # no tension there (its spreading would otherwise drive its density far below rho0)
         contact = jnp.min(wgeom.distance, -1) < 1.5 * walls_mod.CONTACT_FRACTION * model.d
         rho = jnp.where(contact & act, jnp.maximum(rho, model.rho0), rho)
-    p = eos.pressure(rho, model.rho0, model.c_s, model.gamma)
+    return rho
 
-    # Momentum, Eq. (4): pressure and viscous parts of one antisymmetric pair vector.
+
+def _pair_momentum(sets, rho, p, m, wgeom, params: Params, model: Model, h, kappa):
+    """The pairs' acceleration (N, D), Eq. (4): pressure and eddy viscosity (Eq. 8) of one
+    antisymmetric pair vector; along walls only the pressure-difference part is restored
+    (the truncation part is what the walls' normal terms balance)."""
+    dim = model.dim
+    eta2 = (0.1 * h) ** 2
     p_over = p / rho**2
     force = 0.0
     for g_ in sets:
@@ -283,9 +309,13 @@ def rates(state: ParticleState, pairs, params: Params, model: Model, density_ste
         # part -2 p_i/rho_i^2 sum_j m_j grad W is what the walls' normal terms balance.
         trunc = -2.0 * p_over[:, None] * force[:, 2 * dim:]
         accel_p = trunc + walls_mod.tangential_wall_support(accel_p - trunc, wgeom, model.walls)
-    accel = accel_p + force[:, dim:2 * dim]
+    return accel_p + force[:, dim:2 * dim]
 
-    # Non-discrete walls and 2-D side walls.
+
+def _boundary_accelerations(accel, wgeom, x, v, rho, p, g, params: Params, model: Model, h, kappa):
+    """``accel`` plus the non-discrete walls' terms (pressure and Eq. 9 friction) and, in
+    the 2-D model, the side walls' friction (:func:`jaxsph.width.side_wall_friction`)."""
+    dim = model.dim
     wa = walls_mod.wall_acceleration(
         wgeom, v, rho, p, model.walls, d=model.d, dim=dim, gravity=g,
         bvis=params.bvis, nu_laminar=params.nu_laminar, kappa=kappa,
@@ -296,7 +326,4 @@ def rates(state: ParticleState, pairs, params: Params, model: Model, density_ste
         accel = accel + width_mod.side_wall_friction(
             v, b, mode=model.side_walls, h=h, d=model.d, h_over_d_max=model.h_over_d_max, bvis=params.bvis,
             nu_laminar=params.nu_laminar, kappa3=viscous_kappa(3), velocity_eps=model.velocity_eps)
-
-    accel = accel + g + jnp.asarray(model.body_force, dtype)
-    accel = jnp.where(act[:, None], accel, 0.0)
-    return accel, drho, rho
+    return accel
