@@ -230,7 +230,7 @@ def make_coupled_step(cs_: CoupledSetup):
 
     def step_fn(cs, nb2, nb3, params, moving=True):
         """One coupled step; ``moving`` False: the zero-length step (the rates at the state,
-        nothing moves, no exchange; :func:`jaxsph.simulate.scan_steps`)."""
+        nothing moves, no exchange; :func:`jaxsph.stepping.scan_steps`)."""
         two, nb2 = step2(cs.two, nb2, params, moving)
         three, nb3 = step3(cs.three, nb3, params, moving)
         cs = cs.replace(two=two, three=three)
