@@ -193,17 +193,6 @@ class Problem:
 
             return chunk
 
-        def check(start, end, report, step, attempt, counters):
-            f_step = int(report[0])
-            if builder.overflowed(end[1]) and not (attempt >= 1 and f_step >= 0):
-                return driver.Redo((start[0], builder.reallocate(start[1], extra_capacity=int(2 ** attempt)))
-                                   + tuple(start[2:]))
-            if f_step >= 0:
-                bad = np.flatnonzero(np.asarray(report[2]))
-                return driver.Fault(simulate.fault_message(f_step, s.dt, int(report[1]), bad, end[0], step * s.dt),
-                                    f_step, bad)
-            return None
-
         def observe_carry(c):
             if v is None:
                 return observe(theta, c[0])
@@ -215,15 +204,14 @@ class Problem:
                 return c[0], c[1], jax.tree.map(jnp.zeros_like, c[2])
             return None
 
-        def series(times, records, snaps, meta):
-            out = {k: np.stack([np.asarray(r[k], float) for r in records]) for k in records[0]}
+        def series(times, records, snaps, meta):  # a run that stopped raises: no partial series
             if meta["status"] != "complete":
                 return None
-            return out
+            return {k: np.stack([np.asarray(r[k], float) for r in records]) for k in records[0]}
 
         return driver.Program(dt=s.dt, output_every=self.output_every, n_outputs=n_outputs,
                               particles=int(np.sum(np.asarray(s.initial.active))), init=init, compile=compile_,
-                              check=check, observe=observe_carry, dataset=series, after_output=after_output)
+                              check=simulate.check_chunk(builder, s.dt), observe=observe_carry, dataset=series, after_output=after_output)
 
     def raw_series(self, theta, member: int = 0, tangents=None, n_outputs=None, restart: int = 0):
         """(depth (T, P), front (T,)) on the output grid, unfiltered; with ``tangents``

@@ -1,7 +1,7 @@
 """Neighbour search behind one small interface, built on jax-md's neighbour-list types.
 
-A builder (:class:`CellListNeighbors`, the default; :class:`JaxMDNeighbors`, jax-md's
-own) has
+A builder (a :class:`Builder`: :class:`CellListNeighbors`, the default;
+:class:`JaxMDNeighbors`, jax-md's own) has
 
 - ``allocate(position, extra_capacity=0) -> NeighborList``: host side, sizes the buffers;
 - ``reallocate(neighbors, extra_capacity)``: host side, a larger list built where
@@ -88,8 +88,24 @@ def wrap(position, domain: Domain):
     return jnp.where(jnp.asarray(domain.periodic), wrapped, position)
 
 
+class Builder:
+    """What every neighbour builder shares (the interface of the module docstring): the
+    overflow flag of its lists, and no restoring from arrays unless it says so."""
+
+    restorable = False
+
+    @staticmethod
+    def overflowed(neighbors) -> bool:
+        """Whether ``neighbors`` lost pairs (host side, after a chunk)."""
+        return overflowed(neighbors)
+
+    def restore(self, arrays: dict, dtype):
+        raise ValueError(f"{type(self).__name__}: its lists cannot be restored from a restart file; "
+                         "use the 'cells' neighbour builder")
+
+
 @dataclasses.dataclass(frozen=True)
-class JaxMDNeighbors:
+class JaxMDNeighbors(Builder):
     """jax-md cell-list neighbour builder (OrderedSparse).
 
     cutoff: interaction radius (m), 2 h_max.  skin: Verlet skin (m); the list holds
@@ -130,16 +146,7 @@ class JaxMDNeighbors:
         """The list's (2, M) pair indices (see :func:`pairs`)."""
         return neighbors.idx
 
-    @staticmethod
-    def overflowed(neighbors) -> bool:
-        """Whether ``neighbors`` lost pairs (host side, after a chunk)."""
-        return overflowed(neighbors)
-
-    restorable = False  # jax-md's list carries functions made at allocation: not restored from arrays
-
-    def restore(self, arrays: dict, dtype):
-        raise ValueError("the jax-md neighbour builder's lists cannot be restored from a restart file; "
-                         "use the 'cells' builder")
+    # not restorable (Builder.restorable): jax-md's list carries functions made at allocation
 
 
 # Rows are sized about the mean row, not the longest: a flowing set's longest row is 1.5-2x its
@@ -232,7 +239,7 @@ def _cell_order(cid, n_cells: int):
 
 
 @dataclasses.dataclass(frozen=True)
-class CellListNeighbors:
+class CellListNeighbors(Builder):
     """Cell-list builder of our own, pure JAX (jit, GPU), returning jax-md's
     ``NeighborList`` in the ``OrderedSparse`` format with exactly the pair set of
     jax-md's builder for the same cutoff + skin (tested).
@@ -638,11 +645,6 @@ class CellListNeighbors:
         lo, hi = (neighbors.idx[k, :n * width].reshape(n, width) for k in (0, 1))
         row = jnp.arange(n, dtype=lo.dtype)[:, None]
         return PairRows(jnp.where(lo < n, lo + hi - row, n), neighbors.idx[:, n * width:])
-
-    @staticmethod
-    def overflowed(neighbors) -> bool:
-        """Whether ``neighbors`` lost pairs (host side, after a chunk)."""
-        return overflowed(neighbors)
 
     restorable = True  # a list is its arrays (list_arrays) and this builder (restore)
 

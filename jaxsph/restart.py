@@ -147,9 +147,9 @@ def load(path, *, state_template, builders: dict, case_toml: str, params: dict):
     import jax
 
     dtype = next(leaf.dtype for leaf in jax.tree_util.tree_leaves(state) if leaf.dtype.kind == "f")
-    keys = ("idx", "reference_position", "error", "cell_list_capacity", "max_occupancy")
     try:
-        lists = {name: b.restore({key: z[f"{name}_{key}"] for key in keys}, dtype) for name, b in builders.items()}
+        lists = {name: b.restore({key[len(name) + 1:]: z[key] for key in z.files if key.startswith(name + "_")}, dtype)
+                 for name, b in builders.items()}
     except KeyError as err:
         raise RestartError(f"restart file lacks {err}: written by another model or version") from None
     times = [float(t) for t in z["times"]]

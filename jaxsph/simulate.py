@@ -30,7 +30,7 @@ from .state import ParticleState, Params
 from .stepping import make_advance, make_step, scan_steps  # noqa: F401
 
 __all__ = ["FAULT_BEHIND_WALL", "FAULT_NONFINITE", "FAULT_OUTSIDE", "DT_TOLERANCE", "MAX_REALLOCATIONS",
-           "Progress", "Setup", "SimulationError", "fault_check", "fault_message", "make_advance", "make_observe",
+           "Progress", "Setup", "SimulationError", "check_chunk", "fault_check", "fault_message", "make_advance", "make_observe",
            "make_step", "observe_points", "depth_of", "params_from_case", "program", "run", "scan_steps", "section_grid", "section_of", "setup",
            "wall_capacity"]
 
@@ -102,6 +102,24 @@ def make_observe(setup_: Setup):
     return compiler.jit(observe)
 
 
+def check_chunk(builder, dt: float):
+    """The driver's ``check`` of a chunk of :func:`make_advance` whose carry starts with
+    (state, neighbour list) (further items pass through): an overflowed list is re-allocated
+    where it was built and the chunk redone; a fault stops the run with its diagnostic."""
+    def check(start, end, report, step, attempt, counters):
+        f_step = int(report[0])
+        if builder.overflowed(end[1]) and not (attempt >= 1 and f_step >= 0):
+            # the chunk's pairs were incomplete: re-size where the list was built and redo it (a fault
+            # that survives a re-allocation is real: NaN positions also overflow the cell list)
+            nbrs = builder.reallocate(start[1], extra_capacity=int(2 ** attempt))
+            return driver.Redo((start[0], nbrs, *start[2:]))
+        if f_step >= 0:
+            bad = np.flatnonzero(np.asarray(report[2]))
+            return driver.Fault(fault_message(f_step, dt, int(report[1]), bad, end[0], step * dt), f_step, bad)
+        return None
+
+    return check
+
 
 def program(s: Setup, *, snapshots: bool = False) -> driver.Program:
     """The run of ``s`` as the driver takes it: the carry is (state, neighbour list)."""
@@ -126,17 +144,6 @@ def program(s: Setup, *, snapshots: bool = False) -> driver.Program:
 
         return chunk
 
-    def check(start, end, report, step, attempt, counters):
-        f_step = int(report[0])
-        if builder.overflowed(end[1]) and not (attempt >= 1 and f_step >= 0):
-            # the chunk's pairs were incomplete: re-size where the list was built and redo it (a fault
-            # that survives a re-allocation is real: NaN positions also overflow the cell list)
-            return driver.Redo((start[0], builder.reallocate(start[1], extra_capacity=int(2 ** attempt))))
-        if f_step >= 0:
-            bad = np.flatnonzero(np.asarray(report[2]))
-            return driver.Fault(fault_message(f_step, s.dt, int(report[1]), bad, end[0], step * s.dt), f_step, bad)
-        return None
-
     def snapshot(carry):
         st = carry[0]
         return jax.device_get({"position": st.position, "velocity": st.velocity, "density": st.density,
@@ -156,7 +163,7 @@ def program(s: Setup, *, snapshots: bool = False) -> driver.Program:
         template=s.initial, case_toml=s.case.to_toml(), params=params.as_dict())
     return driver.Program(dt=s.dt, output_every=s.output_every, n_outputs=s.n_outputs,
                           particles=int(np.sum(np.asarray(s.initial.active))), init=init, compile=compile_,
-                          check=check, observe=lambda c: observe(c[0], params), dataset=dataset,
+                          check=check_chunk(builder, s.dt), observe=lambda c: observe(c[0], params), dataset=dataset,
                           snapshot=snapshot if snapshots else None, finish=finish, restart=restartable)
 
 
