@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import compiler, friction as friction_mod, saint_venant as sv
+from jaxsph import compiler, friction as friction_mod, precision, saint_venant as sv
 
 from .rollout import gaussian_filter_matrix, interpolation_matrix
 
@@ -72,34 +72,41 @@ class _OneD:
         sigma = np.where(np.isfinite(obs.sigma), obs.sigma, sigma_floor)
         y = problem.filtered_observations()
         dtype = s.initial.area.dtype
-        # the same filter and sampling as the SPH predictions (calibration.rollout.Problem)
-        op = jnp.asarray(interpolation_matrix(t, obs.time) @ gaussian_filter_matrix(t, problem.tau), dtype)
-        advance = sv.make_advance(s, every)
-        xc = jnp.asarray(s.grid.x, dtype)
-        b = jnp.asarray(s.grid.width, dtype)
-        if obs.kind == "depth":
-            pts, index = obs.points()
-            px = jnp.asarray(pts[:, 0], dtype)
-            rows = jnp.asarray(index)
-            pick = lambda st: jnp.interp(px, xc, st.area / b)
-        else:
-            rows, observe = None, sv.make_observe(s)
-            pick = lambda st: observe(st)["front_x"]
+        with precision.scope(dtype):  # the constants below hold the run's precision
+            # the same filter and sampling as the SPH predictions (calibration.rollout.Problem)
+            op = jnp.asarray(interpolation_matrix(t, obs.time) @ gaussian_filter_matrix(t, problem.tau), dtype)
+            advance = sv.make_advance(s, every)
+            xc = jnp.asarray(s.grid.x, dtype)
+            b = jnp.asarray(s.grid.width, dtype)
+            if obs.kind == "depth":
+                pts, index = obs.points()
+                px = jnp.asarray(pts[:, 0], dtype)
+                rows = jnp.asarray(index)
+                pick = lambda st: jnp.interp(px, xc, st.area / b)
+            else:
+                rows, observe = None, sv.make_observe(s)
+                pick = lambda st: observe(st)["front_x"]
 
-        def residual(log_bvis):
-            coef = jnp.exp(jnp.asarray(log_bvis, dtype))
+            def residual(log_bvis):
+                coef = jnp.exp(jnp.asarray(log_bvis, dtype))
 
-            def body(st, _):
-                st, _ = advance(st, coef)
-                return st, pick(st)
+                def body(st, _):
+                    st, _ = advance(st, coef)
+                    return st, pick(st)
 
-            _, series = jax.lax.scan(body, s.initial, None, length=n_out)
-            series = jnp.concatenate([pick(s.initial)[None], series], 0)  # (T, P) or (T,)
-            at = op @ series
-            pred = at[jnp.arange(obs.size), rows] if rows is not None else at
-            return (pred - jnp.asarray(y, dtype)) / jnp.asarray(sigma, dtype)
+                _, series = jax.lax.scan(body, s.initial, None, length=n_out)
+                series = jnp.concatenate([pick(s.initial)[None], series], 0)  # (T, P) or (T,)
+                at = op @ series
+                pred = at[jnp.arange(obs.size), rows] if rows is not None else at
+                return (pred - jnp.asarray(y, dtype)) / jnp.asarray(sigma, dtype)
 
-        self.residual = compiler.jit(residual)
+        compiled = compiler.jit(residual)
+
+        def in_precision(log_bvis):
+            with precision.scope(dtype):
+                return compiled(log_bvis)
+
+        self.residual = in_precision
 
 
 def oned_first_guess(problems, *, lower: float, upper: float, sigma_floor: float = 0.001,

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import cases as cases_mod, compiler, driver, simulate
+from jaxsph import cases as cases_mod, compiler, driver, precision, simulate
 from jaxsph.state import Params
 
 from .observations import Observations
@@ -209,7 +209,7 @@ class Problem:
                 return None
             return {k: np.stack([np.asarray(r[k], float) for r in records]) for k in records[0]}
 
-        return driver.Program(dt=s.dt, output_every=self.output_every, n_outputs=n_outputs,
+        return driver.Program(dt=s.dt, output_every=self.output_every, n_outputs=n_outputs, dtype=s.dtype,
                               particles=int(np.sum(np.asarray(s.initial.active))), init=init, compile=compile_,
                               check=simulate.check_chunk(builder, s.dt), observe=observe_carry, dataset=series, after_output=after_output)
 
@@ -218,6 +218,10 @@ class Problem:
         (P_theta, n) also their directional derivatives (forward mode, exact; with
         ``restart`` > 0 the state's tangent is reset to zero every ``restart`` outputs).
         Raises :class:`FaultError` where a run blows up."""
+        with precision.scope(self.setup(member).dtype):
+            return self._raw_series(theta, member, tangents, n_outputs, restart)
+
+    def _raw_series(self, theta, member, tangents, n_outputs, restart):
         n_outputs = n_outputs or self.n_outputs
         theta = jnp.asarray(theta, self.setup(member).dtype)
 

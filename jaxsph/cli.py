@@ -111,8 +111,6 @@ def saint_venant_error():
 
 
 def _run(args) -> int:
-    import jax
-
     from . import cases, io, simulate
 
     case = cases.load_case(args.case)
@@ -130,8 +128,6 @@ def _run(args) -> int:
         raise cases.CaseError("--dx: only for --model 1d (the SPH models take --d)")
     case = cases.case_from_dict(raw, path=case.path).with_overrides(
         d=args.d, t_end=args.t_end, dimensions=dims, avis=args.avis, bvis=args.bvis, h_over_d=args.h_over_d)
-    if case.time["precision"] == "float64":
-        jax.config.update("jax_enable_x64", True)
     if args.model == "1d":
         from . import saint_venant
 

@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import cases as cases_mod, compiler
+from . import cases as cases_mod, compiler, precision
 from . import collapse, coupling, depth as depth_mod, driver, faults, io, kernels, neighbors as nb_mod, simulate, stepping
 from .state import Params
 
@@ -103,6 +103,11 @@ def setup_coupled(case: cases_mod.Case, params: Params | None = None, *,
     initial_capacity3: slots of the 3-D buffer at the start (default: what the first
     output interval needs, :func:`slots_wanted`); the run resizes it to its content.
     """
+    with precision.scope(case.time["precision"]):
+        return _setup_coupled(case, params, initial_capacity3)
+
+
+def _setup_coupled(case, params, initial_capacity3):
     xi = case.coupling["x_interface"]
     if xi is None:
         raise cases_mod.CaseError("--model coupled needs coupling.x_interface (m) in the case: where the 2-D model "
@@ -436,6 +441,11 @@ def program(cs_: CoupledSetup) -> driver.Program:
     it runs out of free slots within a chunk (the chunk is redone) and before the next
     interval's water arrives, and shrinks once the reach drains, where that saves more than
     a compilation (``buffer_resizes_3d``)."""
+    with precision.scope(cs_.three.dtype):
+        return _program(cs_)
+
+
+def _program(cs_):
     case, params = cs_.case, cs_.params
     s2, s3, iface, ret = cs_.two, cs_.three, cs_.iface, cs_.ret
     observe = make_observe(cs_)
@@ -559,7 +569,7 @@ def program(cs_: CoupledSetup) -> driver.Program:
         join=lambda st, lists, counters: (st, lists["nb2"], lists["nb3"]),
         template=start_carry[0], case_toml=case.to_toml(), params=params.as_dict())
     return driver.Program(
-        dt=cs_.dt, output_every=cs_.output_every, n_outputs=cs_.n_outputs,
+        dt=cs_.dt, output_every=cs_.output_every, n_outputs=cs_.n_outputs, dtype=cs_.three.dtype,
         particles=int(np.sum(np.asarray(s2.initial.active))), init=lambda: start_carry, compile=compile_,
         check=check, observe=lambda c: observe(c[0], params),
         dataset=lambda times, records, snaps, meta: _dataset(cs_, times, records, meta, snaps),

@@ -28,7 +28,7 @@ from typing import Any, Callable
 import jax
 import numpy as np
 
-from . import restart
+from . import precision, restart
 
 MAX_REALLOCATIONS = 8
 
@@ -100,6 +100,8 @@ class Program:
     finish(ds, carry) -> ds: attributes and warnings of a completed run.
     counters: integer counters of the run besides ``reallocations`` (recorded in meta and
     restart files), updated by the hooks.
+    unit: what ``particles`` counts, for the progress line. dtype: the run's floating-point
+    precision (:func:`jaxsph.precision.scope` holds around the whole run; None: float32).
     """
 
     dt: float
@@ -117,6 +119,7 @@ class Program:
     restart: Restartable | None = None
     counters: tuple = ()
     unit: str = "particle"
+    dtype: Any = None
 
     @property
     def n_steps(self) -> int:
@@ -159,6 +162,11 @@ def run(program: Program, *, progress: bool = False, checkpoint=None, resume: bo
     Raises :class:`SimulationError` on a fault, on a buffer that keeps overflowing and on an
     interruption (KeyboardInterrupt), with the outputs so far in ``.partial``.
     """
+    with precision.scope(program.dtype):
+        return _run(program, progress, checkpoint, resume)
+
+
+def _run(program, progress, checkpoint, resume):
     p = program
     rs = p.restart
     counters = {"reallocations": 0, **{name: 0 for name in p.counters}}

@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import cases as cases_mod, compiler, driver, friction as friction_mod
+from . import cases as cases_mod, compiler, driver, friction as friction_mod, precision
 
 DRY_DEPTH_FRACTION = 1e-6  # a cell shallower than this fraction of the largest depth is dry (u = 0)
 FRONT_DEPTH_FRACTION = 1e-3  # front_x: the downstream-most face of a cell deeper than this fraction of H
@@ -191,9 +191,8 @@ def setup(case: cases_mod.Case | str, *, dx: float | None = None, friction=None)
     output_every = max(1, int(round(case.time["output_interval"] / dt)))
     n_outputs = max(1, int(np.ceil(case.time["t_end"] / (output_every * dt) - 1e-9)))
     dtype = jnp.float64 if case.time["precision"] == "float64" else jnp.float32
-    if dtype == jnp.float64 and not jax.config.jax_enable_x64:
-        jax.config.update("jax_enable_x64", True)
-    init = State(jnp.asarray(grid.width * h, dtype), jnp.zeros(grid.x.size, dtype), jnp.zeros((), dtype))
+    with precision.scope(dtype):
+        init = State(jnp.asarray(grid.width * h, dtype), jnp.zeros(grid.x.size, dtype), jnp.zeros((), dtype))
     lo, hi = case.output["profile_x"] or (case.domain["x"] if case.channel_geometry is None
                                            else (grid.faces[0], grid.faces[-1]))
     names, gxy = cases_mod.gauge_positions(case)
@@ -356,6 +355,11 @@ class OneDError(driver.SimulationError):
 def program(s: Setup) -> driver.Program:
     """The 1-D run of ``s`` as the driver takes it: the carry is the 1-D state; a chunk that
     ends non-finite or above MAX_COURANT is a fault."""
+    with precision.scope(s.initial.area.dtype):
+        return _program(s)
+
+
+def _program(s):
     advance = make_advance(s, s.output_every)
     observe = make_observe(s)
     coefficient = jnp.asarray(s.friction.coefficient, s.initial.area.dtype)
@@ -381,6 +385,7 @@ def program(s: Setup) -> driver.Program:
                             worst[0], meta["status"])
 
     return driver.Program(dt=s.dt, output_every=s.output_every, n_outputs=s.n_outputs, particles=s.grid.x.size,
+                          dtype=s.initial.area.dtype,
                           init=lambda: s.initial, compile=compile_, check=check, observe=observe,
                           dataset=dataset, unit="cell")
 

@@ -5,12 +5,11 @@ from __future__ import annotations
 import dataclasses
 from typing import Callable
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from . import cases as cases_mod, eos, forces, integrator, kernels, lattice, neighbors as nb_mod
-from . import walls as walls_mod, width as width_mod
+from . import precision, walls as walls_mod, width as width_mod
 from .state import ParticleState, Params, check_params
 
 
@@ -86,13 +85,17 @@ def setup(case: cases_mod.Case, params: Params | None = None, *, h_over_d_max: f
     coupled model's 2-D set keeps masses per unit width: False; its side walls still
     follow b(x)).
     """
+    with precision.scope(case.time["precision"]):
+        return _setup(case, params, h_over_d_max=h_over_d_max, builder_factory=builder_factory, dt=dt,
+                      channel=channel, capacity=capacity, width_dynamics=width_dynamics)
+
+
+def _setup(case, params, *, h_over_d_max, builder_factory, dt, channel, capacity, width_dynamics):
     params = params_from_case(case) if params is None else params
     check_params(params)
     dim, d = case.dimensions, case.d
     ph = case.physics
     dtype = jnp.float64 if case.time["precision"] == "float64" else jnp.float32
-    if dtype == jnp.float64 and not jax.config.jax_enable_x64:
-        jax.config.update("jax_enable_x64", True)
     g = ph["gravity"]
     h_max_fluid = case.max_fluid_height
     c_s = ph["sound_speed"] or eos.default_sound_speed(g, h_max_fluid)

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import cases as cases_mod, compiler
+from . import cases as cases_mod, compiler, precision
 from . import depth as depth_mod, driver, width as width_mod
 from .driver import MAX_REALLOCATIONS, Progress, SimulationError  # noqa: F401  (the model's interface)
 from .faults import FAULT_BEHIND_WALL, FAULT_NONFINITE, FAULT_OUTSIDE, fault_check, fault_message  # noqa: F401
@@ -123,6 +123,11 @@ def check_chunk(builder, dt: float):
 
 def program(s: Setup, *, snapshots: bool = False) -> driver.Program:
     """The run of ``s`` as the driver takes it: the carry is (state, neighbour list)."""
+    with precision.scope(s.dtype):
+        return _program(s, snapshots)
+
+
+def _program(s, snapshots):
     params = s.params
     advance = make_advance(s.model, s.domain, s.builder, s.dt, s.output_every)
     observe = make_observe(s)
@@ -161,7 +166,7 @@ def program(s: Setup, *, snapshots: bool = False) -> driver.Program:
     restartable = driver.Restartable(
         builders={"nb": builder}, split=lambda c: (c[0], {"nb": c[1]}), join=lambda st, lists, counters: (st, lists["nb"]),
         template=s.initial, case_toml=s.case.to_toml(), params=params.as_dict())
-    return driver.Program(dt=s.dt, output_every=s.output_every, n_outputs=s.n_outputs,
+    return driver.Program(dt=s.dt, output_every=s.output_every, n_outputs=s.n_outputs, dtype=s.dtype,
                           particles=int(np.sum(np.asarray(s.initial.active))), init=init, compile=compile_,
                           check=check_chunk(builder, s.dt), observe=lambda c: observe(c[0], params), dataset=dataset,
                           snapshot=snapshot if snapshots else None, finish=finish, restart=restartable)
