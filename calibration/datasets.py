@@ -9,8 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxsph import observations as raw_obs
-from jaxsph.cases import data_dir
+from jaxsph import data_dir, observations as raw_obs
 
 from .observations import Observations, load_csv, write_csv
 

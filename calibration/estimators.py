@@ -121,7 +121,8 @@ class EnsembleDifference(_Estimator):
         sp = problem.space
         return np.minimum(self.rel_step * np.abs(theta), 0.49 * np.minimum(theta - sp.lower, sp.upper - theta))
 
-    def _probes(self, problem, theta):
+    def probes(self, problem, theta):
+        """The central-difference pairs at ``theta``: (theta + h e_k, theta - h e_k, h_k) per parameter k."""
         theta = np.asarray(theta, float)
         h = self.steps(problem, theta)
         for k in range(theta.size):
@@ -131,7 +132,7 @@ class EnsembleDifference(_Estimator):
 
     def runs(self, index, problem, theta):
         out = self.value_runs(index, problem, theta)
-        for plus, minus, _ in self._probes(problem, theta):
+        for plus, minus, _ in self.probes(problem, theta):
             out += self.value_runs(index, problem, plus) + self.value_runs(index, problem, minus)
         return out
 
@@ -139,7 +140,7 @@ class EnsembleDifference(_Estimator):
         m = self.members
         ys = np.stack(results[:m])
         diffs = []
-        for k, (_, _, h) in enumerate(self._probes(problem, theta)):
+        for k, (_, _, h) in enumerate(self.probes(problem, theta)):
             plus = np.stack(results[m * (1 + 2 * k): m * (2 + 2 * k)])
             minus = np.stack(results[m * (2 + 2 * k): m * (3 + 2 * k)])
             diffs.append((plus - minus) / (2 * h))

@@ -23,7 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import compiler, friction as friction_mod, precision, saint_venant as sv
+import jaxsph
+from jaxsph import precision, saint_venant as sv
 
 from .rollout import gaussian_filter_matrix, interpolation_matrix
 
@@ -61,7 +62,7 @@ class _OneD:
     def __init__(self, problem, sigma_floor, dx):
         case = problem.case
         base = problem.base
-        law = friction_mod.eddy_viscosity(float(base.bvis), h_over_d=float(base.h_over_d), d=case.d,
+        law = jaxsph.eddy_viscosity(float(base.bvis), h_over_d=float(base.h_over_d), d=case.d,
                                           model=_model_of(case), side_walls=case.side_walls)
         s = sv.setup(case, dx=dx, friction=law)
         interval = float(problem.t_grid[1] - problem.t_grid[0]) if problem.t_grid.size > 1 else s.dt
@@ -100,7 +101,7 @@ class _OneD:
                 pred = at[jnp.arange(obs.size), rows] if rows is not None else at
                 return (pred - jnp.asarray(y, dtype)) / jnp.asarray(sigma, dtype)
 
-        compiled = compiler.jit(residual)
+        compiled = jaxsph.jit(residual)
 
         def in_precision(log_bvis):
             with precision.scope(dtype):

@@ -40,8 +40,7 @@ import numpy as np
 import xarray as xr
 
 import jaxsph
-from jaxsph import io as io_mod
-from jaxsph.cases import read_toml
+from jaxsph import read_toml
 
 from . import datasets
 from .estimators import EnsembleDifference, ForwardMode, RestartedTangents
@@ -144,7 +143,7 @@ def job_from_dict(raw: dict, base_dir: Path | None = None) -> Job:
             if "precision" in entry:
                 r = case.raw
                 r["time"]["precision"] = entry["precision"]
-                case = jaxsph.cases.case_from_dict(r, path=case.path)
+                case = jaxsph.case_from_dict(r, path=case.path)
         except jaxsph.CaseError as err:
             raise JobError(f"cases[{k}]: {err}") from None
         ref = entry["observations"]
@@ -250,9 +249,7 @@ def _history_dataset(job: Job, history: list, result: FitResult | None, first=No
 
 
 def _dump(raw):
-    from jaxsph.cases import dump_toml
-
-    return dump_toml(raw)
+    return jaxsph.dump_toml(raw)
 
 
 def _history_from(ds) -> list:
@@ -270,8 +267,8 @@ def _resumed(job: Job, out: Path) -> xr.Dataset:
     """The fit stored in ``out``, checked to be this job's: refused if it is not a calibration
     result or was written by another job (its stored job differs)."""
     try:
-        ds = io_mod.read_netcdf(out)
-    except io_mod.ResultFileError as err:
+        ds = jaxsph.read_netcdf(out)
+    except jaxsph.ResultFileError as err:
         raise JobError(f"--resume: {err}") from None
     if "loss" not in ds or "iteration" not in ds.dims:
         raise JobError(f"--resume: {out} is not a calibration result (no loss history): give the fit's own file")
@@ -321,7 +318,7 @@ def run_job(job: Job, out, *, resume: bool = False, progress: bool = True) -> Fi
 
     def callback(it):
         log.append(it)
-        io_mod.write_netcdf(_history_dataset(job, log, None, first), out)
+        jaxsph.write_netcdf(_history_dataset(job, log, None, first), out)
 
     opt = job.optimizer
     kind = opt.get("kind", "levenberg-marquardt")
@@ -344,5 +341,5 @@ def run_job(job: Job, out, *, resume: bool = False, progress: bool = True) -> Fi
                                tol=float(opt.get("tol", 1e-4)), **multi, **common)
     finally:
         runner.executor.close()
-    io_mod.write_netcdf(_history_dataset(job, result.history, result, first), out)
+    jaxsph.write_netcdf(_history_dataset(job, result.history, result, first), out)
     return result

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from jaxsph.state import PARAM_RANGES, Params
+from jaxsph import PARAM_RANGES, Params
 
 CALIBRATABLE = ("avis", "bvis", "h_over_d")
 

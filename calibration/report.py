@@ -89,7 +89,7 @@ def _ensemble_gradient(est: EnsembleDifference, pr, theta, runner, y_obs, sigma)
     res = runner(est.runs(0, pr, theta))
     m = est.members
     ys = np.stack(res[:m])
-    probes = list(est._probes(pr, theta))
+    probes = list(est.probes(pr, theta))
     diffs = np.stack([(np.stack(res[m * (1 + 2 * k): m * (2 + 2 * k)])
                        - np.stack(res[m * (2 + 2 * k): m * (3 + 2 * k)])) / (2 * h)
                       for k, (_, _, h) in enumerate(probes)], -1)  # (M, K, P)
@@ -159,7 +159,7 @@ def _difference_gradient(est: EnsembleDifference, pr, theta, runner, y_obs, sigm
     members' mean, and its jackknife standard error over the members."""
     m = est.members
     g, se = np.zeros(theta.size), np.zeros(theta.size)
-    for k, (plus, minus, h) in enumerate(est._probes(pr, theta)):
+    for k, (plus, minus, h) in enumerate(est.probes(pr, theta)):
         yp = np.stack(runner(est.value_runs(0, pr, plus)))
         ym = np.stack(runner(est.value_runs(0, pr, minus)))
         g[k] = theta[k] * (_loss(yp, y_obs, sigma) - _loss(ym, y_obs, sigma)) / (2 * h)

@@ -22,8 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import cases as cases_mod, compiler, driver, precision, simulate
-from jaxsph.state import Params
+import jaxsph
+from jaxsph import Params, precision
 
 from .observations import Observations
 from .parameters import ParameterSpace
@@ -73,7 +73,7 @@ class Problem:
     the prediction grid. jitter: lattice jitter (fraction of d) of the members.
     """
 
-    case: cases_mod.Case
+    case: jaxsph.Case
     space: ParameterSpace
     observations: Observations
     tau: float = 0.05
@@ -86,10 +86,10 @@ class Problem:
         self.token = self.token or uuid.uuid4().hex
         _REBUILT.setdefault(self.token, self)
         self.observations.validate_for(self.case)
-        self.base = self.base or simulate.params_from_case(self.case)
+        self.base = self.base or jaxsph.params_from_case(self.case)
         corners = self.space.bound_corners(self.base)
         hd_max = self.space.h_over_d_max or float(self.base.h_over_d)
-        dts = [simulate.setup(self.case, p, h_over_d_max=hd_max).dt for p in corners]
+        dts = [jaxsph.setup(self.case, p, h_over_d_max=hd_max).dt for p in corners]
         self.dt = min(dts)
         self.h_over_d_max = hd_max
         self._setups = {}
@@ -122,7 +122,7 @@ class Problem:
 
     def setup(self, member: int):
         if member not in self._setups:
-            self._setups[member] = simulate.setup(self.member_case(member), self.base,
+            self._setups[member] = jaxsph.setup(self.member_case(member), self.base,
                                                   h_over_d_max=self.h_over_d_max, dt=self.dt)
         return self._setups[member]
 
@@ -137,8 +137,8 @@ class Problem:
         steps at parameters theta, its forward-mode derivative, and the observations."""
         if self._chunk_fns is None:
             s = self.setup(0)
-            advance = simulate.make_advance(s.model, s.domain, s.builder, s.dt, self.output_every)
-            observe = simulate.observe_points(s, self.points)
+            advance = jaxsph.make_advance(s.model, s.domain, s.builder, s.dt, self.output_every)
+            observe = jaxsph.observe_points(s, self.points)
             space, base = self.space, self.base
             params_of = lambda theta: space.params([theta[k] for k in range(space.size)], base)
 
@@ -160,12 +160,12 @@ class Problem:
                 f = lambda th, fields: observe(state.replace(**fields), params_of(th))
                 return jax.jvp(f, (theta, _inexact(state)), (v, t_state))
 
-            self._chunk_fns = (compiler.jit(value), compiler.jit(tangent), compiler.jit(observed),
-                               compiler.jit(lambda theta, state: observe(state, params_of(theta))))
+            self._chunk_fns = (jaxsph.jit(value), jaxsph.jit(tangent), jaxsph.jit(observed),
+                               jaxsph.jit(lambda theta, state: observe(state, params_of(theta))))
         return self._chunk_fns
 
     def _program(self, theta, member: int, n_outputs: int, v=None, restart: int = 0):
-        """A member's run at ``theta`` for :func:`jaxsph.driver.run`: carry (state, list) or,
+        """A member's run at ``theta`` for :func:`jaxsph.run_program`: carry (state, list) or,
         along the tangent ``v``, (state, list, state tangent)."""
         s0, s = self.setup(0), self.setup(member)
         value, tangent, observed, observe = self._fns()
@@ -177,7 +177,7 @@ class Problem:
             # member's list is an update of one allocated list (the lattices differ by < skin/2)
             if "list" not in self._templates:
                 self._templates["list"] = builder.allocate(s0.initial.position)
-                self._templates["update"] = compiler.jit(builder.update)
+                self._templates["update"] = jaxsph.jit(builder.update)
             nbrs = self._templates["update"](s.initial.position, self._templates["list"])
             if v is None:
                 return s.initial, nbrs
@@ -209,9 +209,9 @@ class Problem:
                 return None
             return {k: np.stack([np.asarray(r[k], float) for r in records]) for k in records[0]}
 
-        return driver.Program(dt=s.dt, output_every=self.output_every, n_outputs=n_outputs, dtype=s.dtype,
+        return jaxsph.Program(dt=s.dt, output_every=self.output_every, n_outputs=n_outputs, dtype=s.dtype,
                               particles=int(np.sum(np.asarray(s.initial.active))), init=init, compile=compile_,
-                              check=simulate.check_chunk(builder, s.dt), observe=observe_carry, dataset=series, after_output=after_output)
+                              check=jaxsph.check_chunk(builder, s.dt), observe=observe_carry, dataset=series, after_output=after_output)
 
     def raw_series(self, theta, member: int = 0, tangents=None, n_outputs=None, restart: int = 0):
         """(depth (T, P), front (T,)) on the output grid, unfiltered; with ``tangents``
@@ -227,8 +227,8 @@ class Problem:
 
         def run(v=None):
             try:
-                out, _ = driver.run(self._program(theta, member, n_outputs, v, restart))
-            except driver.SimulationError as err:
+                out, _ = jaxsph.run_program(self._program(theta, member, n_outputs, v, restart))
+            except jaxsph.SimulationError as err:
                 raise FaultError(f"run blew up at theta = {np.asarray(theta).tolist()}, member {member}: {err}") \
                     from None
             return out

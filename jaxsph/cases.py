@@ -253,9 +253,59 @@ def _check_section(prefix, schema, raw):
     return out
 
 
-@dataclasses.dataclass
+IMMUTABLE = ("a Case is immutable (validated once): make a changed copy with case.with_overrides(...), "
+             "case.with_lattice(...) or cases.case_from_dict(edited case.raw)")
+
+
+def _refuse(self, *args, **kwargs):
+    raise TypeError(IMMUTABLE)
+
+
+class FrozenDict(dict):
+    """A case's table: a dict that refuses changes (reading, copying and pickling work as a dict's)."""
+
+    __setitem__ = __delitem__ = __ior__ = clear = pop = popitem = setdefault = update = _refuse
+
+    def __reduce__(self):
+        return FrozenDict, (dict(self),)
+
+
+class FrozenList(list):
+    """A case's array: a list that refuses changes."""
+
+    __setitem__ = __delitem__ = __iadd__ = __imul__ = _refuse
+    append = extend = insert = pop = remove = clear = sort = reverse = _refuse
+
+    def __reduce__(self):
+        return FrozenList, (list(self),)
+
+
+def freeze(value):
+    """``value`` with every dict and list in it made read-only (FrozenDict, FrozenList)."""
+    if isinstance(value, dict):
+        return FrozenDict({k: freeze(v) for k, v in value.items()})
+    if isinstance(value, (list, tuple)) and not isinstance(value, FrozenList):
+        return FrozenList(freeze(v) for v in value) if isinstance(value, list) else tuple(freeze(v) for v in value)
+    return value
+
+
+def thaw(value):
+    """An editable deep copy of ``value`` (plain dicts and lists)."""
+    if isinstance(value, dict):
+        return {k: thaw(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [thaw(v) for v in value]
+    if isinstance(value, tuple):
+        return tuple(thaw(v) for v in value)
+    return value
+
+
+@dataclasses.dataclass(frozen=True, eq=True)
 class Case:
-    """A validated case. ``raw`` is the TOML content (for provenance)."""
+    """A validated case, immutable: its sections are read-only tables (``case.time["t_end"]``),
+    and every change (``with_overrides``, ``with_lattice``, ``case_from_dict``) makes a new,
+    validated case. ``table`` is the TOML content it was made from (for provenance);
+    ``raw`` an editable copy of it."""
 
     name: str
     dimensions: int
@@ -275,7 +325,14 @@ class Case:
     measurements: str = ""
     reference: str = ""
     path: str | None = None
-    raw: dict = dataclasses.field(default_factory=dict)
+    table: dict = dataclasses.field(default_factory=FrozenDict)
+
+    __hash__ = None  # its tables are dicts
+
+    @property
+    def raw(self) -> dict:
+        """The TOML content as a new, editable dict (changing it leaves the case as it is)."""
+        return thaw(self.table)
 
     @property
     def d(self) -> float:
@@ -285,7 +342,7 @@ class Case:
                        **physics) -> "Case":
         """A copy with particle size, end time, dimensions (a channel case only: its
         domain follows) or physics values replaced (validated)."""
-        raw = copy.deepcopy(self.raw)
+        raw = self.raw
         if dimensions is not None and dimensions != self.dimensions:
             if self.channel_geometry is None:
                 raise CaseError(f"dimensions = {dimensions}: only a channel case can change its dimensions "
@@ -310,7 +367,7 @@ class Case:
     def with_lattice(self, *, jitter: float | None = None, seed: int | None = None) -> "Case":
         """A copy whose initial lattice has another ``jitter`` (fraction of d) or ``seed``
         (validated): another realisation of the same case."""
-        raw = copy.deepcopy(self.raw)
+        raw = self.raw
         part = raw.setdefault("particles", {})
         if jitter is not None:
             part["jitter"] = jitter
@@ -354,7 +411,7 @@ class Case:
         return mode
 
     def to_toml(self) -> str:
-        return dump_toml(self.raw)
+        return dump_toml(self.table)
 
 
 def case_from_dict(raw: dict, path: str | None = None) -> Case:
@@ -379,12 +436,12 @@ def case_from_dict(raw: dict, path: str | None = None) -> Case:
         lists[name] = [_check_section(f"{name}[{k}].", schema, it if isinstance(it, dict) else
                                       _raise(CaseError(f"{name}[{k}] must be a table")))
                        for k, it in enumerate(items)]
+    if sections["neighbors"]["skin"] is None:
+        sections["neighbors"]["skin"] = DEFAULT_SKIN[base["dimensions"]]
     case = Case(name=base["name"], dimensions=base["dimensions"], description=base["description"],
                 source=base["source"], measurements=base["measurements"],
-                reference=base["reference"], walls=lists["walls"], fluid=lists["fluid"], path=path,
-                raw=copy.deepcopy(raw), **sections)
-    if case.neighbors["skin"] is None:
-        case.neighbors["skin"] = DEFAULT_SKIN[case.dimensions]
+                reference=base["reference"], walls=freeze(lists["walls"]), fluid=freeze(lists["fluid"]), path=path,
+                table=freeze(raw), **{k: freeze(v) for k, v in sections.items()})
     _check_consistency(case)
     return case
 
@@ -426,7 +483,15 @@ def _raise(err):
 
 
 def _check_consistency(case: Case) -> None:
-    dim = case.dimensions
+    """What the schema cannot check field by field: how the fields fit together (each step
+    raises CaseError naming the field)."""
+    for check in (_check_fluid_overlaps, _check_domain, _check_coupling, _check_channel, _check_fluid_blocks,
+                  _check_walls_and_forces, _check_outputs, _check_time_and_physics):
+        check(case)
+
+
+def _check_fluid_overlaps(case: Case) -> None:
+    """Fluid blocks may touch but not overlap; a reference solution's blocks exist."""
     for i, a in enumerate(case.fluid):
         for j in range(i + 1, len(case.fluid)):
             b = case.fluid[j]
@@ -438,7 +503,11 @@ def _check_consistency(case: Case) -> None:
     if len(case.fluid) < need:
         raise CaseError(f"reference = {case.reference!r} reads the dam break from {need} [[fluid]] block(s) "
                         f"(the reservoir{' and the tailwater' if need == 2 else ''}); the case has {len(case.fluid)}")
-    dom = case.domain
+
+
+def _check_domain(case: Case) -> None:
+    """Domain: its axes, faces, width and side walls as the dimensions allow."""
+    dim, dom = case.dimensions, case.domain
     if dim == 3 and dom["y"] is None:
         raise CaseError("domain.y is required for a 3-D case (dimensions = 3)")
     if dim == 2 and dom["y"] is not None:
@@ -455,6 +524,10 @@ def _check_consistency(case: Case) -> None:
                         "across the plane) or use a [channel] case; or choose \"slab\" or \"off\"")
     if dom["periodic_x"] and any(f.startswith("x_") for f in dom["walls"]):
         raise CaseError("domain.walls: x_lower/x_upper cannot be walls when domain.periodic_x = true")
+
+
+def _check_coupling(case: Case) -> None:
+    """The coupled model's interfaces inside the channel."""
     chan = case.channel_geometry
     xi = case.coupling["x_interface"]
     if xi is not None:
@@ -474,6 +547,12 @@ def _check_consistency(case: Case) -> None:
         if not xi + gap <= xr < chan.x_end - gap:
             raise CaseError(f"coupling.x_return = {xr} m: accepted [{xi + gap:.6g}, {chan.x_end - gap:.6g}) m "
                             f"(two interface bands, {gap:.3g} m, from x_interface and from the channel's end)")
+
+
+def _check_channel(case: Case) -> None:
+    """A channel case: its water from [channel], its part in 3-D possible, inside the domain."""
+    dim, dom, chan = case.dimensions, case.domain, case.channel_geometry
+    xi, xr = case.coupling["x_interface"], case.coupling["x_return"]
     if chan is not None:
         if case.fluid:
             raise CaseError("a channel case fills its water from [channel] (reservoir_depth, tailwater_depth); "
@@ -494,6 +573,11 @@ def _check_consistency(case: Case) -> None:
             raise CaseError("domain.walls: a channel makes its own bed and end walls; list only other faces here")
     elif not case.fluid:
         raise CaseError("at least one [[fluid]] block is required")
+
+
+def _check_fluid_blocks(case: Case) -> None:
+    """Each fluid block inside the domain, thicker than a particle, its velocity of the dimensions."""
+    dim, dom = case.dimensions, case.domain
     axes = ["x", "y", "z"] if dim == 3 else ["x", "z"]
     for k, block in enumerate(case.fluid):
         if dim == 3 and block["y"] is None:
@@ -508,6 +592,11 @@ def _check_consistency(case: Case) -> None:
                 raise CaseError(f"fluid[{k}].{a} = [{lo}, {hi}] is thinner than one particle (d = {case.d} m)")
         if block["velocity"] is not None and len(block["velocity"]) != dim:
             raise CaseError(f"fluid[{k}].velocity must have {dim} components")
+
+
+def _check_walls_and_forces(case: Case) -> None:
+    """Extra walls and the body force: vectors of the dimensions."""
+    dim = case.dimensions
     for k, wall in enumerate(case.walls):
         for key in ("point", "normal"):
             if len(wall[key]) != dim:
@@ -517,6 +606,11 @@ def _check_consistency(case: Case) -> None:
     bf = case.physics["body_force"]
     if bf is not None and len(bf) != dim:
         raise CaseError(f"physics.body_force must have {dim} components")
+
+
+def _check_outputs(case: Case) -> None:
+    """Profiles, sections and gauges inside the domain."""
+    dim, dom = case.dimensions, case.domain
     out = case.output
     if out["profile_x"] is not None:
         lo, hi = out["profile_x"]
@@ -534,6 +628,10 @@ def _check_consistency(case: Case) -> None:
             raise CaseError(f"output.gauges.{gname}: x = {pos[0]} lies outside domain.x = {dom['x']}")
         if dim == 3 and len(pos) == 2 and not dom["y"][0] <= pos[1] <= dom["y"][1]:
             raise CaseError(f"output.gauges.{gname}: y = {pos[1]} lies outside domain.y = {dom['y']}")
+
+
+def _check_time_and_physics(case: Case) -> None:
+    """At least one output interval; a sound speed where gravity cannot set it."""
     if case.time["output_interval"] > case.time["t_end"]:
         raise CaseError(f"time.output_interval = {case.time['output_interval']} exceeds time.t_end = {case.time['t_end']}")
     if case.physics["gravity"] == 0 and case.physics["sound_speed"] == 0:

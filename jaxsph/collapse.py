@@ -43,9 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import kernels
-from .coupling import PLAIN
-
-NURSERY, NODE = 3, 4  # 2-D phases in addition to coupling.PLAIN / IMAGED / GHOST
+from .coupling import NODE, NURSERY, PLAIN  # the 2-D phases (NURSERY, NODE: this interface's)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -209,38 +207,43 @@ def exchange(cs, ret: Return, h, dt: float):
 
     Returns (state, started: () bool, a nursery slot was newly taken: rebuild the 2-D list).
     """
-    two, three, rs = cs.two, cs.three, cs.ret
-    n2 = two.capacity
-    L, d, b = ret.layers, ret.d, ret.width
-    xr = ret.x
-    dtype = three.position.dtype
-    mbig = ret.particle_mass
-    phase = cs.phase
+    rs = cs.ret  # the in-transit water moves with its mean velocity
+    cs = cs.replace(ret=rs.replace(sums=rs.sums.at[:, 0].add(rs.sums[:, 2] * dt).at[:, 1].add(rs.sums[:, 3] * dt)))
+    cs = _leave_three(cs, ret)
+    cs, started = _start_particles(cs, ret)
+    cs = _place_nurseries(cs, ret)
+    cs = _set_nodes(cs, ret, h)
+    return _count_backflow(cs, ret), started
 
-    # the in-transit water moves with its mean velocity
-    sums = rs.sums.at[:, 0].add(rs.sums[:, 2] * dt).at[:, 1].add(rs.sums[:, 3] * dt)
 
-    # 1. 3-D particles past x_r leave the 3-D set into their layer's transit
+def _leave_three(cs, ret: Return):
+    """1. 3-D particles past x_r leave the 3-D set into their layer's transit."""
+    three, rs, L = cs.three, cs.ret, ret.layers
     x3, z3 = three.position[:, 0], three.position[:, 2]
-    cross = three.active & ~cs.image & (x3 >= xr)
-    layer = jnp.clip(jnp.floor((z3 - ret.bed(x3)) / d), 0, L - 1).astype(jnp.int32)
+    cross = three.active & ~cs.image & (x3 >= ret.x)
+    layer = jnp.clip(jnp.floor((z3 - ret.bed(x3)) / ret.d), 0, L - 1).astype(jnp.int32)
     m = jnp.where(cross, three.mass, 0.0).astype(rs.transit.dtype)
     q = jnp.stack([x3, z3, three.velocity[:, 0], three.velocity[:, 2], three.density], -1).astype(m.dtype)
     tgt = jnp.where(cross, layer, L)
-    transit = rs.transit.at[tgt].add(m, mode="drop")
-    sums = sums.at[tgt].add(m[:, None] * q, mode="drop")
-    returned = rs.returned + jnp.sum(m)
+    rs = rs.replace(transit=rs.transit.at[tgt].add(m, mode="drop"), sums=rs.sums.at[tgt].add(m[:, None] * q, mode="drop"),
+                    returned=rs.returned + jnp.sum(m))
     three = three.replace(active=three.active & ~cross, mass=jnp.where(cross, 0.0, three.mass),
                           velocity=jnp.where(cross[:, None], 0.0, three.velocity))
+    return cs.replace(three=three, ret=rs)
 
-    # 2. a full nursery becomes a 2-D particle where it stands; the rest starts the next
-    full = transit >= mbig
+
+def _start_particles(cs, ret: Return):
+    """2. A full nursery becomes a 2-D particle where it stands; the rest of its transit
+    starts the next one in a free 2-D slot. Returns (state, whether a slot was taken)."""
+    two, rs, phase = cs.two, cs.ret, cs.phase
+    n2, L, d = two.capacity, ret.layers, ret.d
+    transit, sums = rs.transit, rs.sums
+    full = transit >= ret.particle_mass
     free2 = ~two.active & (two.mass == 0)
     free_list = jnp.nonzero(free2, size=L, fill_value=n2)[0].astype(jnp.int32)
     rank = jnp.cumsum(full, dtype=jnp.int32) - 1
     slot = free_list[jnp.clip(rank, 0, L - 1)]
     ok = full & (slot < n2)
-    short = rs.short | jnp.any(full & ~ok)
     mean = sums / jnp.where(transit > 0, transit, 1.0)[:, None]
     old = rs.nursery
     done = jnp.where(ok, old, n2)
@@ -249,42 +252,52 @@ def exchange(cs, ret: Return, h, dt: float):
     two = two.replace(position=set2(two.position, mean[:, :2]), velocity=set2(two.velocity, mean[:, 2:4]),
                       density=set2(two.density, mean[:, 4]), mass=set2(two.mass, jnp.broadcast_to(m2, (L,))))
     phase = phase.at[done].set(PLAIN, mode="drop")
-    excess = transit - mbig
-    rest = jnp.concatenate([jnp.full((L, 1), xr, mean.dtype), mean[:, 1:]], -1) * excess[:, None]
-    transit = jnp.where(ok, excess, transit)
-    sums = jnp.where(ok[:, None], rest, sums)
-    nursery = jnp.where(ok, slot, old)
+    excess = transit - ret.particle_mass
+    rest = jnp.concatenate([jnp.full((L, 1), ret.x, mean.dtype), mean[:, 1:]], -1) * excess[:, None]
     fresh = jnp.where(ok, slot, n2)
     phase = phase.at[fresh].set(NURSERY, mode="drop")
     two = two.replace(active=two.active.at[fresh].set(True, mode="drop"),
                       acceleration=two.acceleration.at[fresh].set(0.0, mode="drop"),
                       density_rate=two.density_rate.at[fresh].set(0.0, mode="drop"))
-    started = jnp.any(ok)
+    rs = rs.replace(transit=jnp.where(ok, excess, transit), sums=jnp.where(ok[:, None], rest, sums),
+                    nursery=jnp.where(ok, slot, old), short=rs.short | jnp.any(full & ~ok))
+    return cs.replace(two=two, phase=phase, ret=rs), jnp.any(ok)
 
-    # every nursery: its transit's centre of mass, mean velocity and density; mass per width
+
+def _place_nurseries(cs, ret: Return):
+    """Every nursery: its transit's centre of mass, mean velocity and density; mass per width."""
+    two, rs, L, d = cs.two, cs.ret, ret.layers, ret.d
+    dtype = cs.three.position.dtype
+    transit, nursery = rs.transit, rs.nursery
     has = transit > 0
-    mean = sums / jnp.where(has, transit, 1.0)[:, None]
-    park = jnp.stack([jnp.full((L,), xr, dtype), ret.bed(xr) + (jnp.arange(L, dtype=dtype) + 0.5) * d], -1)
+    mean = rs.sums / jnp.where(has, transit, 1.0)[:, None]
+    park = jnp.stack([jnp.full((L,), ret.x, dtype), ret.bed(ret.x) + (jnp.arange(L, dtype=dtype) + 0.5) * d], -1)
     npos = jnp.where(has[:, None], mean[:, :2].astype(dtype), park)
     two = two.replace(position=two.position.at[nursery].set(npos.astype(two.position.dtype)),
                       velocity=two.velocity.at[nursery].set(jnp.where(has[:, None], mean[:, 2:4], 0.0).astype(dtype)),
                       density=two.density.at[nursery].set(jnp.where(has, mean[:, 4], ret.rho0).astype(dtype)),
-                      mass=two.mass.at[nursery].set((transit / b).astype(two.mass.dtype)))
+                      mass=two.mass.at[nursery].set((transit / ret.width).astype(two.mass.dtype)))
+    return cs.replace(two=two)
 
-    # 3. the nodes on either side, from the other set (both from the state before either changes)
+
+def _set_nodes(cs, ret: Return, h):
+    """3. The nodes on either side, from the other set (both from the state before either
+    changes); the step drifted them with their velocity: back onto the lattice."""
+    two, three, rs = cs.two, cs.three, cs.ret
+    d, xr = ret.d, ret.x
+    dtype = three.position.dtype
     reach = 2.0 * h + d
     span = ret.columns * d + reach
     i2, ok2, over2 = _band(two.active, two.position[:, 0], xr - reach, xr + span, ret.band2)
-    i3, ok3, over3 = _band(three.active, x3, xr - span, xr + reach, ret.band3)
+    i3, ok3, over3 = _band(three.active, three.position[:, 0], xr - span, xr + reach, ret.band3)
     xz3 = jnp.asarray(ret.node_xz3, dtype)
     xz2 = jnp.asarray(ret.node_xz2, dtype)
     v3n, r3n, f3n = _nodes(xz3, two.position[i2], two.velocity[i2], two.density[i2], two.mass[i2], ok2, h,
                            ret.rho0, d, 1.0, ret.bed(xz3[:, 0]))
     p3 = three.position[i3][:, jnp.array([0, 2])]
     v3 = three.velocity[i3][:, jnp.array([0, 2])]
-    v2n, r2n, f2n = _nodes(xz2, p3, v3, three.density[i3], three.mass[i3], ok3, h, ret.rho0, d, b,
+    v2n, r2n, f2n = _nodes(xz2, p3, v3, three.density[i3], three.mass[i3], ok3, h, ret.rho0, d, ret.width,
                            ret.bed(xz2[:, 0]))
-    # (the step drifted the nodes with their velocity: back onto the lattice)
     two = two.replace(position=two.position.at[rs.node2].set(xz2.astype(two.position.dtype)),
                       velocity=two.velocity.at[rs.node2].set(v2n.astype(dtype)),
                       density=two.density.at[rs.node2].set(r2n.astype(dtype)),
@@ -295,14 +308,15 @@ def exchange(cs, ret: Return, h, dt: float):
                           velocity=three.velocity.at[rs.node3].set(rep(vel3).astype(dtype)),
                           density=three.density.at[rs.node3].set(rep(r3n).astype(dtype)),
                           mass=three.mass.at[rs.node3].set(rep(ret.rho0 * d * d * ret.spacing * f3n).astype(dtype)))
+    return cs.replace(two=two, three=three, ret=rs.replace(overflow=rs.overflow | over2 | over3))
 
-    # 4. 2-D particles that went back upstream of x_r (the return is one-way)
+
+def _count_backflow(cs, ret: Return):
+    """4. 2-D particles that went back upstream of x_r (the return is one-way)."""
+    two, rs = cs.two, cs.ret
     x2 = two.position[:, 0]
-    back = two.active & (phase == PLAIN) & (x2 > ret.split) & (x2 < xr - 0.5 * d)
-    backflow = jnp.maximum(rs.backflow, jnp.sum(back, dtype=jnp.int32))
-    rs = rs.replace(transit=transit, sums=sums, nursery=nursery, returned=returned, backflow=backflow, short=short,
-                    overflow=rs.overflow | over2 | over3)
-    return cs.replace(two=two, three=three, phase=phase, ret=rs), started
+    back = two.active & (cs.phase == PLAIN) & (x2 > ret.split) & (x2 < ret.x - 0.5 * ret.d)
+    return cs.replace(ret=rs.replace(backflow=jnp.maximum(rs.backflow, jnp.sum(back, dtype=jnp.int32))))
 
 
 def width_of(ret: Return, x):

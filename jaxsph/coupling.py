@@ -46,6 +46,7 @@ import numpy as np
 from .state import ParticleState
 
 PLAIN, IMAGED, GHOST = 0, 1, 2
+NURSERY, NODE = 3, 4  # the return interface's 2-D phases (jaxsph.collapse)
 
 
 class CouplingError(ValueError):
@@ -157,45 +158,61 @@ def exchange(cs: CoupledState, iface: Interface):
 
     Returns (state, new (N3,) bool: slots that became images now).
     """
-    two, three = cs.two, cs.three
-    n2, n3, n = two.capacity, three.capacity, iface.rows
-    k = iface.buffer
-    xc, w = iface.x, iface.window
-    x2 = two.position[:, 0]
-    phase, links, image = cs.phase, cs.links, cs.image
+    cs = _free_returned_images(cs, iface)
+    cs, new = _image_entering(cs, iface)
+    cs, imaged = _move_images(cs, iface, new)
+    cs = _hand_over(cs, iface, imaged)
+    cs = _average_ghosts(cs, iface)
+    real3 = cs.three.active & ~cs.image
+    backflow = jnp.maximum(cs.backflow, jnp.sum(real3 & (cs.three.position[:, 0] < iface.x - iface.spacing),
+                                                dtype=jnp.int32))
+    return cs.replace(backflow=backflow), new
 
-    # 1. images of particles that went back upstream out of the window are freed
-    back = (phase == IMAGED) & (x2 < xc - w - iface.hysteresis)
-    _, ok0, src0, slots0 = _imaged(phase, links, k, n2, n3)
+
+def _free_returned_images(cs: CoupledState, iface: Interface) -> CoupledState:
+    """1. The images of particles that went back upstream out of the window are freed."""
+    two, three = cs.two, cs.three
+    n2, n3, k = two.capacity, three.capacity, iface.buffer
+    back = (cs.phase == IMAGED) & (two.position[:, 0] < iface.x - iface.window - iface.hysteresis)
+    _, ok0, src0, slots0 = _imaged(cs.phase, cs.links, k, n2, n3)
     freed = jnp.zeros((n3,), bool).at[jnp.where(back[src0][:, None] & ok0[:, None], slots0, n3).reshape(-1)].set(
         True, mode="drop")
     three = three.replace(active=three.active & ~freed, mass=jnp.where(freed, 0.0, three.mass))
-    image = image & ~freed
-    links = jnp.where(back[:, None], n3, links)
-    phase = jnp.where(back, PLAIN, phase)
+    return cs.replace(three=three, image=cs.image & ~freed, links=jnp.where(back[:, None], n3, cs.links),
+                      phase=jnp.where(back, PLAIN, cs.phase))
 
-    # 2. particles entering the window get n free 3-D slots (free: inactive and
-    #    massless; an outflowed slot keeps its mass, so it is counted, never reused)
-    want = two.active & (phase == PLAIN) & (x2 >= xc - w) & (x2 < xc + w)  # not a downstream 2-D reach's
+
+def _image_entering(cs: CoupledState, iface: Interface):
+    """2. Particles entering the window get n free 3-D slots (free: inactive and massless;
+    an outflowed slot keeps its mass, so it is counted, never reused). Returns (state,
+    new (N3,) bool: the slots taken)."""
+    two, three = cs.two, cs.three
+    n3, n, k = three.capacity, iface.rows, iface.buffer
+    x2 = two.position[:, 0]
+    want = two.active & (cs.phase == PLAIN) & (x2 >= iface.x - iface.window) & (x2 < iface.x + iface.window)
     rank = jnp.cumsum(want, dtype=jnp.int32) - 1
     free = ~three.active & (three.mass == 0)
     free_list = jnp.nonzero(free, size=k * n, fill_value=n3)[0].astype(jnp.int32)
     take = want & (rank < k) & ((rank + 1) * n <= jnp.sum(free, dtype=jnp.int32))
     slot = jnp.clip(rank, 0, k - 1)[:, None] * n + jnp.arange(n, dtype=jnp.int32)[None, :]
-    links = jnp.where(take[:, None], free_list[slot], links)
-    phase = jnp.where(take, IMAGED, phase)
     n_new = jnp.sum(take, dtype=jnp.int32) * n  # ranks 0.. took free_list[:n_new]
     new = jnp.zeros((n3,), bool).at[jnp.where(jnp.arange(k * n) < n_new, free_list, n3)].set(True, mode="drop")
-    short = cs.short | jnp.any(want & (rank < k) & ~take)
-    overflow = cs.overflow | jnp.any(want & (rank >= k))
+    return cs.replace(links=jnp.where(take[:, None], free_list[slot], cs.links),
+                      phase=jnp.where(take, IMAGED, cs.phase),
+                      short=cs.short | jnp.any(want & (rank < k) & ~take),
+                      overflow=cs.overflow | jnp.any(want & (rank >= k))), new
 
-    # 3. the images follow their 2-D particles
-    _, ok, src, slots2 = _imaged(phase, links, k, n2, n3)
-    overflow = overflow | (jnp.sum((phase == IMAGED).astype(jnp.int32)) > k)
+
+def _move_images(cs: CoupledState, iface: Interface, new):
+    """3. The images follow their 2-D particles (spread across the width, mass times the
+    row spacing). Returns (state, the imaged rows (ok, source, slots) for the hand-over)."""
+    two, three = cs.two, cs.three
+    n2, n3, n, k = two.capacity, three.capacity, iface.rows, iface.buffer
+    _, ok, src, slots2 = _imaged(cs.phase, cs.links, k, n2, n3)
+    overflow = cs.overflow | (jnp.sum((cs.phase == IMAGED).astype(jnp.int32)) > k)
     slots = slots2.reshape(-1)
     rep = lambda a: jnp.repeat(a, n)
-    dtype = three.position.dtype
-    y = jnp.tile(jnp.asarray(iface.y_rows, dtype), k)
+    y = jnp.tile(jnp.asarray(iface.y_rows, three.position.dtype), k)
     pos = jnp.stack([rep(two.position[src, 0]), y, rep(two.position[src, 1])], -1)
     vel = jnp.stack([rep(two.velocity[src, 0]), jnp.zeros_like(y), rep(two.velocity[src, 1])], -1)
     put = lambda a, v: a.at[slots].set(v, mode="drop")
@@ -208,17 +225,25 @@ def exchange(cs: CoupledState, iface: Interface):
         # (with the full neighbourhood near x_c) start its first kick as a particle
         acceleration=jnp.where(new[:, None], 0.0, three.acceleration),
         density_rate=jnp.where(new, 0.0, three.density_rate))
-    image = image.at[slots].set(True, mode="drop")
+    return cs.replace(three=three, image=cs.image.at[slots].set(True, mode="drop"), overflow=overflow), (ok, src, slots2)
 
-    # 4. hand-over: a particle past x_c gives its images to the 3-D set
-    cross = (phase == IMAGED) & (x2 >= xc)
-    image = image.at[jnp.where(cross[src][:, None] & ok[:, None], slots2, n3).reshape(-1)].set(False, mode="drop")
-    phase = jnp.where(cross, GHOST, phase)
-    handed = cs.handed + jnp.sum(cross, dtype=jnp.int32)
 
-    # 5. ghosts: the width average of their copies; freed past the ghost band
+def _hand_over(cs: CoupledState, iface: Interface, imaged) -> CoupledState:
+    """4. A particle past x_c gives its images to the 3-D set and becomes a ghost."""
+    ok, src, slots2 = imaged
+    n3 = cs.three.capacity
+    cross = (cs.phase == IMAGED) & (cs.two.position[:, 0] >= iface.x)
+    image = cs.image.at[jnp.where(cross[src][:, None] & ok[:, None], slots2, n3).reshape(-1)].set(False, mode="drop")
+    return cs.replace(image=image, phase=jnp.where(cross, GHOST, cs.phase),
+                      handed=cs.handed + jnp.sum(cross, dtype=jnp.int32))
+
+
+def _average_ghosts(cs: CoupledState, iface: Interface) -> CoupledState:
+    """5. Ghosts: the width average of their copies; freed past the ghost band."""
+    two, three, phase, links = cs.two, cs.three, cs.phase, cs.links
+    n2, n3, k = two.capacity, three.capacity, iface.buffer
     gidx = jnp.nonzero(phase == GHOST, size=k, fill_value=n2)[0]
-    overflow = overflow | (jnp.sum((phase == GHOST).astype(jnp.int32)) > k)
+    overflow = cs.overflow | (jnp.sum((phase == GHOST).astype(jnp.int32)) > k)
     gok = gidx < n2
     gsrc = jnp.minimum(gidx, n2 - 1)
     cp = jnp.minimum(links[gsrc], n3 - 1)  # (k, n)
@@ -226,21 +251,15 @@ def exchange(cs: CoupledState, iface: Interface):
     gpos = jnp.stack([mean(three.position[:, 0]), mean(three.position[:, 2])], -1)
     gvel = jnp.stack([mean(three.velocity[:, 0]), mean(three.velocity[:, 2])], -1)
     tgt = jnp.where(gok, gidx, n2)
-    leave = gok & (gpos[:, 0] > xc + w)
+    leave = gok & (gpos[:, 0] > iface.x + iface.window)
     two = two.replace(position=two.position.at[tgt].set(gpos.astype(two.position.dtype), mode="drop"),
                       velocity=two.velocity.at[tgt].set(gvel.astype(two.velocity.dtype), mode="drop"),
                       density=two.density.at[tgt].set(mean(three.density).astype(two.density.dtype), mode="drop"),
                       active=two.active.at[jnp.where(leave, gidx, n2)].set(False, mode="drop"),
                       mass=two.mass.at[jnp.where(leave, gidx, n2)].set(0.0, mode="drop"))  # a free slot
     gone = jnp.zeros((n2,), bool).at[jnp.where(leave, gidx, n2)].set(True, mode="drop")
-    phase = jnp.where(gone, PLAIN, phase)
-    links = jnp.where(gone[:, None], n3, links)
-
-    real3 = three.active & ~image
-    backflow = jnp.maximum(cs.backflow, jnp.sum(real3 & (three.position[:, 0] < xc - iface.spacing), dtype=jnp.int32))
-    out = cs.replace(two=two, three=three, phase=phase, links=links, image=image, handed=handed,
-                     backflow=backflow, overflow=overflow, short=short)
-    return out, new
+    return cs.replace(two=two, phase=jnp.where(gone, PLAIN, phase), links=jnp.where(gone[:, None], n3, links),
+                      overflow=overflow)
 
 
 def resize_three(cs: CoupledState, capacity: int, park, rho0: float) -> CoupledState:
@@ -299,8 +318,6 @@ def width_integrated_mass(cs: CoupledState, iface: Interface, ret=None):
     counted = a2 & (phase != GHOST)
     out2 = 0.0
     if ret is not None:
-        from .collapse import NODE
-
         b = np.where(np.asarray(two.position)[:, 0] < ret.split, iface.width, ret.width)
         counted &= phase != NODE
         out2 = float(np.sum(m2[~a2]) * ret.width)  # the downstream 2-D reach's outflow

@@ -40,7 +40,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from . import forces, walls, width as width_mod
+from . import forces, plane_integrals, walls, width as width_mod
 
 
 class Manning(NamedTuple):
@@ -96,7 +96,7 @@ def side_wall_rate(h_over_d: float, d: float) -> float:
 
 
 def _tangential(l, h, dim):
-    wi = walls.wall_integrals(np.asarray(l, float), float(h), dim)
+    wi = plane_integrals.wall_integrals(np.asarray(l, float), float(h), dim)
     return np.asarray(walls.tangential_factor(wi.beta1, wi.gamma1, dim), float)
 
 

@@ -170,6 +170,60 @@ def choose_layout(dim: int, d: float, cutoff: float, skin: float) -> str:
     return "rows" if half_ball >= ROWS_FROM else "pairs"
 
 
+def _packed_pairs(order, slot, ok, length: int):
+    """The pairs layout: every found candidate (i < j, sentinel N) packed at the front of one
+    (2, ``length``) list. Returns (list, pairs found)."""
+    n = order.shape[0]
+    a_ = jnp.broadcast_to(order[:, None], slot.shape)
+    b_ = order[slot]
+    lo_i, hi_i = jnp.minimum(a_, b_).reshape(-1), jnp.maximum(a_, b_).reshape(-1)
+    per_row = jnp.sum(ok, 1, dtype=jnp.int32)
+    occupancy = jnp.sum(per_row)
+    dest = jnp.where(ok, (jnp.cumsum(per_row) - per_row)[:, None] + row_ranks(ok), length).reshape(-1)
+    base = jnp.full((length,), n, jnp.int32)
+    idx = jnp.stack([base.at[dest].set(lo_i, mode="drop"), base.at[dest].set(hi_i, mode="drop")])
+    return idx, occupancy
+
+
+def _rows_and_spill(order, slot, ok, width: int, spill: int):
+    """The rows layout: each particle's pairs packed to the front of its row of ``width``,
+    the pairs past the row width in a spill list of ``spill``. Both are *gathered*: a row's
+    k-th pair is its k-th found candidate (``_kth_true``), so the work is per listed slot,
+    not per candidate (a scatter of every candidate, most of them dropped, costs about as
+    much as the rest of a 3-D rebuild). Returns (list (2, N width + spill), the pairs past
+    the rows' width)."""
+    n = order.shape[0]
+    packed, before, count = _packed_rows(ok)  # row q: the sorted particle order[q]
+    inv = jnp.zeros((n,), jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))
+    k = jnp.broadcast_to(jnp.arange(width, dtype=jnp.int32)[None, :], (n, width))
+    has = k < count[:, None]
+    at = jnp.where(has, _kth_true(packed, before, k), 0)
+    # rows in particle order, by a scatter of whole rows: a gather would fuse into the stack
+    # below, which XLA:CPU evaluates per stacked row, so the search would run twice
+    partner = jnp.zeros((n, width), jnp.int32).at[order].set(
+        jnp.where(has, order[jnp.take_along_axis(slot, at, 1)], n), unique_indices=True)
+    row = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], partner.shape)
+    listed = partner < n
+    # jax-md's OrderedSparse convention in the list itself (i < j, sentinel n); the row
+    # owner is recovered as the slot's row (see pairs)
+    idx = jnp.stack([jnp.where(listed, jnp.minimum(row, partner), n).reshape(-1),
+                     jnp.where(listed, jnp.maximum(row, partner), n).reshape(-1)])
+    # spill: the rows' excess one after another in particle order (the order allocate's
+    # host-side cut gives too); slot e belongs to the particle whose excess covers it
+    excess = jnp.maximum(count - width, 0)[inv]
+    upto = jnp.cumsum(excess)
+    e = jnp.arange(spill, dtype=jnp.int32)
+    owner = jnp.minimum(jnp.searchsorted(upto, e, side="right").astype(jnp.int32), n - 1)
+    used = e < upto[-1]
+    q = inv[owner]
+    rank = width + e - (upto[owner] - excess[owner])
+    at_s = jnp.where(used, _kth_true(packed[q], before[q], rank[:, None])[:, 0], 0)
+    other = order[slot[q, at_s]]
+    lo_s = jnp.where(used, jnp.minimum(owner, other), n)
+    hi_s = jnp.where(used, jnp.maximum(owner, other), n)
+    return jnp.concatenate([idx, jnp.stack([lo_s, hi_s])], 1), upto[-1]
+
+
 def _packed_rows(ok):
     """Rows of ``ok`` (N, C) bool as 32-bit words: (words (N, W) uint32, bit j of word w entry
     32 w + j; before (N, W) int32, the True entries in the words before; count (N,) int32)."""
@@ -426,14 +480,24 @@ class CellListNeighbors(Builder):
         any particle has at allocation with head-room; more overflows the list.
         ``active``: see ``_strips``.
         """
-        (cand,) = capacity
+        order, slot, ok, over = self._candidates(position, capacity[0], active)
+        if self.rows:
+            idx, count = _rows_and_spill(order, slot, ok, *row_width)
+        else:
+            idx, count = _packed_pairs(order, slot, ok, row_width)
+        return idx, count, over
+
+    def _candidates(self, position, cand: int, active):
+        """Each particle's candidates, its strips laid end to end in one row of ``cand``
+        (``_build``): (order (N,): the cell-sorted particles, slot (N, cand): a row's
+        candidates as positions in that order, ok (N, cand): a candidate within cutoff +
+        skin, over: a row longer than ``cand``). Row q belongs to particle order[q]."""
         n, dim = position.shape
         order, first, length = self._strips(position, active)
-        # each particle's strips laid end to end in one row of ``cand`` candidates (padded to
-        # the longest such row, not every strip to the longest strip: 3-D strips r/4 thin hold
-        # either no lattice column or a whole one, and were padded ~4x): candidate c lies in
-        # the last strip s whose offset begin_s <= c, at slot first_s + c - begin_s, a sum
-        # telescoping over the strips (elementwise; no search, no gather)
+        # padded to the longest such row, not every strip to the longest strip: 3-D strips r/4
+        # thin hold either no lattice column or a whole one, and were padded ~4x. Candidate c
+        # lies in the last strip s whose offset begin_s <= c, at slot first_s + c - begin_s, a
+        # sum telescoping over the strips (elementwise; no search, no gather)
         begin, running = [], jnp.zeros((n,), jnp.int32)
         for s_ in range(first.shape[1]):  # unrolled: a cumulative sum is slow on XLA:CPU
             begin.append(running)
@@ -456,52 +520,7 @@ class CellListNeighbors(Builder):
                 size = float(self.domain.size[a])
                 da = da - size * jnp.round(da / size)
             r2 = r2 + da * da
-        ok = ok & (r2 < (self.cutoff + self.skin) ** 2)
-        if not self.rows:  # pairs: all packed at the front of one (2, M) list
-            a_ = jnp.broadcast_to(order[:, None], slot.shape)
-            b_ = order[slot]
-            lo_i, hi_i = jnp.minimum(a_, b_).reshape(-1), jnp.maximum(a_, b_).reshape(-1)
-            per_row = jnp.sum(ok, 1, dtype=jnp.int32)
-            occupancy = jnp.sum(per_row)
-            dest = jnp.where(ok, (jnp.cumsum(per_row) - per_row)[:, None] + row_ranks(ok), row_width).reshape(-1)
-            base = jnp.full((row_width,), n, jnp.int32)
-            idx = jnp.stack([base.at[dest].set(lo_i, mode="drop"), base.at[dest].set(hi_i, mode="drop")])
-            return idx, occupancy, over
-        # rows: each particle's pairs packed to the front of its row, the pairs past the row
-        # width in the spill list. Both are *gathered*: a row's k-th pair is its k-th found
-        # candidate (``_kth_true``), so the work is per listed slot, not per candidate (a
-        # scatter of every candidate, most of them dropped, was half of a 3-D rebuild)
-        width, spill = row_width
-        packed, before, count = _packed_rows(ok)  # row q: the sorted particle order[q]
-        inv = jnp.zeros((n,), jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))
-        k = jnp.broadcast_to(jnp.arange(width, dtype=jnp.int32)[None, :], (n, width))
-        has = k < count[:, None]
-        at = jnp.where(has, _kth_true(packed, before, k), 0)
-        # rows in particle order, by a scatter of whole rows: a gather would fuse into the stack
-        # below, which XLA:CPU evaluates per stacked row, so the search would run twice
-        partner = jnp.zeros((n, width), jnp.int32).at[order].set(
-            jnp.where(has, order[jnp.take_along_axis(slot, at, 1)], n), unique_indices=True)
-        row = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], partner.shape)
-        listed = partner < n
-        # jax-md's OrderedSparse convention in the list itself (i < j, sentinel n); the row
-        # owner is recovered as the slot's row (see pairs)
-        idx = jnp.stack([jnp.where(listed, jnp.minimum(row, partner), n).reshape(-1),
-                         jnp.where(listed, jnp.maximum(row, partner), n).reshape(-1)])
-        # spill: the rows' excess one after another in particle order (the order allocate's
-        # host-side cut gives too); slot e belongs to the particle whose excess covers it
-        excess = jnp.maximum(count - width, 0)[inv]
-        upto = jnp.cumsum(excess)
-        e = jnp.arange(spill, dtype=jnp.int32)
-        owner = jnp.minimum(jnp.searchsorted(upto, e, side="right").astype(jnp.int32), n - 1)
-        used = e < upto[-1]
-        q = inv[owner]
-        rank = width + e - (upto[owner] - excess[owner])
-        at_s = jnp.where(used, _kth_true(packed[q], before[q], rank[:, None])[:, 0], 0)
-        other = order[slot[q, at_s]]
-        lo_s = jnp.where(used, jnp.minimum(owner, other), n)
-        hi_s = jnp.where(used, jnp.maximum(owner, other), n)
-        idx = jnp.concatenate([idx, jnp.stack([lo_s, hi_s])], 1)
-        return idx, upto[-1], over
+        return order, slot, ok & (r2 < (self.cutoff + self.skin) ** 2), over
 
     def _list(self, position, idx, count, cell_overflow, cell_capacity, max_occupancy, error=None):
         """The NeighborList of a build; ``count``: rows: the pairs past the row width (overflow

@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import smallmat
+from .plane_integrals import approach_limit, corner_volume, corner_volume_gradient, wall_integrals
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,16 +65,12 @@ def _dist(position, plane):
 
 def signed_half(l, h, dim):
     """(Gamma_s(l), dGamma_s/dl): kernel volume behind a plane at signed distance l."""
-    from .walls import wall_integrals
-
     wi = wall_integrals(jnp.abs(l), h, dim)
     return jnp.where(l >= 0, wi.volume, 1.0 - wi.volume), -wi.plane
 
 
 def signed_quadrant(a, c, h, dim):
     """(Q_s, dQ_s/da, dQ_s/dc) for signed distances a, c (module docstring)."""
-    from .walls import corner_volume, corner_volume_gradient, wall_integrals
-
     A, C = jnp.abs(a), jnp.abs(c)
     q = corner_volume(A, C, h, dim)
     qa, qc = corner_volume_gradient(A, C, h, dim)
@@ -132,8 +129,6 @@ def _planes(rows, dtype):
 
 
 def block_geometry(position, blocks, h, dim: int) -> BlockGeometry:
-    from .walls import wall_integrals
-
     dtype = position.dtype
     n_blocks = len(blocks)
     quad, half, faces = _plan(blocks)
@@ -212,8 +207,6 @@ def contact_velocity(position, velocity, blocks, *, l_contact, dt):
     where the plane walls' contact condition did not reach). Only the normal component
     is limited, only within l_contact of a face: resolved flow keeps d/2 from it.
     """
-    from .walls import approach_limit
-
     for b in blocks:
         d_face = _dist(position, b.face)  # > 0 in front of the side face
         d_lo = None if b.lo is None else -_dist(position, b.lo)  # > 0 upstream of the block

@@ -33,26 +33,20 @@ Corners are the sum of the planes involved (exact only for planes meeting at a
 right angle with both cut-offs not overlapping, i.e. further than 2h from the
 corner line along either plane; documented limitation).
 
-The four dimensionless functions of lambda = l/h are tabulated once in float64
-with Gauss-Legendre quadrature of their integral representation (exact for the
-3-D polynomial integrands, ~1e-13 in 2-D) together with their exact lambda
-derivatives, and evaluated with cubic Hermite interpolation (C^1, error ~1e-12),
-so values and autodiff derivatives are smooth in l and in h.
+The four dimensionless functions of lambda = l/h and the corner volumes are
+:mod:`jaxsph.plane_integrals` (shared with the blocks of :mod:`jaxsph.wall_blocks`).
 """
 from __future__ import annotations
 
-import functools
-import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import kernels, smallmat
+from . import smallmat, wall_blocks
+from .plane_integrals import WallIntegrals, approach_limit, corner_volume_gradient, wall_integrals
 
-N_TABLE = 1025  # lambda grid on [0, 2]; lambda = 1 falls on a node (kernel knot)
-_GL_NODES = 24
 L_MIN_FRACTION = 0.1  # nu_b uses l_b >= 0.1 d: Eq. (9) is singular at l_b -> 0
 
 
@@ -103,115 +97,23 @@ def make_walls(planes, dim: int, dtype=jnp.float32, blocks=()) -> Walls:
     )
 
 
-# ----------------------------------------------------------------------------
-# Tabulation of the wall integrals (numpy, float64, h = 1).
-# ----------------------------------------------------------------------------
-
-def _w(r, dim):
-    return kernels.shape(r, xp=np) / kernels.normalisation(dim, 1.0)
 
 
-def _dw_over_r(r, dim):
-    return kernels.dkernel_over_r(r, 1.0, dim, xp=np)
 
 
-def _dw(r, dim):
-    return kernels.dshape(r, xp=np) / kernels.normalisation(dim, 1.0)
 
 
-def _segments(a, b, knot):
-    """Gauss-Legendre nodes/weights on [a, b] split at ``knot`` where a < knot < b.
-
-    a, b, knot: arrays of one shape S; returns nodes (S, 2n) and weights (S, 2n).
-    """
-    x, w = np.polynomial.legendre.leggauss(_GL_NODES)
-    k = np.clip(knot, a, b)
-    out_x, out_w = [], []
-    for lo, hi in ((a, k), (k, b)):
-        half = 0.5 * (hi - lo)[..., None]
-        out_x.append(0.5 * (hi + lo)[..., None] + half * x)
-        out_w.append(half * w)
-    return np.concatenate(out_x, -1), np.concatenate(out_w, -1)
 
 
-def _plane_integral(f, lam, dim):
-    """P[f](lam) = int over the plane at normal distance lam of f(r, lam) dA (h = 1)."""
-    lam = np.asarray(lam, float)
-    if dim == 2:
-        tmax = np.sqrt(np.clip(4.0 - lam**2, 0.0, None))
-        tk = np.sqrt(np.clip(1.0 - lam**2, 0.0, None))
-        t, w = _segments(np.zeros_like(lam), tmax, tk)
-        r = np.sqrt(lam[..., None] ** 2 + t**2)
-        return 2.0 * np.sum(w * f(r, lam[..., None]), -1)
-    r, w = _segments(np.minimum(lam, 2.0), np.full_like(lam, 2.0), np.ones_like(lam))
-    return 2.0 * math.pi * np.sum(w * f(r, lam[..., None]) * r, -1)
 
 
-def _half_space_integral(f, lam, dim):
-    """H[f](lam) = int_{zeta > lam} P[f](zeta) dzeta (h = 1); f may depend on zeta."""
-    lam = np.asarray(lam, float)
-    z, w = _segments(np.minimum(lam, 2.0), np.full_like(lam, 2.0), np.ones_like(lam))
-    p = _plane_integral(f, z.reshape(-1), dim).reshape(z.shape)
-    return np.sum(w * p, -1)
 
 
-@functools.lru_cache(maxsize=None)
-def wall_table(dim: int):
-    """(values, derivatives), each (4, N_TABLE) float64: Gamma, Sigma, beta1, gamma1
-    at lambda = linspace(0, 2, N_TABLE), h = 1."""
-    lam = np.linspace(0.0, 2.0, N_TABLE)
-    W = lambda r, z: _w(r, dim)
-    dW_r = lambda r, z: _dw_over_r(r, dim)
-    values = np.stack([
-        _half_space_integral(W, lam, dim),
-        _plane_integral(W, lam, dim),
-        -_half_space_integral(lambda r, z: dW_r(r, z) * z, lam, dim),
-        -_half_space_integral(lambda r, z: dW_r(r, z) * z * (z / r) ** 2, lam, dim),
-    ])
-    derivs = np.stack([
-        -values[1],
-        _plane_integral(lambda r, z: _dw(r, dim) * z / r, lam, dim),
-        _plane_integral(lambda r, z: dW_r(r, z) * z, lam, dim),
-        _plane_integral(lambda r, z: dW_r(r, z) * z * (z / r) ** 2, lam, dim),
-    ])
-    values[:, -1] = 0.0
-    derivs[:, -1] = 0.0
-    return values, derivs
 
 
-class WallIntegrals(NamedTuple):
-    """The four wall functions at distances l (already scaled by h)."""
-
-    volume: jnp.ndarray  # Gamma, -
-    plane: jnp.ndarray  # Sigma, 1/m
-    beta1: jnp.ndarray  # 1/m
-    gamma1: jnp.ndarray  # 1/m
 
 
-def wall_integrals(l, h, dim: int) -> WallIntegrals:
-    """Gamma, Sigma, beta, gamma for distances ``l`` (m, any shape) from a plane.
 
-    Zero for l >= 2h; l <= 0 (on or behind the wall) is clamped to 0, and is
-    reported as a fault by the driver, never used silently.
-    """
-    values, derivs = wall_table(dim)
-    dtype = jnp.result_type(l)
-    vals = jnp.asarray(values, dtype)
-    ders = jnp.asarray(derivs, dtype)
-    step = 2.0 / (N_TABLE - 1)
-    lam = jnp.clip(l / h, 0.0, 2.0)
-    i = jnp.clip(jnp.floor(lam / step).astype(jnp.int32), 0, N_TABLE - 2)
-    t = lam / step - i
-    t2, t3 = t * t, t * t * t
-    h00 = 2 * t3 - 3 * t2 + 1
-    h10 = t3 - 2 * t2 + t
-    h01 = -2 * t3 + 3 * t2
-    h11 = t3 - t2
-    # one 1-D gather per table row: on XLA:CPU scalar gathers fuse into the
-    # arithmetic, gathers of (4, 1) column slices do not (~10x slower)
-    f = [h00 * vals[k][i] + h01 * vals[k][i + 1] + step * (h10 * ders[k][i] + h11 * ders[k][i + 1])
-         for k in range(4)]
-    return WallIntegrals(f[0], f[1] / h, f[2] / h, f[3] / h)
 
 
 def safe_norm(v, eps):
@@ -242,16 +144,12 @@ def behind_wall(position, walls: Walls):
     """(N,) bool: behind a plane wall or inside a block's solid (a fault)."""
     out = jnp.any(wall_distances(position, walls) < 0, -1)
     if walls.blocks:
-        from . import wall_blocks
-
         out = out | wall_blocks.inside_any(position, walls.blocks)
     return out
 
 
 def _block_terms(position, l, walls: Walls, h, dim: int):
     """The blocks' faces and their gradient terms (see :mod:`jaxsph.wall_blocks`)."""
-    from . import wall_blocks
-
     bg = wall_blocks.block_geometry(position, walls.blocks, h, dim)
     grad = bg.extra_gradient
     fn = bg.face_normals
@@ -286,8 +184,6 @@ def near_wall_count(position, walls: Walls, h) -> jnp.ndarray:
         return jnp.zeros((), jnp.int32)
     near = jnp.any(wall_distances(position, walls) < 2.0 * h, -1)
     if walls.blocks:
-        from . import wall_blocks
-
         near = near | wall_blocks.near_any(position, walls.blocks, h)
     return jnp.sum(near.astype(jnp.int32))
 
@@ -320,8 +216,6 @@ def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = No
 
     near = jnp.any(l < 2.0 * h, -1)
     if walls.blocks:
-        from . import wall_blocks
-
         near = near | wall_blocks.near_any(position, walls.blocks, h)
 
     def compact(_):
@@ -423,14 +317,6 @@ def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, 
 CONTACT_FRACTION = 0.1  # particles stop approaching a plane wall at l = 0.1 d (the friction floor)
 
 
-def approach_limit(v_n, l, l_contact, dt):
-    """The normal velocity change (>= 0, zero unless in contact) that keeps a particle at
-    distance ``l`` from a face, approaching it at ``v_n`` (< 0), from coming closer than
-    ``l_contact`` within a drift of ``dt``; one already closer stops approaching."""
-    floor = jnp.minimum(0.0, (l_contact - l) / dt)  # slowest allowed approach
-    return jnp.maximum(v_n, floor) - v_n
-
-
 def contact_velocity(position, velocity, walls: Walls, *, l_contact, dt):
     """The drift velocity (N, D) with the no-penetration condition v . n = 0 enforced
     at contact: a particle may approach a plane wall only as far as ``l_contact`` (m)
@@ -451,8 +337,6 @@ def contact_velocity(position, velocity, walls: Walls, *, l_contact, dt):
     dv = approach_limit(smallmat.matmul(velocity, walls.normals.T), l, l_contact, dt)
     velocity = velocity + smallmat.matmul(dv, walls.normals)
     if walls.blocks:  # the faces of a width step (wall_blocks.contact_velocity)
-        from . import wall_blocks
-
         velocity = wall_blocks.contact_velocity(position, velocity, walls.blocks, l_contact=l_contact, dt=dt)
     return velocity
 
@@ -504,52 +388,13 @@ def side_wall_friction(velocity, *, h, d, bvis, nu_laminar, kappa3, velocity_eps
     return -2.0 * kappa3 * (nu_w * tangential_factor(beta, gamma, 3))[:, None] * velocity
 
 
-# ----------------------------------------------------------------------------
-# Corners of two orthogonal walls: the quadrant behind both is counted once.
-# ----------------------------------------------------------------------------
-N_CORNER = 129  # (lambda1, lambda2) grid on [0, 2]^2
+# Corners of two orthogonal walls: the quadrant behind both is counted once
+# (plane_integrals.corner_volume).
 ORTHOGONAL_TOL = 0.02  # |n1 . n2| below this: treated as a right-angle corner
 
 
-def _edge_line(rho, dim):
-    """L(rho) = int over the D-2 directions along the corner edge of W (h = 1).
-
-    In 3-D this is the 2-D plane integral Sigma_2 with the 3-D normalisation:
-    L = (0.7 pi / pi) Sigma_2(rho), evaluated from the 2-D wall table."""
-    if dim == 2:
-        return _w(rho, 2)
-    values, derivs = wall_table(2)
-    step = 2.0 / (N_TABLE - 1)
-    lam = np.clip(rho, 0.0, 2.0)
-    i = np.clip(np.floor(lam / step).astype(int), 0, N_TABLE - 2)
-    t = lam / step - i
-    b = _hermite_basis(t)
-    sig = (b[0] * values[1, i] + b[2] * values[1, i + 1]
-           + step * (b[1] * derivs[1, i] + b[3] * derivs[1, i + 1]))
-    return 0.7 * sig
 
 
-@functools.lru_cache(maxsize=None)
-def corner_table(dim: int):
-    """Q(l1, l2) = int over {zeta1 < -l1, zeta2 < -l2} of W, with dQ/dl1, dQ/dl2 and
-    d2Q/dl1dl2 = L(sqrt(l1^2 + l2^2)); each (N_CORNER, N_CORNER), h = 1, float64."""
-    lam = np.linspace(0.0, 2.0, N_CORNER)
-    x, w = np.polynomial.legendre.leggauss(32)
-    # nodes on [lam, 2] for every lam, split at 1 where lam < 1
-    z, wz = _segments(lam, np.full_like(lam, 2.0), np.ones_like(lam))  # (N, K)
-    rho = np.sqrt(lam[:, None, None] ** 2 + z[None, :, :] ** 2)  # (N1, N2, K): l1 fixed, z2 nodes
-    line = _edge_line(rho.reshape(-1), dim).reshape(rho.shape)
-    d1 = -np.sum(wz[None] * line, -1)  # dQ/dl1 at (l1, l2) = -int_{l2}^2 L(sqrt(l1^2+z2^2)) dz2
-    # Q(l1, l2) = -int_{l1}^{2} dQ/dl1(z1, l2) dz1
-    d1_at = np.empty((N_CORNER, z.shape[1], N_CORNER))
-    for k in range(N_CORNER):
-        zz = z[k]  # nodes in l1 direction starting at lam[k]
-        r = np.sqrt(zz[:, None, None] ** 2 + z[None, :, :] ** 2)  # (K, N2, K)
-        d1_at[k] = -np.sum(wz[None] * _edge_line(r.reshape(-1), dim).reshape(r.shape), -1)
-    q = -np.einsum("ak,akb->ab", wz, d1_at)
-    d2 = d1.T.copy()
-    cross = _edge_line(np.sqrt(lam[:, None] ** 2 + lam[None, :] ** 2), dim)
-    return q, d1, d2, cross
 
 
 def corner_pairs(walls: Walls) -> tuple:
@@ -559,60 +404,9 @@ def corner_pairs(walls: Walls) -> tuple:
                  if abs(float(n[a] @ n[b])) < ORTHOGONAL_TOL)
 
 
-def _hermite_basis(t):
-    t2, t3 = t * t, t * t * t
-    return (2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2)
 
 
-def _hermite_basis_dt(t):
-    t2 = t * t
-    return (6 * t2 - 6 * t, 3 * t2 - 4 * t + 1, -6 * t2 + 6 * t, 3 * t2 - 2 * t)
 
 
-def corner_volume_gradient(l1, l2, h, dim: int):
-    """(dQ/dl1, dQ/dl2) of :func:`corner_volume` (1/m), the exact derivatives of its
-    bicubic interpolant in one pass (what the walls need; two jvps of Q cost 4x).
-    Zero where a distance is outside (0, 2h), as the clamped Q is flat there."""
-    q, d1, d2, c = (jnp.asarray(a, jnp.result_type(l1)).reshape(-1) for a in corner_table(dim))
-    step = 2.0 / (N_CORNER - 1)
-    raw = [l / h for l in (l1, l2)]
-    lam = [jnp.clip(x, 0.0, 2.0) for x in raw]
-    idx = [jnp.clip(jnp.floor(x / step).astype(jnp.int32), 0, N_CORNER - 2) for x in lam]
-    t = [x / step - i for x, i in zip(lam, idx)]
-    b1, b2 = _hermite_basis(t[0]), _hermite_basis(t[1])
-    e1, e2 = _hermite_basis_dt(t[0]), _hermite_basis_dt(t[1])
-    i, j = idx
-    g1 = g2 = 0.0
-    for oi, (v1, s1, dv1, ds1) in ((0, (b1[0], b1[1], e1[0], e1[1])), (1, (b1[2], b1[3], e1[2], e1[3]))):
-        for oj, (v2, s2, dv2, ds2) in ((0, (b2[0], b2[1], e2[0], e2[1])), (1, (b2[2], b2[3], e2[2], e2[3]))):
-            k = (i + oi) * N_CORNER + (j + oj)
-            qk, ak, bk, ck = q[k], d1[k], d2[k], c[k]
-            g1 = g1 + (dv1 * v2 * qk + step * ds1 * v2 * ak + step * dv1 * s2 * bk + step * step * ds1 * s2 * ck)
-            g2 = g2 + (v1 * dv2 * qk + step * s1 * dv2 * ak + step * v1 * ds2 * bk + step * step * s1 * ds2 * ck)
-    # d/dl = (1 / (h step)) d/dt inside the table range
-    in1 = ((raw[0] > 0.0) & (raw[0] < 2.0)).astype(g1.dtype)
-    in2 = ((raw[1] > 0.0) & (raw[1] < 2.0)).astype(g2.dtype)
-    return g1 * in1 / (h * step), g2 * in2 / (h * step)
 
 
-def corner_volume(l1, l2, h, dim: int):
-    """Q(l1, l2): kernel volume behind both walls of a right-angle corner (-),
-    bicubic Hermite interpolation of :func:`corner_table`; zero beyond 2h."""
-    # flat tables and 1-D gathers (see wall_integrals)
-    q, d1, d2, c = (jnp.asarray(a, jnp.result_type(l1)).reshape(-1) for a in corner_table(dim))
-    step = 2.0 / (N_CORNER - 1)
-    lam = [jnp.clip(l / h, 0.0, 2.0) for l in (l1, l2)]
-    idx = [jnp.clip(jnp.floor(x / step).astype(jnp.int32), 0, N_CORNER - 2) for x in lam]
-    t = [x / step - i for x, i in zip(lam, idx)]
-    b1, b2 = _hermite_basis(t[0]), _hermite_basis(t[1])
-    i, j = idx
-    total = 0.0
-    # Hermite weights: basis 0, 2 multiply node values, 1, 3 node derivatives (times step).
-    nodes = ((0, b1[0], b1[1]), (1, b1[2], b1[3]))
-    nodes2 = ((0, b2[0], b2[1]), (1, b2[2], b2[3]))
-    for oi, v1, s1 in nodes:
-        for oj, v2, s2 in nodes2:
-            k = (i + oi) * N_CORNER + (j + oj)
-            total = total + (v1 * v2 * q[k] + step * s1 * v2 * d1[k]
-                             + step * v1 * s2 * d2[k] + step * step * s1 * s2 * c[k])
-    return total

@@ -23,7 +23,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from . import walls as walls_mod
+from . import plane_integrals, walls as walls_mod
 
 SIDE_WALLS = ("width", "slab", "off")
 
@@ -151,7 +151,7 @@ def side_wall_friction(velocity, b, *, mode: str, h, d, h_over_d_max, bvis, nu_l
     total = 0.0
     for lk in _layers(h_over_d_max):
         l_b = float(lk) * d
-        wi = walls_mod.wall_integrals(jnp.asarray(l_b, velocity.dtype), h, 3)
+        wi = plane_integrals.wall_integrals(jnp.asarray(l_b, velocity.dtype), h, 3)
         f = walls_mod.tangential_factor(wi.beta1 / l_b, wi.gamma1 / l_b, 3)
         nu_w = nu_laminar + bvis * d**2 * speed / l_b
         total = total + jnp.where(b > l_b, nu_w * f, 0.0)

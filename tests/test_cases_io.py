@@ -1,6 +1,8 @@
 """Case validation, netCDF round trip and atomic writes, fault detection, CLI."""
+import dataclasses
 import math
 import os
+import pickle
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -80,6 +82,26 @@ def test_every_builtin_case_validates_and_round_trips_through_toml(tmp_path):
         assert again.raw == case.raw
 
 
+def test_a_case_is_immutable_and_changes_make_validated_copies():
+    case = jaxsph.load_case("lobovsky2014")
+    for change in (lambda: case.time.__setitem__("t_end", 1.0), lambda: case.physics.update(bvis=0.1),
+                   lambda: case.fluid.append({}), lambda: case.fluid[0]["x"].__setitem__(1, 0.7),
+                   lambda: case.output["gauges"].pop("H1")):
+        with pytest.raises(TypeError, match="immutable"):
+            change()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        case.d = 0.01
+    raw = case.raw  # an editable copy: editing it leaves the case as it was
+    raw["time"]["t_end"] = 0.1
+    assert case.time["t_end"] != 0.1
+    shorter = case.with_overrides(t_end=0.1, bvis=0.02)
+    assert (shorter.time["t_end"], shorter.physics["bvis"]) == (0.1, 0.02)
+    assert case.time["t_end"] != 0.1 and case.physics["bvis"] != 0.02
+    with pytest.raises(jaxsph.CaseError, match="physics.bvis"):  # a copy is validated like a file
+        case.with_overrides(bvis=-1.0)
+    assert pickle.loads(pickle.dumps(case)) == case  # travels to worker processes
+
+
 def test_lobovsky_case_matches_measurement_geometry():
     case = jaxsph.load_case("lobovsky2014")
     obs = observations.lobovsky2014()
@@ -137,9 +159,9 @@ def test_write_is_atomic_when_writing_fails(short_run, tmp_path):
 
 @pytest.mark.parametrize("fault", ["nan", "behind_wall"])
 def test_fault_is_detected_reported_and_partial_result_kept(fault):
-    case = jaxsph.load_case("hydrostatic").with_overrides(t_end=0.05)
-    case.raw["time"]["output_interval"] = 0.01
-    case = cases.case_from_dict(case.raw)
+    raw = jaxsph.load_case("hydrostatic").with_overrides(t_end=0.05).raw
+    raw["time"]["output_interval"] = 0.01
+    case = cases.case_from_dict(raw)
     s = jaxsph.setup(case)
     v = np.asarray(s.initial.velocity).copy()
     x = np.asarray(s.initial.position)
@@ -169,9 +191,9 @@ def test_a_particle_through_an_open_face_leaves_and_is_counted():
     """A face that is not a wall (here the tank's top) is open: a particle thrown through
     it leaves the set, its mass is counted in escaped_mass (not outflow_mass), the run
     completes with a warning naming the count."""
-    case = jaxsph.load_case("hydrostatic").with_overrides(t_end=0.03)
-    case.raw["time"]["output_interval"] = 0.01
-    case = cases.case_from_dict(case.raw)
+    raw = jaxsph.load_case("hydrostatic").with_overrides(t_end=0.03).raw
+    raw["time"]["output_interval"] = 0.01
+    case = cases.case_from_dict(raw)
     assert "z_upper" not in case.domain["walls"]
     s = jaxsph.setup(case)
     x = np.asarray(s.initial.position).copy()

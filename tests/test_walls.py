@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsph import kernels, walls
+from jaxsph import kernels, plane_integrals, walls
 
 
 def _brute(dim, lam, n=241):
@@ -31,7 +31,7 @@ def _brute(dim, lam, n=241):
 def test_wall_integrals_match_brute_force(dim, lam):
     n = 401 if dim == 2 else 121
     gam, beta1, gamma1 = _brute(dim, lam, n)
-    wi = walls.wall_integrals(jnp.asarray(lam), 1.0, dim)
+    wi = plane_integrals.wall_integrals(jnp.asarray(lam), 1.0, dim)
     # midpoint sums on an n-grid cut at a plane: O(1/n) boundary error
     tol = 3.0 / n
     assert float(wi.volume) == pytest.approx(gam, abs=tol)
@@ -41,7 +41,7 @@ def test_wall_integrals_match_brute_force(dim, lam):
 
 def test_limits_at_the_wall_and_beyond_support():
     for dim in (2, 3):
-        wi = walls.wall_integrals(jnp.asarray([0.0, 2.0, 3.0]), 1.0, dim)
+        wi = plane_integrals.wall_integrals(jnp.asarray([0.0, 2.0, 3.0]), 1.0, dim)
         assert float(wi.volume[0]) == pytest.approx(0.5, abs=1e-9)
         np.testing.assert_allclose(np.asarray(wi)[:, 1:], 0.0, atol=1e-10)
 
@@ -58,18 +58,18 @@ def test_3d_plane_integral_closed_form():
         else:
             val = ao(2) - ao(lam)
         exact = 2 * math.pi * val / math.pi
-        assert float(walls.wall_integrals(jnp.asarray(lam), 1.0, 3).plane) == pytest.approx(exact, abs=1e-10)
+        assert float(plane_integrals.wall_integrals(jnp.asarray(lam), 1.0, 3).plane) == pytest.approx(exact, abs=1e-10)
 
 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_sigma_is_minus_dgamma_and_derivatives_smooth(dim):
     h = 0.013
     l = jnp.linspace(0.05, 1.95, 37) * h
-    vol = lambda x: walls.wall_integrals(x, h, dim).volume
+    vol = lambda x: plane_integrals.wall_integrals(x, h, dim).volume
     dvol = jax.vmap(jax.grad(vol))(l)
-    np.testing.assert_allclose(dvol, -walls.wall_integrals(l, h, dim).plane, rtol=1e-6, atol=1e-6 / h)
+    np.testing.assert_allclose(dvol, -plane_integrals.wall_integrals(l, h, dim).plane, rtol=1e-6, atol=1e-6 / h)
     # d/dh exists and is finite (h/d is a calibration parameter)
-    g = jax.grad(lambda hh: jnp.sum(walls.wall_integrals(l, hh, dim).beta1))(h)
+    g = jax.grad(lambda hh: jnp.sum(plane_integrals.wall_integrals(l, hh, dim).beta1))(h)
     assert np.isfinite(float(g))
 
 
@@ -83,9 +83,9 @@ def test_corner_volume_matches_brute_force(dim):
     for l1, l2 in ((0.5, 0.5), (0.2, 1.1), (1.5, 0.7)):
         cut = (grids[0] < -l1) & (grids[-1] < -l2)
         brute = w[cut].sum() * (4 / n) ** dim
-        val = float(walls.corner_volume(jnp.asarray(l1), jnp.asarray(l2), 1.0, dim))
+        val = float(plane_integrals.corner_volume(jnp.asarray(l1), jnp.asarray(l2), 1.0, dim))
         assert val == pytest.approx(brute, abs=3.0 / n)
-    assert float(walls.corner_volume(jnp.asarray(0.0), jnp.asarray(0.0), 1.0, dim)) == pytest.approx(0.25, abs=1e-8)
+    assert float(plane_integrals.corner_volume(jnp.asarray(0.0), jnp.asarray(0.0), 1.0, dim)) == pytest.approx(0.25, abs=1e-8)
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -97,14 +97,14 @@ def test_corner_gradient_is_the_derivative_of_the_corner_volume(dim):
     rng = np.random.default_rng(0)
     l1, l2 = (jnp.asarray(rng.uniform(-0.2 * h, 2.3 * h, 500)) for _ in range(2))
     one = jnp.ones_like(l1)
-    vol = lambda x, y, hh=h: walls.corner_volume(x, y, hh, dim)
+    vol = lambda x, y, hh=h: plane_integrals.corner_volume(x, y, hh, dim)
     _, a = jax.jvp(vol, (l1, l2), (one, 0 * one))
     _, b = jax.jvp(vol, (l1, l2), (0 * one, one))
-    g1, g2 = walls.corner_volume_gradient(l1, l2, h, dim)
+    g1, g2 = plane_integrals.corner_volume_gradient(l1, l2, h, dim)
     scale = float(jnp.max(jnp.abs(a)))  # ~26 / h: interpolation round-off is ~1e-14 of it
     np.testing.assert_allclose(g1, a, atol=1e-12 * scale)
     np.testing.assert_allclose(g2, b, atol=1e-12 * scale)
-    dh = jax.grad(lambda hh: jnp.sum(walls.corner_volume_gradient(l1, l2, hh, dim)[0]))(h)
+    dh = jax.grad(lambda hh: jnp.sum(plane_integrals.corner_volume_gradient(l1, l2, hh, dim)[0]))(h)
     dh_ref = jax.grad(lambda hh: jnp.sum(jax.jvp(lambda x, y: vol(x, y, hh), (l1, l2), (one, 0 * one))[1]))(h)
     assert float(dh) == pytest.approx(float(dh_ref), rel=1e-10)
 

@@ -1,0 +1,88 @@
+"""The package's layers: calibration builds on jaxsph's public API only, jaxsph never
+imports calibration, and no module reaches into another's private names."""
+import ast
+from pathlib import Path
+
+import jaxsph
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _trees(package):
+    for path in sorted((ROOT / package).glob("*.py")):
+        yield path.relative_to(ROOT), ast.parse(path.read_text())
+
+
+def test_every_public_name_resolves():
+    for name in jaxsph.__all__:
+        assert getattr(jaxsph, name) is not None, name
+
+
+def test_calibration_uses_only_the_public_api():
+    public = set(jaxsph.__all__)
+    bad = []
+    for path, tree in _trees("calibration"):
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("jaxsph"):
+                if node.module != "jaxsph":
+                    bad.append(f"{path}:{node.lineno}: from {node.module} import ...")
+                bad += [f"{path}:{node.lineno}: {a.name}" for a in node.names if a.name not in public]
+            elif isinstance(node, ast.Import):
+                bad += [f"{path}:{node.lineno}: import {a.name}" for a in node.names
+                        if a.name.startswith("jaxsph.")]
+            elif (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+                  and node.value.id == "jaxsph" and node.attr not in public):
+                bad.append(f"{path}:{node.lineno}: jaxsph.{node.attr}")
+    assert not bad, "calibration reaches past jaxsph.__all__:\n" + "\n".join(bad)
+
+
+def test_jaxsph_never_imports_calibration():
+    bad = []
+    for path, tree in _trees("jaxsph"):
+        if path.name == "cli.py":  # the command line dispatches to both
+            continue
+        for node in ast.walk(tree):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            bad += [f"{path}:{node.lineno}: {n}" for n in names if n.split(".")[0] == "calibration"]
+    assert not bad, "\n".join(bad)
+
+
+def test_no_module_uses_another_modules_private_names():
+    """``module._name`` across modules (a module's own privates and Python's dunders are its business)."""
+    bad = []
+    for package in ("jaxsph", "calibration"):
+        for path, tree in _trees(package):
+            modules = set()
+            for node in ast.walk(tree):  # names bound to imported modules
+                if isinstance(node, (ast.Import, ast.ImportFrom)):
+                    modules |= {a.asname or a.name.split(".")[0] for a in node.names}
+            for node in ast.walk(tree):
+                if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+                        and node.value.id in modules and node.attr.startswith("_")
+                        and not node.attr.startswith("__")):
+                    bad.append(f"{path}:{node.lineno}: {node.value.id}.{node.attr}")
+    assert not bad, "\n".join(bad)
+
+
+def test_no_import_circles():
+    """Module-level or inside a function, an import circle is a layer that knows its user."""
+    deps = {}
+    for path, tree in _trees("jaxsph"):
+        found = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.level == 1:
+                found |= {node.module.split(".")[0]} if node.module else {a.name for a in node.names}
+        deps[path.stem] = found
+
+    def reach(start):
+        seen, todo = set(), [start]
+        while todo:
+            for nxt in deps.get(todo.pop(), ()):
+                if nxt not in seen:
+                    seen.add(nxt)
+                    todo.append(nxt)
+        return seen
+
+    circles = sorted({tuple(sorted((a, b))) for a in deps for b in deps[a] if a != b and a in reach(b)})
+    assert not circles, circles
