@@ -633,7 +633,7 @@ def snapshot(cs: coupling.CoupledState, ret=None) -> dict:
 
 def _dataset(cs_: CoupledSetup, times, records, meta, snaps=()):
     snaps = io.pad_snapshots(snaps)
-    ds = io.make_dataset(cs_.three, times, records, snaps, meta)
+    ds = simulate.make_dataset(cs_.three, times, records, snaps, meta)
     if snaps:
         ds["particle_mass"] = (("time", "particle"), np.stack([s["mass"] for s in snaps]),
                                {"units": "kg (3-D) or kg m-1 (2-D)", "long_name": "particle mass"})

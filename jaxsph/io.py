@@ -1,4 +1,7 @@
-"""Result Datasets (CF-style attributes) and atomic netCDF4 files."""
+"""Result files: CF-style attributes, atomic netCDF4 and text writes, reading results back.
+
+The Datasets themselves are each model's (:func:`jaxsph.simulate.make_dataset`,
+:func:`jaxsph.saint_venant.make_dataset`)."""
 from __future__ import annotations
 
 import contextlib
@@ -9,8 +12,6 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from . import width as width_mod
-from ._version import __version__
 
 CONVENTIONS = "CF-1.8"
 
@@ -28,109 +29,6 @@ def pad_snapshots(snapshots):
     n = max(s["active"].size for s in snapshots)
     return [{key: np.concatenate([v, np.zeros((n - s["active"].size,) + v.shape[1:], v.dtype)])
              for key, v in s.items()} for s in snapshots]
-
-
-def make_dataset(setup_, times, records, snapshots, meta) -> xr.Dataset:
-    """Assemble the result Dataset of a run from its per-output records."""
-    case, model, params = setup_.case, setup_.model, setup_.params
-    dim = model.dim
-    per_width = dim == 2
-    mass_u = "kg m-1" if per_width else "kg"
-    energy_u = "J m-1" if per_width else "J"
-    # a width-averaged model whose b(x) enters the dynamics: masses per metre of its reference width
-    per = " per metre of the reference width" if width_mod.is_dynamic(model.section) else " per unit width"
-    stack = lambda key: np.stack([np.asarray(r[key]) for r in records])
-    t = np.asarray(times, float)
-    coords = {
-        "time": ("time", t, cf_attrs("s", "time after the gate is removed", standard_name="time", axis="T")),
-        "x": ("x", setup_.profile_x, cf_attrs("m", "distance along the channel axis", axis="X")),
-        "gauge": ("gauge", np.asarray(setup_.gauge_names, dtype=object), {"long_name": "gauge name"}),
-        "gauge_x": ("gauge", setup_.gauge_xy[:, 0] if len(setup_.gauge_names) else np.zeros(0),
-                    cf_attrs("m", "gauge position along the channel")),
-    }
-    coords["section_x"] = ("section", np.asarray(setup_.section_x, float),
-                           cf_attrs("m", "cross-section position along the channel"))
-    coords["y"] = ("y", np.asarray(setup_.section_y, float), cf_attrs("m", "distance across the channel from its axis",
-                                                                  axis="Y"))
-    if dim == 3:
-        coords["gauge_y"] = ("gauge", setup_.gauge_xy[:, 1] if len(setup_.gauge_names) else np.zeros(0),
-                             cf_attrs("m", "gauge position across the channel"))
-    data = {
-        "depth": (("time", "x"), stack("depth"),
-                  cf_attrs("m", "water depth on the channel axis (Eqs. 10-11)")),
-        "gauge_depth": (("time", "gauge"), stack("gauge_depth").reshape(len(t), -1),
-                        cf_attrs("m", "water depth at gauges (Eqs. 10-11)")),
-        "front_x": ("time", stack("front_x"), cf_attrs("m", "wave-front position (foremost particle edge)")),
-        "depth_section": (("time", "section", "y"), stack("depth_section").reshape(len(t), len(setup_.section_x), len(setup_.section_y)),
-                          cf_attrs("m", "water depth across cross-sections (Eqs. 10-11; NaN outside the local width"
-                                 + ("; 2-D: the width-averaged axis depth" if dim == 2 else "") + ")")),
-        "total_mass": ("time", stack("total_mass"),
-                       cf_attrs(mass_u, "total fluid mass" + (per if per_width else ""))),
-        "outflow_mass": ("time", stack("outflow_mass"),
-                         cf_attrs(mass_u, "mass that left through the open downstream end"
-                                + (per if per_width else ""))),
-        **({"escaped_mass": ("time", stack("escaped_mass"),
-                             cf_attrs(mass_u, "mass that left through a face of the domain that is not a wall"
-                                    + (per if per_width else ""))),
-            "escaped_particles": ("time", stack("escaped_particles").astype(np.int32),
-                                  cf_attrs("1", "number of particles that left through a face that is not a wall"))}
-           if "escaped_mass" in records[0] else {}),
-        "kinetic_energy": ("time", stack("kinetic_energy"), cf_attrs(energy_u, "kinetic energy")),
-        "potential_energy": ("time", stack("potential_energy"),
-                             cf_attrs(energy_u, "gravitational potential energy above z = 0")),
-        "active_particles": ("time", stack("active_particles").astype(np.int32),
-                             cf_attrs("1", "number of active particles")),
-        "max_speed": ("time", stack("max_speed"), cf_attrs("m s-1", "largest particle speed")),
-    }
-    if snapshots:
-        axes = ["x", "y", "z"][:3] if dim == 3 else ["x", "z"]
-        coords["component"] = ("component", np.asarray(axes, dtype=object))
-        data["particle_position"] = (("time", "particle", "component"),
-                                     np.stack([s["position"] for s in snapshots]), cf_attrs("m", "particle position"))
-        data["particle_velocity"] = (("time", "particle", "component"),
-                                     np.stack([s["velocity"] for s in snapshots]),
-                                     cf_attrs("m s-1", "particle velocity"))
-        data["particle_density"] = (("time", "particle"), np.stack([s["density"] for s in snapshots]),
-                                    cf_attrs("kg m-3", "particle density"))
-        data["particle_active"] = (("time", "particle"),
-                                   np.stack([s["active"] for s in snapshots]).astype(np.int8),
-                                   {"long_name": "slot in use", "flag_values": np.array([0, 1], np.int8),
-                                    "flag_meanings": "inactive active"})
-    wall = float(meta.get("wall_time_s", 0.0))
-    n_particles = int(records[0]["active_particles"])
-    n_steps = int(meta.get("n_steps", 0))
-    attrs = {
-        "Conventions": CONVENTIONS,
-        "title": f"jaxsph result: {case.name}",
-        "institution": "jaxsph",
-        "source": f"jaxsph {__version__} (Tis Isat WCSPH, Dzebo et al. 2013)",
-        "references": "Dzebo, Zagar, Cetina, Petkovsek (2013), Strojniski vestnik 59(9)",
-        "jaxsph_version": __version__,
-        "case": case.name,
-        "case_description": case.description,
-        "case_source": case.source,
-        "case_toml": case.to_toml(),
-        "dimensions": dim,
-        "particle_size_m": model.d,
-        "smoothing_length_m": float(params.h_over_d) * model.d,
-        "sound_speed_m_s": model.c_s,
-        "rho0_kg_m3": model.rho0,
-        "dt_s": setup_.dt,
-        "n_steps": n_steps,
-        "n_particles": n_particles,
-        "wall_time_s": wall,
-        "compile_time_s": float(meta.get("compile_time_s", 0.0)),
-        "particle_steps_per_s": (n_particles * n_steps / wall) if wall > 0 else 0.0,
-        "neighbor_reallocations": int(meta.get("reallocations", 0)),
-        "precision": case.time["precision"],
-        "side_walls": model.side_walls,
-        "section_reference_width_m": float(model.section.reference) if model.section is not None else float("nan"),
-        "section_width_dynamics": int(width_mod.is_dynamic(model.section)),
-        "status": str(meta.get("status", "complete")),
-    }
-    for k, v in params.as_dict().items():
-        attrs[f"param_{k}"] = v
-    return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
 @contextlib.contextmanager

@@ -411,6 +411,15 @@ class CellListNeighbors(Builder):
         return np.array([o for o in itertools.product(*reach[:self.dim - 1])
                          if next((c for c in o if c != 0), 0) > 0], np.int32).reshape(-1, self.dim - 1)
 
+    def cell_order(self, position, active=None):
+        """(N,) int32: the particles sorted by the list's cells (the order a rebuild sorts them
+        into; inactive slots last)."""
+        n_cells = math.prod(self._grid)
+        cid = self._flat(self._cell_coords(position))
+        if active is not None:
+            cid = jnp.where(active, cid, n_cells)
+        return _cell_order(cid, n_cells)
+
     def _strips(self, position, active=None):
         """The half shell of every particle as ranges of the cell-sorted order: (order (N,),
         first (N, 1 + S), length (N, 1 + S)), row k for the particle ``order[k]``, the own strip

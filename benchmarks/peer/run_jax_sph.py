@@ -5,6 +5,12 @@
 Builds the solver the way JAX-SPH's own simulate() does (WCSPH, its jax-md-derived neighbour list,
 semi-implicit Euler, one jitted step per call) and times the steps after the first (compilation),
 re-allocating the list on overflow as its loop does. Prints one JSON line.
+
+With ``--serve`` it stays up and answers one JSON line per command line on stdin (for
+benchmarks/peer_rounds.py, which interleaves it with jaxsph): ``{"advance": n, "timed": true}`` runs n
+steps and answers the step reached and ms/step over them; a step whose list overflowed is re-allocated
+and the step run again: the overflowed step and the re-allocation are left out of the time, the
+step run again is in it (as jaxsph's side does with its chunks).
 """
 import argparse
 import json
@@ -19,6 +25,7 @@ def main():
     ap.add_argument("--precision", choices=["float32", "float64"], default="float32")
     ap.add_argument("--backend", default="jaxmd_vmap", choices=["jaxmd_vmap", "jaxmd_scan", "matscipy"])
     ap.add_argument("--dx", type=float, default=0.02)
+    ap.add_argument("--serve", action="store_true", help="answer advance commands on stdin (peer_rounds.py)")
     a = ap.parse_args()
     import jax
     jax.config.update("jax_enable_x64", a.precision == "float64")
@@ -69,6 +76,10 @@ def main():
     state, nbrs = advance(0.0, state, nbrs)  # compile, initial accelerations
     jax.block_until_ready(state["v"])
     dt = cfg.solver.dt
+    if a.serve:
+        return serve(advance, state, nbrs, lambda st: nl.allocate(st["r"], num_particles=n), dt,
+                     {"code": "jax-sph 0.1.0 (PyPI)", "jax": jax.__version__, "backend": a.backend,
+                      "precision": a.precision, "particles": n})
     for _ in range(20):  # warm: leave the start, settle the list size
         state, nbrs = advance(dt, state, nbrs)
     jax.block_until_ready(state["v"])
@@ -89,6 +100,41 @@ def main():
                       "cutoff": float(solver._kernel_fn.cutoff), "dx": cfg.case.dx, "steps": a.steps,
                       "ms_per_step": 1e3 * el / a.steps, "reallocations": realloc,
                       "finite": bool(np.isfinite(np.asarray(state["r"])).all())}))
+
+
+def serve(advance, state, nbrs, allocate, dt, info):
+    """Answer {"advance": n, "timed": bool} lines on stdin with {"step", "ms_per_step", "reallocations"}."""
+    import jax
+    import numpy as np
+
+    out = sys.stdout
+    sys.stdout = sys.stderr  # replies only on the real stdout
+    step, realloc = 0, 0
+    out.write(json.dumps({**info, "ready": True}) + "\n")
+    out.flush()
+    for line in sys.stdin:
+        cmd = json.loads(line)
+        if cmd.get("quit"):
+            break
+        el = 0.0
+        for _ in range(int(cmd["advance"])):
+            t0 = time.perf_counter()
+            new, new_nbrs = advance(dt, state, nbrs)
+            jax.block_until_ready(new["v"])
+            if new_nbrs.did_buffer_overflow:  # re-allocate (untimed) and time the step run again
+                realloc += 1
+                nbrs = allocate(state)
+                jax.block_until_ready(advance(dt, state, nbrs))  # a new list size compiles: untimed
+                t0 = time.perf_counter()
+                new, new_nbrs = advance(dt, state, nbrs)
+                jax.block_until_ready(new["v"])
+            el += time.perf_counter() - t0
+            state, nbrs = new, new_nbrs
+            step += 1
+        out.write(json.dumps({"step": step, "ms_per_step": 1e3 * el / max(int(cmd["advance"]), 1),
+                              "reallocations": realloc,
+                              "finite": bool(np.isfinite(np.asarray(state["r"])).all())}) + "\n")
+        out.flush()
 
 
 if __name__ == "__main__":

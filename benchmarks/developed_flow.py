@@ -1,0 +1,111 @@
+"""Where the developed flow's step goes: the dam break's step split into its parts at several phases.
+
+    python benchmarks/developed_flow.py --at 300 3000 10000 20000          # 2-D, JAX-SPH's dam break, 7,260
+    python benchmarks/developed_flow.py --three-d --at 300 3000             # dambreak-3d, d = 5 mm
+
+Runs our equal-count dam break (benchmarks/peer_rounds.py's) to each step of ``--at`` and there measures,
+on the state the run has reached: the whole step (a window of ``--window`` steps through the compiled
+chunk), how many steps a neighbour rebuild comes every (one step at a time over the window), one force
+evaluation (`forces.rates` on the current list), one rebuild (`builder.rebuild`), the pairs per particle,
+and the same force evaluation and rebuild after the particles are put in the list's cell order (the
+memory order a cell sort would keep): the developed flow mixes the particles, so that a row's partners lie
+further apart in memory than in the initial lattice. Median of ``--repeat`` calls each.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+
+def _median_ms(fn, repeat):
+    import jax
+
+    jax.block_until_ready(fn())
+    out = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        out.append(1e3 * (time.perf_counter() - t0))
+    return float(np.median(out))
+
+
+def parts(run, window, repeat):
+    """The step's parts at the run's current state (see the module docstring)."""
+    import jax
+
+    from jaxsph import forces, neighbors, stepping
+
+    s, st, nbrs = run.s, run.st, run.nbrs
+    b = s.builder
+    box = neighbors.periodic_box(s.domain)
+    rebuild = jax.jit(lambda x, nb, act: b.rebuild(x, nb, act))
+    rates = jax.jit(lambda state, nb: forces.rates(state, b.pairs(nb), s.params, s.model, True, periodic_box=box))
+    fresh = rebuild(st.position, nbrs, st.active)
+    out = {"force_ms": _median_ms(lambda: rates(st, fresh), repeat),
+           "rebuild_ms": _median_ms(lambda: rebuild(st.position, nbrs, st.active), repeat)}
+    pairs = int(np.sum(np.asarray(fresh.idx[0]) < st.position.shape[0]))
+    out["pairs_per_particle"] = pairs / run.n
+    # the same state in the cell order of its list: every per-particle array permuted
+    order = np.asarray(b.cell_order(st.position, st.active))
+    perm = lambda a: a[order] if getattr(a, "ndim", 0) and a.shape[0] == order.size else a
+    st_sorted = jax.tree.map(perm, st)
+    sorted_list = rebuild(st_sorted.position, nbrs, st_sorted.active)
+    out["force_sorted_ms"] = _median_ms(lambda: rates(st_sorted, sorted_list), repeat)
+    out["rebuild_sorted_ms"] = _median_ms(lambda: rebuild(st_sorted.position, nbrs, st_sorted.active), repeat)
+    # steps per rebuild: one step at a time from a copy of the state (the run itself goes on untouched)
+    _, step_fn = stepping.make_step(s.model, s.domain, b, s.dt)
+    step = jax.jit(lambda state, nb: step_fn(state, nb, s.params))
+    x, nb, rebuilds = st, nbrs, 0
+    for _ in range(window):
+        x2, nb2 = step(x, nb)
+        rebuilds += int(not np.array_equal(np.asarray(nb2.reference_position), np.asarray(nb.reference_position)))
+        x, nb = x2, nb2
+    out["steps_per_rebuild"] = window / max(rebuilds, 1)
+    out["step_ms"] = run.time(window)
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--at", type=int, nargs="+", default=[300, 3000, 10000, 20000])
+    ap.add_argument("--window", type=int, default=300)
+    ap.add_argument("--repeat", type=int, default=10)
+    ap.add_argument("--three-d", action="store_true")
+    a = ap.parse_args(argv)
+    import warnings
+
+    warnings.simplefilter("ignore")
+    from peer_dambreak import _Ours
+
+    print(f"# {platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
+          f"python {platform.python_version()}, {time.strftime('%Y-%m-%d %H:%M')}", flush=True)
+    print("# python benchmarks/developed_flow.py " + " ".join(sys.argv[1:] if argv is None else argv), flush=True)
+    if a.three_d:
+        run = _Ours("float32", case_file=HERE.parent / "data" / "cases" / "dambreak-3d.toml", dt=None, d=0.005,
+                    column=None)
+    else:
+        run = _Ours("float32", column=(2.42, 1.2))
+    keys = ["step_ms", "steps_per_rebuild", "force_ms", "rebuild_ms", "pairs_per_particle", "force_sorted_ms",
+            "rebuild_sorted_ms"]
+    print(f"| step | t (s) | load | {' | '.join(keys)} |")
+    print("|---|---|---|" + "---|" * len(keys))
+    for at in a.at:
+        if at > run.done:
+            run.time((at - run.done) // run.chunk * run.chunk)
+        p = parts(run, a.window, a.repeat)
+        print(f"| {run.done - a.window} | {(run.done - a.window) * run.s.dt:.2f} | {os.getloadavg()[0]:.2f} | "
+              + " | ".join(f"{p[k]:.3g}" for k in keys) + " |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
