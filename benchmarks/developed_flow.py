@@ -7,7 +7,7 @@ Runs our equal-count dam break (benchmarks/peer_rounds.py's) to each step of ``-
 on the state the run has reached: the whole step (a window of ``--window`` steps through the compiled
 chunk), how many steps a neighbour rebuild comes every (one step at a time over the window), one force
 evaluation (`forces.rates` on the current list), one rebuild (`builder.rebuild`), the pairs per particle,
-and the same force evaluation and rebuild after the particles are put in the list's cell order (the
+the particles within 2h of a wall against the wall tables' buffer (`Model.wall_capacity`), and the same force evaluation and rebuild after the particles are put in the list's cell order (the
 memory order a cell sort would keep): the developed flow mixes the particles, so that a row's partners lie
 further apart in memory than in the initial lattice. Median of ``--repeat`` calls each.
 """
@@ -42,18 +42,22 @@ def parts(run, window, repeat):
     """The step's parts at the run's current state (see the module docstring)."""
     import jax
 
-    from jaxsph import forces, neighbors, stepping
+    from jaxsph import compiler, forces, neighbors, stepping, walls
 
     s, st, nbrs = run.s, run.st, run.nbrs
     b = s.builder
     box = neighbors.periodic_box(s.domain)
-    rebuild = jax.jit(lambda x, nb, act: b.rebuild(x, nb, act))
-    rates = jax.jit(lambda state, nb: forces.rates(state, b.pairs(nb), s.params, s.model, True, periodic_box=box))
+    rebuild = compiler.jit(lambda x, nb, act: b.rebuild(x, nb, act))
+    rates = compiler.jit(lambda state, nb: forces.rates(state, b.pairs(nb), s.params, s.model, True, periodic_box=box))
     fresh = rebuild(st.position, nbrs, st.active)
     out = {"force_ms": _median_ms(lambda: rates(st, fresh), repeat),
            "rebuild_ms": _median_ms(lambda: rebuild(st.position, nbrs, st.active), repeat)}
     pairs = int(np.sum(np.asarray(fresh.idx[0]) < st.position.shape[0]))
     out["pairs_per_particle"] = pairs / run.n
+    # near-wall particles against the wall tables' buffer (more: the full evaluation, for every particle)
+    h = float(s.params.h_over_d) * s.model.d
+    out["near_wall"] = int(walls.near_wall_count(st.position, s.model.walls, h))
+    out["wall_capacity"] = s.model.wall_capacity or run.n
     # the same state in the cell order of its list: every per-particle array permuted
     order = np.asarray(b.cell_order(st.position, st.active))
     perm = lambda a: a[order] if getattr(a, "ndim", 0) and a.shape[0] == order.size else a
@@ -63,7 +67,7 @@ def parts(run, window, repeat):
     out["rebuild_sorted_ms"] = _median_ms(lambda: rebuild(st_sorted.position, nbrs, st_sorted.active), repeat)
     # steps per rebuild: one step at a time from a copy of the state (the run itself goes on untouched)
     _, step_fn = stepping.make_step(s.model, s.domain, b, s.dt)
-    step = jax.jit(lambda state, nb: step_fn(state, nb, s.params))
+    step = compiler.jit(lambda state, nb: step_fn(state, nb, s.params))
     x, nb, rebuilds = st, nbrs, 0
     for _ in range(window):
         x2, nb2 = step(x, nb)
@@ -94,8 +98,8 @@ def main(argv=None):
                     column=None)
     else:
         run = _Ours("float32", column=(2.42, 1.2))
-    keys = ["step_ms", "steps_per_rebuild", "force_ms", "rebuild_ms", "pairs_per_particle", "force_sorted_ms",
-            "rebuild_sorted_ms"]
+    keys = ["step_ms", "steps_per_rebuild", "force_ms", "rebuild_ms", "pairs_per_particle", "near_wall",
+            "wall_capacity", "force_sorted_ms", "rebuild_sorted_ms"]
     print(f"| step | t (s) | load | {' | '.join(keys)} |")
     print("|---|---|---|" + "---|" * len(keys))
     for at in a.at:

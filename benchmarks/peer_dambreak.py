@@ -31,14 +31,19 @@ PEERS = {"release": HERE / ".venv-jax-sph" / "bin" / "python", "jax06": HERE / "
 
 
 class _Ours:
-    """Our run of the dam break, compiled once; ``time(steps)`` continues it and returns ms/step."""
+    """Our run of the dam break, compiled once; ``time(steps)`` continues it and returns ms/step.
+
+    It runs the SPH model's own :class:`jaxsph.driver.Program` (``simulate.program``) chunk by chunk
+    as the driver does -- a chunk whose neighbour list overflowed is re-allocated and run again, a
+    buffer the program resizes after an output is resized -- with the output interval set to
+    ``chunk`` steps; only the successful chunks' stepping is timed (not the re-allocations, the
+    compilations or the overflowed attempts)."""
 
     def __init__(self, precision, column=(2.0, 1.0), case_file=HERE / "peer" / "colagrossi_db2d.toml", dt=3e-4,
                  d=None, skin=None, chunk=100, layout=None):
         import jax
-        import jax.numpy as jnp
 
-        from jaxsph import cases, simulate
+        from jaxsph import cases, driver, simulate
 
         case = cases.load_case(str(case_file))
         raw = case.raw
@@ -52,42 +57,60 @@ class _Ours:
         if case.dimensions == 2 and column is not None:
             raw["fluid"][0]["x"] = [0.0, column[0]]
             raw["fluid"][0]["z"] = [0.0, column[1]]
+        if dt is None:  # the case's own stable step
+            dt = simulate.setup(cases.case_from_dict(raw, path=case.path)).dt
+        raw["time"].update(output_interval=chunk * dt, t_end=1000 * chunk * dt)  # outputs every chunk steps
         self.case = case = cases.case_from_dict(raw, path=case.path)
         self.s = s = simulate.setup(case, dt=dt)
+        assert s.output_every == chunk, (s.output_every, chunk)
         self.n = int(np.sum(np.asarray(s.initial.active)))
-        init_fn, _ = simulate.make_step(s.model, s.domain, s.builder, s.dt)
-        self.nbrs = s.builder.allocate(s.initial.position)
-        self.st = jax.jit(init_fn)(s.initial, self.nbrs, s.params)
-        self.chunk, self.precision, self.jnp, self.jax = chunk, precision, jnp, jax
-        self.advance = simulate.make_advance(s.model, s.domain, s.builder, s.dt, chunk)
-        self.compiled = self._compile()
-        self.done, self.reallocations = 0, 0
-        self.time(chunk)  # warm-up chunk
+        self.program = simulate.program(s)
+        self.counters = {"reallocations": 0, **{k: 0 for k in self.program.counters}}
+        self.carry = self.program.init()
+        self.fn = self.program.compile(self.carry, 0)
+        self.chunk, self.precision, self.jax, self.driver = chunk, precision, jax, driver
+        self.done, self.outputs = 0, 0
+        self.time(chunk)  # warm-up chunk (the initial rates)
 
-    def _compile(self):
-        return self.advance.lower(self.st, self.nbrs, self.s.params, self.jnp.asarray(0, self.jnp.int32)).compile()
+    @property
+    def reallocations(self):
+        return self.counters["reallocations"]
+
+    @property
+    def st(self):
+        return self.carry[0]
+
+    @property
+    def nbrs(self):
+        return self.carry[1]
 
     def time(self, steps):
-        jnp, jax = self.jnp, self.jax
-        el, done, attempt = 0.0, 0, 0
+        p, jax = self.program, self.jax
+        el, done = 0.0, 0
         while done < steps:
-            t0 = time.perf_counter()
-            out = self.compiled(self.st, self.nbrs, self.s.params, jnp.asarray(self.done, jnp.int32))
-            jax.block_until_ready(out)
-            chunk_s = time.perf_counter() - t0
-            if bool(out[1].did_buffer_overflow):  # as the driver does: re-allocate (growing), redo the chunk (untimed)
-                self.reallocations += 1
-                self.nbrs = self.s.builder.reallocate(self.nbrs, extra_capacity=2**attempt)
-                attempt += 1
-                self.compiled = self._compile()
-                continue
-            attempt = 0
-            if int(out[2]) >= 0:
-                raise RuntimeError(f"our run faulted at step {int(out[2])}")
-            self.st, self.nbrs = out[0], out[1]
+            start = self.carry
+            for attempt in range(self.driver.MAX_REALLOCATIONS + 1):
+                t0 = time.perf_counter()
+                end, report = self.fn(start, self.done)
+                jax.block_until_ready((end, report))
+                chunk_s = time.perf_counter() - t0
+                verdict = p.check(start, end, report, self.done, attempt, self.counters)
+                if not isinstance(verdict, self.driver.Redo):
+                    break
+                self.counters["reallocations"] += 1
+                start = verdict.carry
+                self.fn = p.compile(start, self.done)
+            if isinstance(verdict, self.driver.Fault):
+                raise RuntimeError(f"our run faulted: {verdict.message}")
+            self.carry = end
             el += chunk_s
             done += self.chunk
             self.done += self.chunk
+            resized = p.after_output(self.carry, self.outputs, self.counters)
+            self.outputs += 1
+            if resized is not None:
+                self.carry = resized
+                self.fn = p.compile(self.carry, self.done)
         return 1e3 * el / done
 
     def row(self, ms):

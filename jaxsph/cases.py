@@ -2,7 +2,7 @@
 
 A case fixes geometry (domain, walls, fluid blocks), physics, time and outputs,
 in SI units, independent of the particle size d (which ``--d`` may override).
-Every error names the offending field and what is accepted. See docs/cases.md
+Every error names the offending field and what is accepted. See docs/guide.md
 for the full reference; ``data/cases/*.toml`` are the built-in cases.
 """
 from __future__ import annotations

@@ -222,6 +222,8 @@ def section_grid(case: cases_mod.Case):
 
 WALL_CAPACITY_GROWTH = 3.0  # near-wall particles may triple (a dam break spreading over its bed: ~2x measured)
 WALL_CAPACITY_FLOOR = 0.05  # ... plus 5 % of all particles
+WALL_CAPACITY_FULL = 0.8  # a buffer this full at an output grows before the next
+WALL_CAPACITY_MAX = 0.75  # a buffer for more than this share of the particles saves nothing
 
 
 def wall_capacity(position, walls, h_max: float) -> int | None:
@@ -233,4 +235,14 @@ def wall_capacity(position, walls, h_max: float) -> int | None:
         return None
     near = int(walls_mod.near_wall_count(jnp.asarray(position, walls.normals.dtype), walls, h_max))
     cap = int(np.ceil(WALL_CAPACITY_GROWTH * near + WALL_CAPACITY_FLOOR * n))
-    return cap if cap < 0.75 * n else None
+    return cap if cap < WALL_CAPACITY_MAX * n else None
+
+
+def grown_wall_capacity(near: int, capacity: int, n: int) -> int | None:
+    """The near-wall buffer after an output with ``near`` particles near walls: ``capacity``
+    while they fill at most WALL_CAPACITY_FULL of it, else room for 1.5 times as many (None:
+    every particle, where the buffer would save nothing)."""
+    if near <= WALL_CAPACITY_FULL * capacity:
+        return capacity
+    cap = int(np.ceil(1.5 * near + WALL_CAPACITY_FLOOR * n))
+    return cap if cap < WALL_CAPACITY_MAX * n else None

@@ -15,26 +15,28 @@ names are here too, as the SPH model's interface.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
 from . import cases as cases_mod, compiler, precision
-from . import depth as depth_mod, driver, io, width as width_mod
+from . import depth as depth_mod, driver, io, walls as walls_mod, width as width_mod
 from ._version import __version__
 from .driver import MAX_REALLOCATIONS, Progress, SimulationError  # noqa: F401  (the model's interface)
 from .faults import FAULT_BEHIND_WALL, FAULT_NONFINITE, FAULT_OUTSIDE, fault_check, fault_message  # noqa: F401
 from .outflow import escaped, warn_if_escaped
-from .setups import (DT_TOLERANCE, Setup, params_from_case, section_grid, section_of,  # noqa: F401
-                     setup, wall_capacity)
+from .setups import (DT_TOLERANCE, Setup, grown_wall_capacity, params_from_case, section_grid,  # noqa: F401
+                     section_of, setup, wall_capacity)
 from .state import ParticleState, Params
 from .stepping import make_advance, make_step, scan_steps  # noqa: F401
 
 __all__ = ["FAULT_BEHIND_WALL", "FAULT_NONFINITE", "FAULT_OUTSIDE", "DT_TOLERANCE", "MAX_REALLOCATIONS",
            "Progress", "Setup", "SimulationError", "check_chunk", "fault_check", "fault_message", "make_advance", "make_dataset", "make_observe",
            "make_step", "observe_points", "depth_of", "params_from_case", "program", "run", "scan_steps", "section_grid", "section_of", "setup",
-           "wall_capacity"]
+           "grown_wall_capacity", "wall_capacity"]
 
 
 def depth_of(model):
@@ -131,9 +133,19 @@ def program(s: Setup, *, snapshots: bool = False) -> driver.Program:
 
 def _program(s, snapshots):
     params = s.params
-    advance = make_advance(s.model, s.domain, s.builder, s.dt, s.output_every)
     observe = make_observe(s)
     builder = s.builder
+    n = s.initial.position.shape[0]
+    advances = {}
+    # the wall tables' near-wall buffer follows its content (setups.grown_wall_capacity): 0 = as set up
+    slots = {"near_wall_slots": 0}
+    near_count = compiler.jit(lambda x: walls_mod.near_wall_count(x, s.model.walls, s.model.h_over_d_max * s.model.d))
+
+    def advance_for(capacity):
+        if capacity not in advances:
+            model = s.model if not capacity else dataclasses.replace(s.model, wall_capacity=capacity)
+            advances[capacity] = make_advance(model, s.domain, s.builder, s.dt, s.output_every)
+        return advances[capacity]
 
     def init():
         nbrs = builder.allocate(s.initial.position)
@@ -143,6 +155,7 @@ def _program(s, snapshots):
 
     def compile_(carry, step):
         state, nbrs = carry
+        advance = advance_for(slots["near_wall_slots"])
         exe = advance.lower(state, nbrs, params, jnp.asarray(step, jnp.int32), jnp.asarray(step == 0)).compile()
 
         def chunk(carry, step):
@@ -150,6 +163,22 @@ def _program(s, snapshots):
             return (state, nbrs), report
 
         return chunk
+
+    def after_output(carry, chunk, counters):
+        """A near-wall buffer about to be outgrown grows (compiled again): past it the wall
+        tables fall back to every particle, exact but slower (walls.wall_geometry)."""
+        cap = slots["near_wall_slots"] or s.model.wall_capacity
+        if cap is None:
+            return None
+        grown = grown_wall_capacity(int(near_count(carry[0].position)), cap, n) or n  # n: every particle
+        if grown == cap:
+            return None
+        slots["near_wall_slots"] = counters["near_wall_slots"] = grown
+        return carry
+
+    def join(state, lists, counters):
+        slots["near_wall_slots"] = counters.get("near_wall_slots", 0)
+        return state, lists["nb"]
 
     def snapshot(carry):
         st = carry[0]
@@ -164,12 +193,13 @@ def _program(s, snapshots):
         return ds
 
     restartable = driver.Restartable(
-        builders={"nb": builder}, split=lambda c: (c[0], {"nb": c[1]}), join=lambda st, lists, counters: (st, lists["nb"]),
+        builders={"nb": builder}, split=lambda c: (c[0], {"nb": c[1]}), join=join,
         template=s.initial, case_toml=s.case.to_toml(), params=params.as_dict())
     return driver.Program(dt=s.dt, output_every=s.output_every, n_outputs=s.n_outputs, dtype=s.dtype,
                           particles=int(np.sum(np.asarray(s.initial.active))), init=init, compile=compile_,
                           check=check_chunk(builder, s.dt), observe=lambda c: observe(c[0], params), dataset=dataset,
-                          snapshot=snapshot if snapshots else None, finish=finish, restart=restartable)
+                          snapshot=snapshot if snapshots else None, after_output=after_output, finish=finish,
+                          restart=restartable, counters=("near_wall_slots",))
 
 
 def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: bool = False,
@@ -287,6 +317,8 @@ def make_dataset(setup_: Setup, times, records, snapshots, meta) -> xr.Dataset:
         "compile_time_s": float(meta.get("compile_time_s", 0.0)),
         "particle_steps_per_s": (n_particles * n_steps / wall) if wall > 0 else 0.0,
         "neighbor_reallocations": int(meta.get("reallocations", 0)),
+        # the wall tables' near-wall buffer at the end (slots; the particle count: no buffer)
+        "near_wall_slots": int(meta.get("near_wall_slots", 0) or model.wall_capacity or setup_.initial.position.shape[0]),
         "precision": case.time["precision"],
         "side_walls": model.side_walls,
         "section_reference_width_m": float(model.section.reference) if model.section is not None else float("nan"),

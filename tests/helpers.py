@@ -76,7 +76,7 @@ def stoker_metrics(case, ds):
 
 
 def execute_example(name: str, figures: int, monkeypatch):
-    """Execute examples/NAME.ipynb at its small resolution (``JAXSPH_EXAMPLES_QUICK=1``, issue 6:
+    """Execute examples/NAME.ipynb at its small resolution (``JAXSPH_EXAMPLES_QUICK=1``:
     each notebook runs in the test suite) and check that no cell failed and that it shows at
     least ``figures`` figures. One notebook per test file, so that the parallel runner
     (``--dist loadfile``) spreads them over its workers."""

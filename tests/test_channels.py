@@ -1,4 +1,4 @@
-"""Channels (issue 5, first part): validation, the initial layout against the paper's
+"""Channels: validation, the initial layout against the paper's
 particle counts, and the open outflow's mass accounting."""
 import numpy as np
 import pytest

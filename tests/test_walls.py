@@ -289,3 +289,33 @@ def test_contact_velocity_keeps_particles_out_of_a_width_steps_block():
     assert not np.asarray(wall_blocks.inside_any(jnp.asarray(drifted), [block])).any()
     # without the condition some would have entered (the test can fail)
     assert np.asarray(wall_blocks.inside_any(jnp.asarray(p + dt * v), [block])).any()
+
+
+def test_the_near_wall_buffer_grows_with_its_content():
+    """A dam break spreads over its bed: more particles come within 2h of it than the set-up's
+    near-wall buffer holds (walls.wall_geometry would fall back to every particle). The run
+    grows the buffer after an output and goes on with the compacted tables; since those are
+    the full evaluation's arithmetic fused differently (the compaction test above), the run
+    ends where the run without a buffer ends, to round-off grown through the flow (float64)."""
+    import dataclasses
+
+    from jaxsph import cases, simulate
+
+    raw = cases.load_case("ritter").with_overrides(d=0.01, t_end=0.15).raw
+    raw["time"].update(output_interval=0.03, precision="float64")
+    case = cases.case_from_dict(raw)
+    s = simulate.setup(case)
+    n = s.initial.position.shape[0]
+    runs = {}
+    for cap in (40, None):  # 40 slots: fewer than the bed's first layer; None: no buffer, every particle
+        s_cap = dataclasses.replace(s, model=dataclasses.replace(s.model, wall_capacity=cap))
+        runs[cap] = simulate.run(case, setup_=s_cap, return_state=True)
+    (ds, st), (_, ref) = runs[40], runs[None]
+    grown = ds.attrs["near_wall_slots"]
+    assert 40 < grown < n
+    near = int(walls.near_wall_count(st.position, s.model.walls, s.model.h_over_d_max * s.model.d))
+    assert near <= grown  # the last outputs ran with every near-wall particle in the buffer
+    # float64 round-off of a position (~1e-16 m) grown through the run at the dam break's measured
+    # rate, an e-fold every 120 steps (benchmarks/chaos.py, RESULTS.md); measured: equal bit for bit
+    bound = 1e-16 * np.exp(ds.attrs["n_steps"] / 120)
+    np.testing.assert_allclose(np.asarray(st.position), np.asarray(ref.position), rtol=0, atol=bound)
