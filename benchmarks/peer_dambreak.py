@@ -10,6 +10,8 @@ taller column of 121 x 60 = 7,260 fluid particles gives the equal-count row. The
 environments as subprocesses, after ours, on the same machine: the PyPI release with its pinned jax 0.4.29,
 and the same wheel on jax 0.6.2 (the jax of the issue's best JAX-SPH figure, 30 ms/step).
 Prints one row per run and the ratios; paste them into benchmarks/RESULTS.md with the machine line.
+It times the first ``--steps`` steps only (the early flow, our fastest phase) and runs the codes one after
+the other: the fair comparison over the whole event, interleaved, is benchmarks/peer_rounds.py.
 """
 from __future__ import annotations
 
