@@ -183,7 +183,7 @@ def test_job_writes_every_iteration_and_resumes_exactly_where_it_stopped(tmp_pat
         pass
 
     out = tmp_path / "fit.nc"
-    real, writes = job_mod.io_mod.write_netcdf, {"n": 0}
+    real, writes = jaxsph.write_netcdf, {"n": 0}
 
     def write_then_die(ds, path):
         written = real(ds, path)
@@ -193,7 +193,7 @@ def test_job_writes_every_iteration_and_resumes_exactly_where_it_stopped(tmp_pat
         return written
 
     with monkeypatch.context() as m:
-        m.setattr(job_mod.io_mod, "write_netcdf", write_then_die)
+        m.setattr(jaxsph, "write_netcdf", write_then_die)  # the job writes through the public API
         with pytest.raises(Killed):
             job_mod.run_job(job_mod.job_from_dict(raw), out, progress=False)
     assert jaxsph.read_netcdf(out).sizes["iteration"] == 1

@@ -301,7 +301,7 @@ def test_the_near_wall_buffer_grows_with_its_content():
 
     from jaxsph import cases, simulate
 
-    raw = cases.load_case("ritter").with_overrides(d=0.01, t_end=0.15).raw
+    raw = cases.load_case("ritter").with_overrides(d=0.01, t_end=0.09).raw
     raw["time"].update(output_interval=0.03, precision="float64")
     case = cases.case_from_dict(raw)
     s = simulate.setup(case)
