@@ -414,11 +414,17 @@ class CellListNeighbors(Builder):
     def cell_order(self, position, active=None):
         """(N,) int32: the particles sorted by the list's cells (the order a rebuild sorts them
         into; inactive slots last)."""
+        return self._sorted_cells(position, active)[2]
+
+    def _sorted_cells(self, position, active):
+        """(cell coordinates (N, D), cell ids (N,): inactive slots the sentinel n_cells, the
+        cell-sorted order (N,))."""
         n_cells = math.prod(self._grid)
-        cid = self._flat(self._cell_coords(position))
+        coords = self._cell_coords(position)
+        cid = self._flat(coords)
         if active is not None:
             cid = jnp.where(active, cid, n_cells)
-        return _cell_order(cid, n_cells)
+        return coords, cid, _cell_order(cid, n_cells)
 
     def _strips(self, position, active=None):
         """The half shell of every particle as ranges of the cell-sorted order: (order (N,),
@@ -433,11 +439,7 @@ class CellListNeighbors(Builder):
         n, dim = position.shape
         n_cells = math.prod(self._grid)
         gz = self._grid[-1]
-        coords = self._cell_coords(position)
-        cid = self._flat(coords)
-        if active is not None:
-            cid = jnp.where(active, cid, n_cells)
-        order = _cell_order(cid, n_cells)
+        coords, cid, order = self._sorted_cells(position, active)
         scid = cid[order]
         # each cell's range of the sorted order from the counts (searchsorted is a loop on XLA:CPU)
         per_cell = jnp.zeros((n_cells + 1,), jnp.int32).at[cid].add(1)[:n_cells]
