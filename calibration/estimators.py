@@ -109,11 +109,13 @@ class EnsembleDifference(_Estimator):
 
     members: realisations (lattice-jitter seeds first_member .. first_member + members - 1),
     the same at theta and at theta +- step (common random numbers). rel_step: step as a
-    fraction of theta itself (default 5 %), clipped to stay inside the bounds.
+    fraction of theta itself, clipped to stay inside the bounds. The default, 10 %, is
+    what a whole event needs: over the whole Lobovsky event at d = 20 mm a 5 % step on 4
+    members was noise, a 10 % one agreed with an independent reference (benchmarks/RESULTS.md).
     """
 
     members: int = 8
-    rel_step: float = 0.05
+    rel_step: float = 0.1
     first_member: int = 0
 
     def steps(self, problem, theta):

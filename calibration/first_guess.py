@@ -26,7 +26,7 @@ import numpy as np
 import jaxsph
 from jaxsph import precision, saint_venant as sv
 
-from .rollout import gaussian_filter_matrix, interpolation_matrix
+from .rollout import sampling_matrix
 
 GRID_POINTS = 9
 REL_TOL = 2e-3  # the search stops when the bracket is 0.2 % of bvis wide
@@ -75,7 +75,7 @@ class _OneD:
         dtype = s.initial.area.dtype
         with precision.scope(dtype):  # the constants below hold the run's precision
             # the same filter and sampling as the SPH predictions (calibration.rollout.Problem)
-            op = jnp.asarray(interpolation_matrix(t, obs.time) @ gaussian_filter_matrix(t, problem.tau), dtype)
+            op = jnp.asarray(sampling_matrix(t, obs.time, problem.tau, problem.filtered_rows()), dtype)
             advance = sv.make_advance(s, every)
             xc = jnp.asarray(s.grid.x, dtype)
             b = jnp.asarray(s.grid.width, dtype)

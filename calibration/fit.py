@@ -68,6 +68,7 @@ class FitResult:
     y_start: np.ndarray | None = None  # ensemble-mean prediction at the first start
     jacobian: np.ndarray | None = None  # (K, P) at the optimum
     jacobian_se: np.ndarray | None = None
+    levels: object = None  # a fit across resolutions: every level's estimate (calibration.job.ladder_dataset)
 
     def rmse(self, y=None) -> float:
         """Root-mean-square difference (m) of a prediction (default: at the optimum)
@@ -85,6 +86,15 @@ class FitResult:
             ci = "" if self.interval95 is None else f"  95 %: [{self.interval95[k, 0]:.4g}, {self.interval95[k, 1]:.4g}]"
             flag = "" if self.identifiable is None or self.identifiable[k] else "  NOT IDENTIFIABLE"
             lines.append(f"  {n:10s} {self.theta[k]:.5g}{ci}{flag}")
+        if self.levels is not None:  # a fit across resolutions: every level's estimate
+            lv = self.levels
+            for j in range(lv.sizes["level"]):
+                est = ", ".join(f"{n} {lv.level_theta.values[j, k]:.4g} [{lv.level_interval95.values[j, k, 0]:.4g}, "
+                                f"{lv.level_interval95.values[j, k, 1]:.4g}]" for k, n in enumerate(self.names))
+                lines.append(f"  level {j} (d = {lv.level_d.values[j]:.4g} m): {est}; loss {lv.level_loss.values[j]:.4g}")
+            agree = lv.levels_agree.values.astype(bool)
+            lines.append("  levels agree within their 95 % intervals" if agree.all() else
+                         "  levels DISAGREE in " + ", ".join(n for n, a in zip(self.names, agree) if not a))
         return "\n".join(lines)
 
 
@@ -123,7 +133,7 @@ def effective_samples(problem) -> float:
     return total
 
 
-def uncertainty(problems, theta, jac, r, sigma, jac_se=None):
+def uncertainty(problems, theta, jac, r, sigma, jac_se=None, members_y=None):
     """Covariance (P, P) of theta from the Jacobian (K, P) of the predictions and
     the weighted residuals r (K,).
 
@@ -144,6 +154,15 @@ def uncertainty(problems, theta, jac, r, sigma, jac_se=None):
       over the box), so the intervals of the others are *marginal* over a
       parameter the data do not determine, not conditional on its (arbitrary)
       fitted value.
+    * members_y (M, K), the members' predictions at theta: the observed flow is one
+      realisation, and its deviation from the ensemble mean is correlated across the
+      rows (a whole record a little early or late), which the rows' independent
+      weights cannot see: one parameter can absorb it. The fit's response to each
+      member's deviation (the linearised estimate with that member as the data) measures
+      it, and (1 + 1/M) times their covariance is added (a sandwich estimate; where the
+      deviations are independent across rows this counts them twice, at most a factor
+      sqrt(2) on an interval). Measured on a twin (a sparse front record): 95 % half-width
+      +-7.5 % without it, with the truth 12 % off.
 
     Intervals are theta +-1.96 sd intersected with the bounds; a parameter that is
     not identifiable gets its whole box: the data say nothing about it beyond the
@@ -169,8 +188,14 @@ def uncertainty(problems, theta, jac, r, sigma, jac_se=None):
         w, v = np.linalg.eigh(0.5 * (info + info.T))
         info = (v * np.clip(w, 0.0, None)) @ v.T
     width = space.upper - space.lower
-    precision = info * (k_eff / k) / s2 + np.diag(12.0 / width ** 2)
+    scale = (k_eff / k) / s2
+    precision = info * scale + np.diag(12.0 / width ** 2)
     cov = np.linalg.inv(precision)
+    if members_y is not None and np.shape(members_y)[0] >= 2:
+        dev = (np.asarray(members_y) - np.mean(members_y, 0)) / sigma  # (M, K) weighted deviations
+        response = (cov @ (scale * jw.T) @ dev.T).T  # (M, P): the fit's answer to each member as the data
+        m = dev.shape[0]
+        cov = cov + (1.0 + 1.0 / m) * (response.T @ response) / (m - 1)
     sd = np.sqrt(np.diag(cov))
     theta = np.asarray(theta, float)
     corr = cov / np.outer(sd, sd)
@@ -319,12 +344,37 @@ class _Context:
         return it
 
 
-def _progress(on, start, it, loss, theta, ctx):
+def _progress(on, start, it, loss, theta, ctx, what="iteration", max_iter=None):
+    """One line on stderr: the iterate (or a trial step, accepted or not), its loss and
+    parameters, the simulations and wall time so far and, for an iteration, the time to the
+    iteration budget's end at the mean pace so far (an upper bound: a fit may stop earlier)."""
     if on:
         names = ctx.space.names
-        print(f"[start {start}] iteration {it}: loss {loss:.5g}  "
+        eta = ""
+        if max_iter is not None and it > 0:
+            eta = f", ETA <= {ctx.wall_time_s / it * (max_iter - it):.0f} s"
+        label = f"iteration {it}" if what == "iteration" else f"  trial ({what})"
+        print(f"[start {start}] {label}: loss {loss:.5g}  "
               f"{', '.join(f'{n}={v:.5g}' for n, v in zip(names, theta))}  "
-              f"({ctx.simulations:.0f} simulations, {ctx.wall_time_s:.0f} s)", file=sys.stderr, flush=True)
+              f"({ctx.simulations:.0f} simulations, {ctx.wall_time_s:.0f} s{eta})", file=sys.stderr, flush=True)
+
+
+NEGLIGIBLE_STEP = 0.1
+"""A trial step that moves every parameter by less than this fraction of its 95 %
+half-interval ends a Levenberg-Marquardt fit: the data cannot tell the two points apart
+(the loss changes by ~(0.1 / 1.96)^2 / 2 ~ 1e-3 of a unit of chi-square per effective
+observation), so the simulations of further trials would be spent on noise."""
+
+
+def negligible_step(ctx, theta, est, r, th_new) -> bool:
+    """Whether ``th_new`` - ``theta`` is below :data:`NEGLIGIBLE_STEP` of every parameter's
+    95 % half-interval at ``theta`` (:func:`uncertainty`; a parameter the data do not
+    determine has its whole box)."""
+    with warnings.catch_warnings():  # the identifiability warning belongs to the fit's result
+        warnings.simplefilter("ignore")
+        _, ci, _, _ = uncertainty(ctx.problems, theta, est.jacobian, r, ctx.sigma, est.jacobian_se, est.members_y)
+    half = 0.5 * (ci[:, 1] - ci[:, 0])
+    return bool(np.all(np.abs(np.asarray(th_new, float) - np.asarray(theta, float)) < NEGLIGIBLE_STEP * half))
 
 
 # --- optimisers as generators ---------------------------------------------------------
@@ -342,14 +392,22 @@ def _levenberg_marquardt(ctx, theta, *, start_index, max_iter, tol, damping, his
         a = ju.T @ ju / r.size
         if not (recorded and it == n_done):
             ctx.record(history, callback, theta, loss, g, est.jacobian, True, lam, start_index)
-        _progress(progress, start_index, it, loss, theta, ctx)
-        improved = False
+        _progress(progress, start_index, it, loss, theta, ctx, max_iter=max_iter)
+        improved = converged = False
         for _ in range(6):
             step = -np.linalg.solve(a + lam * np.diag(np.diag(a) + 1e-12), g)
             step = np.clip(step, -2.0, 2.0)  # at most a factor ~e^2 in the sigmoid's odds per step
             th_new = sp.from_unconstrained(u + step)
+            if negligible_step(ctx, theta, est, r, th_new):  # no trial: it could not be told from theta
+                converged = True
+                if progress:
+                    print(f"[start {start_index}]   converged: the next step is below {NEGLIGIBLE_STEP:g} of every "
+                          "parameter's 95 % half-interval", file=sys.stderr, flush=True)
+                break
             [trial] = yield [(th_new, False)]  # members only; the probes follow on acceptance
             r_new, loss_new = ctx.loss(trial.y)
+            _progress(progress, start_index, it, loss_new, th_new, ctx,
+                      what="accepted" if loss_new < loss else "rejected")
             if loss_new < loss:
                 improved = True
                 rel = (loss - loss_new) / loss
@@ -359,7 +417,7 @@ def _levenberg_marquardt(ctx, theta, *, start_index, max_iter, tol, damping, his
                 break
             ctx.record(history, callback, th_new, loss_new, None, None, False, lam, start_index)
             lam *= 4
-        if not improved or rel < tol:
+        if converged or not improved or rel < tol:
             break
     _record_final(ctx, history, callback, theta, loss, est, r, lam, start_index)
     return theta, loss, est, r
@@ -389,7 +447,7 @@ def _first_order(ctx, theta, transform, *, start_index, max_iter, tol, history, 
         g, _ = ctx.gradient(theta, est, r)
         if not (recorded and it == n_done):
             ctx.record(history, callback, theta, loss, g, est.jacobian, True, 1.0, start_index)
-        _progress(progress, start_index, it, loss, theta, ctx)
+        _progress(progress, start_index, it, loss, theta, ctx, max_iter=max_iter)
         updates, state = transform.update(jnp.asarray(g), state, u)
         step = np.clip(np.asarray(updates, float), -2.0, 2.0)
         if line_search:
@@ -503,7 +561,8 @@ def _assessed(ctx, theta, history, start_index, first) -> FitResult:
     # a Jacobian at the optimum for the uncertainty (cached if the optimiser made it)
     [est] = ctx.evaluate([(theta, True)])
     r, loss = ctx.loss(est.y)
-    cov, ci, corr, ident = uncertainty(ctx.problems, theta, est.jacobian, r, ctx.sigma, est.jacobian_se)
+    cov, ci, corr, ident = uncertainty(ctx.problems, theta, est.jacobian, r, ctx.sigma, est.jacobian_se,
+                                       est.members_y)
     return FitResult(ctx.space.names, np.asarray(theta, float), loss, history, cov, ci, corr, ident,
                      ctx.simulations, ctx.wall_time_s, est.y, ctx.y_obs, ctx.sigma, est.members_y, start_index,
                      first.y, est.jacobian, est.jacobian_se)

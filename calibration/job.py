@@ -15,7 +15,7 @@ Job file::
     [estimator]
     kind = "ensemble-difference"     # or "forward", "restarted-tangents" (restart_s = 0.25)
     members = 8
-    rel_step = 0.05
+    rel_step = 0.1
     [optimizer]
     kind = "levenberg-marquardt"     # or "adam", "lbfgs", "nelder-mead"
     max_iter = 8
@@ -27,6 +27,7 @@ Job file::
     noise_floor = 0.001              # sigma (m) added to (ensemble) / used for (fixed) rows without one
     [parallel]
     workers = 2                      # local worker processes (default: one per core; 1 = in-process)
+    batch = 16                       # value runs of a case per batched program (1: one run per program)
     scheduler = "tcp://host:8786"    # or the address of a dask.distributed scheduler
 """
 from __future__ import annotations
@@ -34,6 +35,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -46,7 +48,7 @@ from . import datasets
 from .estimators import EnsembleDifference, ForwardMode, RestartedTangents
 from .fit import (EnsembleNoise, FitResult, FixedNoise, Iteration, adam, lbfgs, levenberg_marquardt, resumable,
                   nelder_mead)
-from .parallel import Dask, InProcess, LocalProcesses, Runner
+from .parallel import BATCH, Dask, InProcess, LocalProcesses, Runner
 from .observations import ObservationError, load_csv, select
 from .parameters import space_from_dict
 from .results import fit_dataset
@@ -65,7 +67,7 @@ _OPT = {"kind": ("levenberg-marquardt", "adam", "lbfgs", "nelder-mead"), "max_it
         "tol": (0.0, 1.0), "max_evals": (1, 100000), "starts": (1, 64), "learning_rate": (1e-4, 10.0),
         "seed": (0, 2 ** 31)}
 _OBS = {"tau": (0.0, 10.0), "noise": ("ensemble", "fixed"), "noise_floor": (1e-6, 10.0), "jitter": (0.0, 0.5)}
-_PAR = {"workers": (1, 1024), "scheduler": None}
+_PAR = {"workers": (1, 1024), "batch": (1, 4096), "scheduler": None}
 BUILTIN_OBSERVATIONS = {"lobovsky2014": datasets.lobovsky2014_depths, "martin-moyce": datasets.martin_moyce_front}
 
 
@@ -97,6 +99,14 @@ class Job:
     noise: object
     parallel: dict
     first_guess: bool = False  # bvis starts at the 1-D model's fit (calibration.first_guess)
+    levels: list | None = None  # a fit across resolutions: the problems of each level, coarse to fine
+
+    def __post_init__(self):
+        self.levels = self.levels or [self.problems]
+
+    def level(self, k: int) -> "Job":
+        """The job of level ``k`` of a fit across resolutions (its problems at that level's d)."""
+        return dataclasses.replace(self, problems=self.levels[k], levels=[self.levels[k]])
 
     @property
     def name(self):
@@ -121,7 +131,8 @@ def job_from_dict(raw: dict, base_dir: Path | None = None) -> Job:
     par = _check_table("parallel", raw.get("parallel", {}), _PAR)
     if not isinstance(raw["cases"], list) or not raw["cases"]:
         raise JobError("'cases' must be a non-empty array of tables ([[cases]])")
-    problems = []
+    levels = _ladder(raw["cases"])
+    problems = [[] for _ in levels]
     for k, entry in enumerate(raw["cases"]):
         if not isinstance(entry, dict):
             raise JobError(f"cases[{k}] must be a table")
@@ -139,11 +150,13 @@ def job_from_dict(raw: dict, base_dir: Path | None = None) -> Job:
         if base_dir and str(case_ref).endswith(".toml") and not Path(case_ref).is_absolute():
             case_ref = base_dir / case_ref
         try:
-            case = jaxsph.load_case(case_ref).with_overrides(d=entry.get("d"), t_end=entry.get("t_end"))
+            case = jaxsph.load_case(case_ref).with_overrides(t_end=entry.get("t_end"))
             if "precision" in entry:
                 r = case.raw
                 r["time"]["precision"] = entry["precision"]
                 case = jaxsph.case_from_dict(r, path=case.path)
+            d = entry.get("d")
+            per_level = [case.with_overrides(d=d[level] if isinstance(d, list) else d) for level in range(len(levels))]
         except jaxsph.CaseError as err:
             raise JobError(f"cases[{k}]: {err}") from None
         ref = entry["observations"]
@@ -159,12 +172,13 @@ def job_from_dict(raw: dict, base_dir: Path | None = None) -> Job:
         obs = select(obs, obs.time <= case.time["t_end"] * (1 + 1e-9))
         if obs.size == 0:
             raise JobError(f"cases[{k}]: no observation lies inside t_end = {case.time['t_end']} s")
-        problems.append(Problem(case, space, obs, tau=float(obs_cfg.get("tau", 0.05)),
-                                jitter=float(obs_cfg.get("jitter", 0.05))))
+        for level, level_case in enumerate(per_level):
+            problems[level].append(Problem(level_case, space, obs, tau=float(obs_cfg.get("tau", 0.05)),
+                                           jitter=float(obs_cfg.get("jitter", 0.05))))
     kind = est.get("kind", "ensemble-difference")
     members = int(est.get("members", 8 if kind == "ensemble-difference" else 1))
     if kind == "ensemble-difference":
-        estimator = EnsembleDifference(members=members, rel_step=float(est.get("rel_step", 0.05)))
+        estimator = EnsembleDifference(members=members, rel_step=float(est.get("rel_step", 0.1)))
     elif kind == "restarted-tangents":
         estimator = RestartedTangents(members=members, restart_s=float(est.get("restart_s", 0.25)))
     else:
@@ -176,7 +190,27 @@ def job_from_dict(raw: dict, base_dir: Path | None = None) -> Job:
         noise = EnsembleNoise(float(obs_cfg.get("noise_floor", 0.001)))
     else:
         noise = FixedNoise(float(obs_cfg.get("noise_floor", 0.005)))
-    return Job(raw, problems, estimator, dict(opt), noise, dict(par), first_guess)
+    return Job(raw, problems[0], estimator, dict(opt), noise, dict(par), first_guess, problems)
+
+
+def _ladder(entries) -> list:
+    """The levels of a fit across resolutions: ``[[cases]] d = [d_1, d_2, ...]`` (coarse to
+    fine, one fit per level, each starting at the previous estimate); a case with one d has
+    it at every level. Returns the level indices; the cases' ladders must be of one length."""
+    lengths = set()
+    for k, entry in enumerate(entries):
+        d = entry.get("d") if isinstance(entry, dict) else None
+        if isinstance(d, list):
+            if not d or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 for v in d):
+                raise JobError(f"cases[{k}].d = {d!r}: accepted a particle size > 0 (m) or a list of them, "
+                               "coarse to fine (a fit across resolutions)")
+            if any(b >= a for a, b in zip(d, d[1:])):
+                raise JobError(f"cases[{k}].d = {d!r}: a ladder goes from coarse to fine (decreasing d)")
+            lengths.add(len(d))
+    if len(lengths) > 1:
+        raise JobError(f"cases[].d: ladders of different lengths {sorted(lengths)}: every case with a list "
+                       "of d needs one entry per level")
+    return list(range(lengths.pop() if lengths else 1))
 
 
 def _first_guess_spec(spec):
@@ -222,12 +256,14 @@ def job_start(job: Job, *, progress: bool = True):
 
 def executor_for(job: Job):
     """The job's executor: dask at [parallel].scheduler, else local processes
-    ([parallel].workers, default one per core; 1 runs in this process)."""
+    ([parallel].workers, default one per core; 1 runs in this process); value runs in
+    batches of [parallel].batch."""
     par = job.parallel
+    batch = int(par.get("batch", BATCH))
     if "scheduler" in par:
-        return Dask(par["scheduler"])
+        return Dask(par["scheduler"], batch=batch)
     workers = int(par.get("workers", os.cpu_count() or 1))
-    return InProcess() if workers == 1 else LocalProcesses(workers)
+    return InProcess(batch=batch) if workers == 1 else LocalProcesses(workers, batch=batch)
 
 
 def load_job(path) -> Job:
@@ -293,10 +329,75 @@ def result_from_dataset(ds: xr.Dataset) -> FitResult:
                      y_start=opt("simulated_start"), jacobian=opt("jacobian"), jacobian_se=opt("jacobian_se"))
 
 
+def level_path(out, k: int) -> Path:
+    """The file of level ``k`` of a fit across resolutions written to ``out``."""
+    out = Path(out)
+    return out.with_name(f"{out.stem}.level{k}{out.suffix}")
+
+
 def run_job(job: Job, out, *, resume: bool = False, progress: bool = True) -> FitResult:
     """Run the fit, its history written to ``out`` after every iteration. ``resume``: continue
     the fit stored in ``out`` exactly where it stopped (an unfinished iteration is recomputed,
-    not recorded twice); a finished fit is returned as it is, with no simulation."""
+    not recorded twice); a finished fit is returned as it is, with no simulation.
+
+    A fit across resolutions (``[[cases]] d = [...]``) fits each level in turn, coarse to fine,
+    each from the previous level's estimate, into :func:`level_path` files; ``out`` then holds
+    the finest level's fit and every level's estimate and interval (``level_*`` variables),
+    and whether the levels agree within their intervals (a warning says where they do not)."""
+    if len(job.levels) == 1:
+        return _run_fit(job, out, resume=resume, progress=progress)
+    results, start = [], None
+    for k in range(len(job.levels)):
+        sub = job.level(k)
+        if progress:
+            print(f"level {k + 1} of {len(job.levels)}: d = {[pr.case.d for pr in sub.problems]} m"
+                  + ("" if start is None else f", from the previous level's {np.round(start, 6).tolist()}"),
+                  file=sys.stderr, flush=True)
+        results.append(_run_fit(sub, level_path(out, k), resume=resume, progress=progress, start=start))
+        start = results[-1].theta
+    finest = job.level(len(job.levels) - 1)
+    ds = _history_dataset(finest, results[-1].history, results[-1], None)
+    ds = ds.merge(ladder_dataset(job, results))
+    ds.attrs["ladder_files"] = " ".join(level_path(out, k).name for k in range(len(results)))
+    jaxsph.write_netcdf(ds, out)
+    agree = ds.levels_agree.values.astype(bool)
+    if not agree.all():
+        bad = [n for n, a in zip(results[-1].names, agree) if not a]
+        warnings.warn("the levels of the fit across resolutions disagree beyond their 95 % intervals in "
+                      + ", ".join(f"{n}: " + ", ".join(f"d = {ds.level_d.values[k]:.4g} m: {ds.level_theta.sel(parameter=n).values[k]:.4g} "
+                                                       f"[{ds.level_interval95.sel(parameter=n).values[k, 0]:.4g}, "
+                                                       f"{ds.level_interval95.sel(parameter=n).values[k, 1]:.4g}]"
+                                                       for k in range(len(results))) for n in bad)
+                      + ": the fitted coefficient still depends on d there", stacklevel=2)
+    results[-1].levels = ds
+    return results[-1]
+
+
+def ladder_dataset(job: Job, results) -> xr.Dataset:
+    """Every level's estimate, interval, loss and cost (``level`` dimension), and per parameter
+    whether consecutive levels agree: their 95 % intervals overlap."""
+    names = results[0].names
+    ci = np.stack([r.interval95 if r.interval95 is not None else np.full((len(names), 2), np.nan) for r in results])
+    overlap = np.all((ci[1:, :, 0] <= ci[:-1, :, 1]) & (ci[:-1, :, 0] <= ci[1:, :, 1]), 0) if len(results) > 1 \
+        else np.ones(len(names), bool)
+    d = [float(np.min([pr.case.d for pr in job.levels[k]])) for k in range(len(results))]
+    return xr.Dataset({
+        "level_d": ("level", np.asarray(d), {"units": "m", "long_name": "finest particle size of the level's cases"}),
+        "level_theta": (("level", "parameter"), np.stack([r.theta for r in results]), {"long_name": "the level's fit"}),
+        "level_interval95": (("level", "parameter", "bound"), ci, {"long_name": "the level's 95 % interval"}),
+        "level_loss": ("level", np.array([r.loss for r in results]), {"units": "1", "long_name": "the level's loss"}),
+        "level_simulations": ("level", np.array([r.simulations for r in results]),
+                              {"units": "1", "long_name": "forward-run equivalents of the level's fit"}),
+        "level_wall_time": ("level", np.array([r.wall_time_s for r in results]),
+                            {"units": "s", "long_name": "wall time of the level's fit"}),
+        "levels_agree": ("parameter", overlap.astype(np.int8),
+                         {"long_name": "consecutive levels' 95 % intervals overlap", "flag_values": np.array([0, 1], np.int8),
+                          "flag_meanings": "disagree agree"}),
+    }, coords={"level": ("level", np.arange(len(results)))})
+
+
+def _run_fit(job: Job, out, *, resume: bool = False, progress: bool = True, start=None) -> FitResult:
+    """One fit (one level) of ``job`` to ``out``; ``start``: the start vector (None: the job's)."""
     out = Path(out)
     history = []
     if resume and out.exists():
@@ -314,7 +415,7 @@ def run_job(job: Job, out, *, resume: bool = False, progress: bool = True) -> Fi
     log = list(history)
 
     # deterministic (the 1-D model is), so a resumed job recomputes the same start
-    start, first = job_start(job, progress=progress)
+    start, first = job_start(job, progress=progress) if start is None else (np.asarray(start, float), None)
 
     def callback(it):
         log.append(it)

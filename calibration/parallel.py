@@ -17,6 +17,12 @@ under that token, so a worker compiles a problem once, not once per run.
 :class:`Runner` memoises results per (problem, theta, member, kind): the centre
 runs of a difference Jacobian, of a rejected trial step and of the noise
 estimate are never computed twice.
+
+Value runs of one problem (the members and difference probes of an ensemble estimate) go
+to an executor's workers in batches of up to ``batch`` runs, each batch one compiled
+program over a leading member axis (:meth:`Problem.predict_batch`, :mod:`jaxsph.batch`):
+a small 2-D run leaves most of a core idle, a batch of them does not. With several
+workers the runs of a problem are shared out so that every worker gets a batch.
 """
 from __future__ import annotations
 
@@ -44,9 +50,60 @@ class Run:
     restart: int = 0
 
 
-def _execute(problem: Problem, run: Run):
-    """The run's result, or the FaultError of a run that blew up (returned, not
-    raised: one failed probe must not lose the rest of the batch)."""
+@dataclasses.dataclass(frozen=True)
+class Batch:
+    """Value runs of one problem, run as one batched program."""
+
+    runs: tuple
+
+    @property
+    def problem(self) -> int:
+        return self.runs[0].problem
+
+
+BATCH = 16
+"""The executors' default batch: the most value runs of one problem in one program."""
+
+
+def batches(runs, batch: int, parts: int = 1) -> list:
+    """``runs`` as work items: Jacobian runs alone, value runs of one problem in
+    :class:`Batch` es of at most ``batch`` runs and at least ``parts`` of them where there
+    are enough runs (one per worker), as even as possible; ``batch`` 1: every run alone."""
+    if batch < 1:
+        raise ValueError(f"batch = {batch}: accepted range >= 1")
+    items = [r for r in runs if r.jacobian]
+    by_problem: dict = {}
+    for r in runs:
+        if not r.jacobian:
+            by_problem.setdefault(r.problem, []).append(r)
+    for group in by_problem.values():
+        if batch == 1:
+            items += group
+            continue
+        k = max(-(-len(group) // batch), min(parts, len(group)))
+        items += [Batch(tuple(part)) for part in np.array_split(np.array(group, dtype=object), k)]
+    return items
+
+
+def _flatten(items, results) -> dict:
+    """The items' results by run."""
+    out = {}
+    for item, res in zip(items, results):
+        if isinstance(item, Batch):
+            out.update(zip(item.runs, res))
+        else:
+            out[item] = res
+    return out
+
+
+def _execute(problem: Problem, item):
+    """The result of a run (a list of them for a :class:`Batch`), or the FaultError of a
+    run that blew up (returned, not raised: one failed probe must not lose the rest)."""
+    if isinstance(item, Batch):
+        if len(item.runs) > 1 and hasattr(problem, "predict_batch"):
+            return problem.predict_batch([r.theta for r in item.runs], [r.member for r in item.runs])
+        return [_execute(problem, r) for r in item.runs]
+    run = item
     theta = np.asarray(run.theta, float)
     try:
         if run.jacobian:
@@ -71,35 +128,55 @@ def _init_worker(enable_x64: bool):
     jax.config.update("jax_enable_x64", enable_x64)
 
 
-@dataclasses.dataclass(frozen=True)
-class InProcess:
-    """Run everything in this process, in order."""
+class _Executor:
+    batch: int = BATCH
+    parts: int = 1
 
     def map(self, problems, runs):
-        return [_execute(problems[r.problem], r) for r in runs]
+        """The results of ``runs``, in order (value runs in batches, see :func:`batches`)."""
+        items = batches(runs, self.batch, self.parts)
+        by_run = _flatten(items, self._map(problems, items))
+        return [by_run[r] for r in runs]
+
+
+@dataclasses.dataclass(frozen=True)
+class InProcess(_Executor):
+    """Run everything in this process, in order; value runs of a problem in batches of
+    up to ``batch`` (1: each run alone)."""
+
+    batch: int = BATCH
+
+    def _map(self, problems, items):
+        return [_execute(problems[it.problem], it) for it in items]
 
     def close(self):
         pass
 
 
 @dataclasses.dataclass
-class LocalProcesses:
-    """A pool of ``workers`` local processes (default: one per CPU core).
+class LocalProcesses(_Executor):
+    """A pool of ``workers`` local processes (default: one per CPU core); value runs of a
+    problem in batches of up to ``batch``, shared out so that each worker gets one.
 
     Processes are started with 'spawn' (JAX is not fork-safe) on first use; each
     compiles the rollouts it is given once (seconds) and keeps them.
     """
 
     workers: int | None = None
+    batch: int = BATCH
 
     def __post_init__(self):
         if self.workers is not None and self.workers < 1:
             raise ValueError(f"workers = {self.workers}: accepted range >= 1")
         self._pool = None
 
-    def map(self, problems, runs):
+    @property
+    def parts(self) -> int:
+        return self.workers or os.cpu_count() or 1
+
+    def _map(self, problems, runs):
         if self._pool is None:
-            n = self.workers or os.cpu_count() or 1
+            n = self.parts
             import jax
 
             self._pool = cf.ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"),
@@ -115,11 +192,13 @@ class LocalProcesses:
 
 
 @dataclasses.dataclass
-class Dask:
+class Dask(_Executor):
     """The workers of a running dask.distributed scheduler at ``address``
-    (e.g. "tcp://10.0.0.5:8786"), or an existing ``distributed.Client``."""
+    (e.g. "tcp://10.0.0.5:8786"), or an existing ``distributed.Client``; value runs of a
+    problem in batches of up to ``batch``."""
 
     address: object
+    batch: int = BATCH
 
     def __post_init__(self):
         try:
@@ -130,7 +209,7 @@ class Dask:
         self._client = (self.address if isinstance(self.address, distributed.Client)
                         else distributed.Client(self.address))
 
-    def map(self, problems, runs):
+    def _map(self, problems, runs):
         futures = [self._client.submit(_execute_remote, problems[r.problem], r, pure=False) for r in runs]
         return self._client.gather(futures)
 

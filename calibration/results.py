@@ -79,6 +79,8 @@ def fit_dataset(problems, history: list, result: FitResult | None = None, *, tit
             if result.members_y is not None and result.members_y.shape[0] > 1:
                 ds["member_spread"] = ("obs", result.members_y.std(0, ddof=1),
                                        {"units": "m", "long_name": "spread of the members' predictions at optimum"})
+                ds["member_simulated"] = (("member", "obs"), result.members_y,
+                                          {"units": "m", "long_name": "each member's filtered prediction at optimum"})
             ds.attrs["best_start"] = int(result.start)
             ds = ds.assign_coords(obs_time=("obs", t, {"units": "s"}), obs_x=("obs", x, {"units": "m"}))
     return ds
@@ -101,7 +103,8 @@ def reassess(ds: xr.Dataset, problems) -> xr.Dataset:
     sigma = ds.sigma.values
     r = (ds.simulated.values - ds.observed.values) / sigma
     se = ds.jacobian_se.values if "jacobian_se" in ds else None
-    cov, ci, corr, ident = uncertainty(problems, ds.theta_fit.values, ds.jacobian.values, r, sigma, se)
+    members = ds.member_simulated.values if "member_simulated" in ds else None
+    cov, ci, corr, ident = uncertainty(problems, ds.theta_fit.values, ds.jacobian.values, r, sigma, se, members)
     out = ds.copy()
     out["interval95"] = (("parameter", "bound"), ci, ds["interval95"].attrs if "interval95" in ds else {})
     out["covariance"] = (("parameter", "parameter_b"), cov, {"long_name": "covariance"})

@@ -29,16 +29,29 @@ from .observations import Observations
 from .parameters import ParameterSpace
 
 
+FILTER_ENDS = 3.0
+"""Near a record's ends the filter narrows to 1 / FILTER_ENDS of the distance to the nearer end."""
+
+
 def gaussian_filter_matrix(t: np.ndarray, tau: float) -> np.ndarray:
     """(T, T) row-normalised Gaussian smoothing in time with standard deviation tau (s).
 
-    tau = 0 gives the identity. Rows are renormalised near the ends of the record,
-    so a constant series is left unchanged.
+    tau = 0 gives the identity. Near the ends of the record the width shrinks to
+    (distance to the nearer end) / :data:`FILTER_ENDS`, down to none at the end samples,
+    so that every row stays symmetric about its time: a straight line is left unchanged
+    everywhere (to the ~0.4 % of sigma x slope of the cut tail), where a one-sided window
+    would shift a rising or falling record's ends by ~0.8 tau x slope -- a bias that a
+    record compared unfiltered (sparse observations, a twin's own samples) would see as misfit.
     """
     if tau <= 0:
         return np.eye(t.size)
-    with np.errstate(over="ignore"):  # a tau far below the sampling interval: the identity, as it should
-        w = np.exp(-0.5 * ((t[:, None] - t[None, :]) / tau) ** 2)
+    t = np.asarray(t, float)
+    end = np.minimum(t - t.min(), t.max() - t)
+    sigma = np.minimum(tau, end / FILTER_ENDS)[:, None]
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        w = np.exp(-0.5 * ((t[:, None] - t[None, :]) / sigma) ** 2)
+    w = np.where(sigma > 0, w, np.eye(t.size))  # the end samples: themselves
+    w = np.nan_to_num(w)
     return w / w.sum(1, keepdims=True)
 
 
@@ -46,6 +59,16 @@ def _inexact(state):
     """The fields of a state that carry tangents (all but the integer/bool ones), by name."""
     return {f.name: getattr(state, f.name) for f in dataclasses.fields(state)
             if jnp.issubdtype(getattr(state, f.name).dtype, jnp.inexact)}
+
+
+def sampling_matrix(t_grid: np.ndarray, t_obs: np.ndarray, tau: float, filtered: np.ndarray) -> np.ndarray:
+    """(K, T): a series on ``t_grid`` time-filtered (:func:`gaussian_filter_matrix`, ``tau``)
+    and sampled at the observation times ``t_obs`` (K,), or, for a row whose observed record is
+    compared unfiltered (``filtered`` False: a sparse record, :meth:`Problem.filtered_rows`),
+    sampled as it is -- the same operator on both sides of the comparison."""
+    interp = interpolation_matrix(t_grid, t_obs)
+    out = interp @ gaussian_filter_matrix(t_grid, tau)
+    return np.where(np.asarray(filtered, bool)[:, None], out, interp)
 
 
 def interpolation_matrix(t_grid: np.ndarray, t_obs: np.ndarray) -> np.ndarray:
@@ -103,8 +126,8 @@ class Problem:
             self.points, self.point_index = obs.points()
         else:
             self.points, self.point_index = np.zeros((0, 2)), np.zeros(obs.size, int)
-        self.filter = gaussian_filter_matrix(self.t_grid, self.tau)
         self.interp = interpolation_matrix(self.t_grid, obs.time)
+        self.sampling = sampling_matrix(self.t_grid, obs.time, self.tau, self.filtered_rows())
         self._dim = s0.model.dim
         self._chunk_fns = None
         self._templates = {}
@@ -243,13 +266,42 @@ class Problem:
             d_front.append(t["d_front_x"])
         return out["depth"], out["front_x"], np.stack(d_dep), np.stack(d_front)
 
+    def predict_batch(self, thetas, members) -> list:
+        """Filtered predictions (K,) of several value runs as one batched program
+        (:func:`jaxsph.batch.program`): run k at parameters ``thetas[k]`` with lattice seed
+        ``members[k]``. A run that blew up is a :class:`FaultError` in its place (the others go on)."""
+        with precision.scope(self.setup(0).dtype):
+            return self._predict_batch(thetas, members)
+
+    def _predict_batch(self, thetas, members):
+        thetas, members = [np.asarray(t, float) for t in thetas], [int(m) for m in members]
+        params = [self.space.params([float(v) for v in t], self.base) for t in thetas]
+
+        def series(times, records, faults, meta):
+            out = [{k: np.stack([np.asarray(r[k], float) for r in recs]) for k in recs[0]} for recs in records]
+            for f in faults:
+                out[f.member] = FaultError(f"run blew up at theta = {thetas[f.member].tolist()}, "
+                                           f"member {members[f.member]}: {f.message}")
+            return out
+
+        # every member on member 0's model and builder (as the single runs): one compilation for all batches
+        s0 = self.setup(0)
+        setups = [dataclasses.replace(self.setup(m), model=s0.model, builder=s0.builder) for m in members]
+        program = jaxsph.batch.program(setups, params,
+                                       observe=jaxsph.observe_points(self.setup(0), self.points), result=series,
+                                       output_every=self.output_every, n_outputs=self.n_outputs)
+        try:
+            out, _ = jaxsph.run_program(program)
+        except jaxsph.SimulationError as err:
+            return [FaultError(f"every run of the batch blew up: {err}")] * len(members)
+        return [r if isinstance(r, FaultError) else self.to_observations(r["depth"], r["front_x"]) for r in out]
+
     def to_observations(self, dep, front):
-        """Filter the output-grid series in time and sample them at the observation rows (K,)."""
+        """The output-grid series filtered in time and sampled at the observation rows (K,)
+        (:attr:`sampling`: unfiltered where the observed record is compared unfiltered)."""
         if self.observations.kind == "depth":
-            filt = self.filter @ dep  # (T, P)
-            at_t = self.interp @ filt  # (K, P)
-            return at_t[np.arange(self.observations.size), self.point_index]
-        return self.interp @ (self.filter @ front)
+            return np.einsum("kt,tk->k", self.sampling, np.asarray(dep)[:, self.point_index])
+        return self.sampling @ front
 
     def predict(self, theta, member: int = 0):
         """Filtered predictions (K,) at the observation rows for parameters ``theta``."""
@@ -263,22 +315,38 @@ class Problem:
         jac = np.stack([self.to_observations(a, b) for a, b in zip(ddep, dfront)], -1)
         return y, jac
 
-    def filtered_observations(self):
-        """The observed values with the predictions' time filter applied per point
-        (a dense gauge record is smoothed like the simulated one; points with fewer
-        than 3 samples per tau are left unchanged)."""
+    def _records(self):
+        """Each observation point's rows in time order, and whether its record is dense
+        enough to be filtered (at least 3 samples per tau)."""
         obs = self.observations
-        out = obs.value.copy()
-        if self.tau <= 0:
-            return out
         groups = self.point_index if obs.kind == "depth" else np.zeros(obs.size, int)
         for g in np.unique(groups):
             rows = np.flatnonzero(groups == g)
-            t = obs.time[rows]
-            order = np.argsort(t)
-            if rows.size < 3 or np.median(np.diff(t[order])) > self.tau / 3:
-                continue
-            out[rows[order]] = gaussian_filter_matrix(t[order], self.tau) @ obs.value[rows[order]]
+            rows = rows[np.argsort(obs.time[rows])]
+            dense = self.tau > 0 and rows.size >= 3 and np.median(np.diff(obs.time[rows])) <= self.tau / 3
+            yield rows, dense
+
+    def filtered_rows(self) -> np.ndarray:
+        """(K,) bool: the rows whose observed record is time-filtered (a dense record); the
+        others (a sparse record: fewer than 3 samples per tau) are compared unfiltered, and
+        so are their predictions (:func:`sampling_matrix`): a single realisation's unfiltered
+        record against a filtered mean would be judged by the filter's smoothing, not by the
+        parameters (measured: a twin's loss at its own truth 3.8 with the filtered prediction
+        against 0.9 unfiltered, 4 members; benchmarks/RESULTS.md)."""
+        out = np.zeros(self.observations.size, bool)
+        for rows, dense in self._records():
+            out[rows] = dense
+        return out
+
+    def filtered_observations(self):
+        """The observed values with the predictions' time filter applied per point
+        (a dense gauge record is smoothed like the simulated one; points with fewer
+        than 3 samples per tau are left unchanged, see :meth:`filtered_rows`)."""
+        obs = self.observations
+        out = obs.value.copy()
+        for rows, dense in self._records():
+            if dense:
+                out[rows] = gaussian_filter_matrix(obs.time[rows], self.tau) @ obs.value[rows]
         return out
 
 

@@ -5,8 +5,8 @@ with eddy viscosities (Eqs. 8-9), non-discrete friction walls and the kernel
 water-depth estimator (Eqs. 10-11). See README.md and docs/.
 
 ``jaxsph.__all__`` is the public API (what calibration and user code build on): the case,
-the SPH model's set-up, step, observables and run, the run loop (:mod:`jaxsph.driver`), the
-1-D model (:mod:`jaxsph.saint_venant`), precision, measured data and result files. The names
+the SPH model's set-up, step, observables and run, ensembles run as one batch
+(:mod:`jaxsph.batch`), the run loop (:mod:`jaxsph.driver`), the 1-D model (:mod:`jaxsph.saint_venant`), precision, measured data and result files. The names
 and the submodules are imported on first use, so that ``import jaxsph`` and the command
 line's ``--help`` do not wait for JAX.
 """
@@ -25,7 +25,7 @@ _EXPORTS = {
     "Setup": "setups", "setup": "setups", "params_from_case": "setups",
     "make_step": "stepping", "make_advance": "stepping",
     "observe_points": "simulate", "check_chunk": "simulate", "run": "simulate",
-    "setup_coupled": "coupled", "run_coupled": "coupled",
+    "setup_coupled": "coupled", "run_coupled": "coupled", "run_ensemble": "batch:run",
     "ParticleState": "state", "Params": "state", "PARAM_RANGES": "state",
     "eddy_viscosity": "friction",
     # the run loop every model shares
@@ -36,7 +36,7 @@ _EXPORTS = {
     "read_netcdf": "io", "write_netcdf": "io", "ResultFileError": "io",
 }
 # modules that are part of the public API as a whole
-MODULES = ("driver", "observations", "precision", "saint_venant")
+MODULES = ("batch", "driver", "observations", "precision", "saint_venant")
 
 __all__ = ["__version__", *_EXPORTS, *MODULES]
 

@@ -54,9 +54,11 @@ class _Jitted:
     attributes (``lower``, ``trace``, ...) are the top-level function's."""
 
     def __init__(self, fun, opts, kwargs):
+        # the name and docstring only: copying ``fun.__dict__`` too would give a wrapper of a
+        # _Jitted (e.g. its jax.vmap, which copies it) that one's _tuned and _plain
+        functools.update_wrapper(self, fun, updated=())
         self._tuned = jax.jit(fun, compiler_options=opts, **kwargs)
         self._plain = jax.jit(fun, **kwargs)
-        functools.update_wrapper(self, fun)
 
     def __call__(self, *args, **kwargs):
         return (self._tuned if _at_top_level((args, kwargs)) else self._plain)(*args, **kwargs)

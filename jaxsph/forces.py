@@ -149,6 +149,9 @@ class Model:
     for (see :func:`jaxsph.walls.wall_geometry`; None: all particles).
     outflow_x: an open downstream end (m): particles beyond it leave the run
     (become inactive; the driver counts their mass as outflow, never as a fault).
+    batch_axis: the member axis's name where the model runs in a batch of members
+    (:mod:`jaxsph.batch`): its per-step branches are then taken by the whole batch
+    (:func:`jaxsph.collective.any_member`); None for a single run.
     """
 
     dim: int
@@ -165,6 +168,7 @@ class Model:
     wall_capacity: int | None = None
     outflow_x: float | None = None
     velocity_eps: float = 1e-6  # m/s, regularises |v| in Eqs. (8)-(9)
+    batch_axis: str | None = None
 
     def __post_init__(self):
         mode = width_mod.side_walls_mode(self.side_walls)
@@ -231,7 +235,8 @@ def rates(state: ParticleState, pairs, params: Params, model: Model, density_ste
 
     drho = _continuity(sets, rho0_state, v, x, params, model, h, beta)
     g = jnp.asarray(model.gravity, dtype)
-    wgeom = walls_mod.wall_geometry(x, model.walls, h, dim, model.wall_capacity)
+    wgeom = walls_mod.wall_geometry(x, model.walls, h, dim, model.wall_capacity,
+                                     batch_axis=model.batch_axis)
     drho = jnp.where(act, drho + walls_mod.wall_density_rate(wgeom, v, rho0_state, model.walls), 0.0)
     rho = _momentum_density(rho0_state, drho, density_step, wgeom, act, model)
     p = eos.pressure(rho, model.rho0, model.c_s, model.gamma)

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax_md import partition, space
 
-from . import compiler
+from . import collective, compiler
 
 
 @dataclasses.dataclass(frozen=True)
@@ -333,7 +333,9 @@ class CellListNeighbors(Builder):
 
     cutoff: interaction radius (m). skin: Verlet skin (m). capacity_multiplier:
     head-room of the rows and candidate buffers at allocation. z_slices, x_slices: cells
-    per cutoff + skin along z (the strips' axis) and along x.
+    per cutoff + skin along z (the strips' axis) and along x. batch_axis: the member axis's
+    name where the lists of a batch of members are updated together (:mod:`jaxsph.batch`):
+    all are rebuilt when one member's trigger fires (:func:`jaxsph.collective.any_member`).
     """
 
     domain: Domain
@@ -343,6 +345,7 @@ class CellListNeighbors(Builder):
     z_slices: int = 4
     x_slices: int | None = None
     layout: str = "rows"
+    batch_axis: str | None = None
 
     def __post_init__(self):
         if self.layout not in LAYOUTS:
@@ -646,6 +649,34 @@ class CellListNeighbors(Builder):
         """
         return self.allocate(neighbors.reference_position, extra_capacity, _at_least=neighbors)
 
+    def stackable(self, lists, active=None):
+        """Host side: ``lists`` (one per member of a batch, :mod:`jaxsph.batch`) in buffers of
+        one size, each buffer the largest of the lists', so that they stack on a member axis.
+        A list of another size is re-built where it was built (its reference positions;
+        ``active``: per list the (N,) bool slots to list, None: all), so it holds the same
+        pairs; each fits, since no buffer is smaller than its own."""
+        lists = list(lists)
+        cap = tuple(int(c) for c in np.max([nb.cell_list_capacity for nb in lists], 0))
+        n = lists[0].reference_position.shape[0]
+        if self.rows:
+            occupancy = n * cap[1] + max(self._row_width(n, nb.cell_list_capacity, nb.max_occupancy)[1]
+                                         for nb in lists)
+        else:
+            occupancy = max(int(nb.max_occupancy) for nb in lists)
+        out = []
+        for k, nb in enumerate(lists):
+            if tuple(nb.cell_list_capacity) != cap or int(nb.max_occupancy) != occupancy:
+                act = jnp.ones((n,), bool) if active is None else jnp.asarray(active[k], bool)
+                like = nb.set(cell_list_capacity=cap, max_occupancy=occupancy,
+                              error=partition.PartitionError(jnp.zeros((), jnp.uint8)))
+                nb = self._rebuild_jit(nb.reference_position, like, act)
+            out.append(nb)
+        return out
+
+    @functools.cached_property
+    def _rebuild_jit(self):
+        return compiler.jit(self.rebuild)
+
     def needs_rebuild(self, position, neighbors):
         u = self._min_image(position - neighbors.reference_position)
         u = u - jnp.mean(u, 0)
@@ -694,7 +725,8 @@ class CellListNeighbors(Builder):
         ``active`` (N,) bool: list only pairs of active slots (None: all)."""
         if active is None:
             active = jnp.ones(position.shape[:1], bool)
-        return jax.lax.cond(self.needs_rebuild(position, neighbors), self.rebuild,
+        rebuild = collective.any_member(self.needs_rebuild(position, neighbors), self.batch_axis)
+        return jax.lax.cond(rebuild, self.rebuild,
                             lambda x, nb, act: nb, position, neighbors, active)
 
 

@@ -44,7 +44,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import smallmat, wall_blocks
+from . import collective, smallmat, wall_blocks
 from .plane_integrals import WallIntegrals, approach_limit, corner_volume_gradient, wall_integrals
 
 L_MIN_FRACTION = 0.1  # nu_b uses l_b >= 0.1 d: Eq. (9) is singular at l_b -> 0
@@ -188,7 +188,8 @@ def near_wall_count(position, walls: Walls, h) -> jnp.ndarray:
     return jnp.sum(near.astype(jnp.int32))
 
 
-def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = None) -> WallGeometry:
+def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = None,
+                  batch_axis: str | None = None) -> WallGeometry:
     """Distances, wall integrals and corner gradients of every particle (N, ...).
 
     The table lookups (all gathers; ~300 per particle with four walls and their
@@ -198,8 +199,9 @@ def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = No
     scattered back; the result is the full evaluation's to round-off (the same
     arithmetic, fused differently), and exactly zero beyond 2h as there. When more
     particles than ``capacity`` are near walls, the step falls back to the full
-    evaluation (``lax.cond``): slower, never wrong. (Under ``vmap`` the cond becomes
-    a select and both branches run.)
+    evaluation (``lax.cond``): slower, never wrong. In a batch of members (``batch_axis``,
+    :mod:`jaxsph.batch`) the whole batch falls back when one member's buffer is too small,
+    so that the branch stays a branch under ``vmap``.
     """
     l = wall_distances(position, walls)
     n = position.shape[0]
@@ -231,7 +233,8 @@ def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = No
         return (WallIntegrals(*(put(a) for a in wi_c)), put(grad_c + extra),
                 (fl, put(fw), WallIntegrals(*(put(a) for a in fi))))
 
-    out = jax.lax.cond(jnp.sum(near.astype(jnp.int32)) > capacity, full, compact, None)
+    over = collective.any_member(jnp.sum(near.astype(jnp.int32)) > capacity, batch_axis)
+    out = jax.lax.cond(over, full, compact, None)
     return WallGeometry(l, out[0], out[1], _faces(walls, *out[2:]))
 
 

@@ -50,6 +50,10 @@ def test_filter_and_interpolation_preserve_constants_and_lines():
     line = 2.0 * t + 1.0
     inner = (t > 0.3) & (t < 0.7)  # 6 tau from the ends: truncation ~exp(-18)
     np.testing.assert_allclose((f @ line)[inner], line[inner], rtol=1e-9)
+    # ... and near them, where it narrows to stay symmetric: the cut tail beyond 3 sigma shifts
+    # the mean by phi(3) sigma ~ 0.0044 sigma <= 0.0044 tau (slope 2); a one-sided window's 0.8 tau
+    np.testing.assert_allclose(f @ line, line, rtol=0, atol=0.0045 * 0.05 * 2.0)
+    np.testing.assert_array_equal(f[[0, -1]], np.eye(t.size)[[0, -1]])
     m = interpolation_matrix(t, np.array([0.0, 0.333, 1.0]))
     np.testing.assert_allclose(m @ line, 2.0 * np.array([0.0, 0.333, 1.0]) + 1.0, rtol=1e-12)
 
@@ -502,3 +506,91 @@ def test_restarted_tangents_equal_forward_mode_until_the_first_restart():
     y, jac = pr.predict_and_jacobian(theta)
     np.testing.assert_array_equal(e.y, y)
     np.testing.assert_allclose(e.jacobian, jac, rtol=1e-6, atol=1e-12)
+
+
+def test_value_runs_of_a_problem_go_in_batches_shared_out_over_workers():
+    from calibration.parallel import Batch, Run, batches
+
+    runs = [Run(0, (0.1,), m) for m in range(10)] + [Run(1, (0.1,), m) for m in range(3)] \
+        + [Run(0, (0.1,), 0, jacobian=True)]
+    items = batches(runs, batch=4, parts=2)
+    jac = [it for it in items if isinstance(it, Run)]
+    groups = [it for it in items if isinstance(it, Batch)]
+    assert jac == [runs[-1]]  # a Jacobian run goes alone
+    # problem 0: 10 runs in ceil(10 / 4) = 3 batches of 4, 3, 3; problem 1: 3 runs in 2 (one per worker)
+    assert sorted(len(g.runs) for g in groups if g.problem == 0) == [3, 3, 4]
+    assert sorted(len(g.runs) for g in groups if g.problem == 1) == [1, 2]
+    assert {r for g in groups for r in g.runs} == set(runs[:-1])  # every value run once
+    assert all(len({r.problem for r in g.runs}) == 1 for g in groups)
+    assert all(isinstance(it, Run) for it in batches(runs, batch=1, parts=2))
+    with pytest.raises(ValueError, match="batch = 0: accepted range >= 1"):
+        batches(runs, batch=0)
+
+
+def test_a_batched_prediction_is_each_members_own(tmp_path):
+    """Problem.predict_batch against predict, member by member, float64 (the bound as in
+    tests/test_batch.py: summation order only, measured ~1e-16 m)."""
+    from calibration import observations as obs_mod
+
+    raw = jaxsph.load_case("martin-moyce").with_overrides(d=0.00714375, t_end=0.05).raw
+    raw["time"]["precision"] = "float64"
+    case = jaxsph.case_from_dict(raw)
+    t_obs = np.arange(0.01, 0.05 + 1e-9, 0.01)
+    nan = np.full(t_obs.size, np.nan)
+    obs = obs_mod.Observations("front", t_obs, nan, nan, np.full(t_obs.size, 0.1), nan)
+    pr = Problem(case, space_from_dict({"bvis": {"lower": 1e-4, "upper": 0.005, "start": 0.0005}}), obs, tau=0.02)
+    thetas, members = [np.array([0.0005]), np.array([0.002]), np.array([0.0005])], [0, 0, 1]
+    got = pr.predict_batch(thetas, members)
+    for th, m, y in zip(thetas, members, got):
+        np.testing.assert_allclose(y, pr.predict(th, m), rtol=0, atol=1e-12)
+    assert np.max(np.abs(got[0] - got[2])) > 1e-6  # the lattices differ
+
+
+def test_a_negligible_step_ends_levenberg_marquardt_without_a_trial():
+    from calibration.estimators import EnsembleDifference
+    from calibration.fit import NEGLIGIBLE_STEP, EnsembleNoise, _Context, levenberg_marquardt, negligible_step, uncertainty
+
+    pr = _CurveProblem()
+    est = EnsembleDifference(members=4, rel_step=0.01)
+    ctx = _Context([pr], est, None)
+    theta = np.array([0.25, 1.2])
+    first = ctx.first(theta, EnsembleNoise(0.001))
+    [e] = ctx.evaluate([(theta, True)])
+    r, _ = ctx.loss(e.y)
+    _, ci, _, _ = uncertainty([pr], theta, e.jacobian, r, ctx.sigma, e.jacobian_se)
+    half = 0.5 * (ci[:, 1] - ci[:, 0])
+    assert negligible_step(ctx, theta, e, r, theta + 0.5 * NEGLIGIBLE_STEP * half)
+    assert not negligible_step(ctx, theta, e, r, theta + np.array([2.0 * NEGLIGIBLE_STEP, 0.0]) * half)
+    assert first.y.shape == e.y.shape
+    # a fit to convergence: no run of rejected trials at its end (each of those would be a
+    # step the data cannot tell from the optimum)
+    res = levenberg_marquardt(pr, est, max_iter=30, tol=0.0, noise=EnsembleNoise(0.001), progress=False)
+    np.testing.assert_allclose(res.theta, [0.2, 1.5], rtol=0.03)
+    tail = 0
+    for it in reversed(res.history[:-1]):  # the last entry is the final iterate
+        if it.accepted:
+            break
+        tail += 1
+    assert tail <= 1
+
+
+def test_a_twin_with_sparse_observations_fits_itself_at_its_truth():
+    """A twin's front sampled every 0.01 s (sparse against tau = 0.02 s: compared unfiltered).
+    Its own realisation at the truth reproduces it exactly -- the record's ends included -- and
+    the 8-member loss at the truth is at the noise level: with sigma_k^2 = floor^2 + (1 + 1/M)
+    s_k^2 from M members' spread, E[r_k^2] <= E[sigma^2 / s^2] = (M - 1)/(M - 3) (an inverse
+    chi-square mean), so E[loss] <= 0.7 at M = 8. Measured 0.26 (3.8 before, with filtered
+    predictions against the unfiltered record, 4 members)."""
+    from helpers import tiny_front_problem
+
+    from calibration.estimators import EnsembleDifference
+    from calibration.fit import EnsembleNoise, _Context
+
+    pr = tiny_front_problem(truth=0.001)
+    assert not pr.filtered_rows().any()
+    dep, front = pr.raw_series(np.array([0.001]), member=1000)  # the twin's own realisation
+    np.testing.assert_allclose(pr.to_observations(dep, front), pr.filtered_observations(), rtol=0, atol=1e-12)
+    ctx = _Context([pr], EnsembleDifference(members=8), None)
+    first = ctx.first(np.array([0.001]), EnsembleNoise(0.001))
+    _, loss = ctx.loss(first.y)
+    assert loss < 0.7

@@ -48,3 +48,6 @@ def test_a_compiler_jit_function_composes_with_jit_grad_and_vmap():
     np.testing.assert_allclose(jax.jit(lambda: g(x, n))(), want, rtol=1e-14)  # concrete arguments, nested
     np.testing.assert_allclose(jax.grad(lambda a: g(a, n))(x), jax.grad(f)(x, n), rtol=1e-14)
     np.testing.assert_allclose(jax.vmap(lambda a: g(a, n))(jnp.stack([x, 2 * x])), [want, f(2 * x, n)], rtol=1e-14)
+    # jaxsph's jit of a vmap of jaxsph's jit (a batch's observables, jaxsph.batch)
+    np.testing.assert_allclose(compiler.jit(jax.vmap(g, in_axes=(0, None)))(jnp.stack([x, 2 * x]), n),
+                               [want, f(2 * x, n)], rtol=1e-14)
