@@ -48,3 +48,55 @@ def test_twin_fit_recovers_bvis_from_50_percent_off():
     # the fit moved decisively from the start: the loss fell by more than half
     assert res.loss < 0.5 * res.history[0].loss
     assert res.identifiable[0]
+
+
+def test_a_fit_across_resolutions_recovers_a_hidden_bvis_at_both_levels(tmp_path):
+    """A two-level ladder (d = a/6, then a/8) on a twin of a narrow column: the Martin & Moyce
+    column in a synthetic flume 10 mm wide (side walls "width": their friction 2 bvis |v| v / b
+    is the channel's, not the lattice's, so bvis means the same at both d). Observations: the
+    front of a run at bvis = 0.001, d = a/6, lattice seed 1000, every 0.01 s. Both levels' 95 %
+    intervals hold the truth, the levels agree, and the files record each level."""
+    import jaxsph
+    from calibration import job as job_mod
+
+    a = 0.05715
+    raw = jaxsph.load_case("martin-moyce").raw
+    raw["domain"]["width"] = 0.01
+    raw["physics"] = {"side_walls": "width"}
+    raw["source"] = "synthetic: the Martin & Moyce column in a 10 mm flume (a twin, no measurement)"
+    case_file = tmp_path / "narrow.toml"
+    case_file.write_text(jaxsph.dump_toml(raw))
+    twin = jaxsph.load_case(str(case_file)).with_overrides(d=a / 6, t_end=0.3, bvis=0.001)
+    ds = jaxsph.run(twin.with_lattice(jitter=0.05, seed=1000))
+    t = np.arange(0.02, 0.3 + 1e-9, 0.01)
+    front = np.interp(t, ds.time.values, ds.front_x.values)
+    obs = tmp_path / "front.csv"
+    obs.write_text("time_s,front_x_m\n" + "".join(f"{ti:.4f},{xi:.6f}\n" for ti, xi in zip(t, front)))
+    job_file = tmp_path / "ladder.toml"
+    job_file.write_text(f'''name = "ladder twin"
+[[cases]]
+case = "{case_file}"
+observations = "{obs}"
+d = [{a / 6}, {a / 8}]
+t_end = 0.3
+[parameters]
+bvis = {{ lower = 1e-4, upper = 0.005, start = 0.0005 }}
+[estimator]
+members = 8
+[observable]
+tau = 0.02
+[parallel]
+workers = 1
+''')
+    job = job_mod.load_job(job_file)
+    assert [pr.case.d for pr in job.levels[1]] == [a / 8]
+    res = job_mod.run_job(job, tmp_path / "fit.nc", progress=False)
+    out = jaxsph.read_netcdf(tmp_path / "fit.nc")
+    assert out.sizes["level"] == 2 and out.attrs["status"] == "complete"
+    np.testing.assert_allclose(out.level_d.values, [a / 6, a / 8])
+    for k in range(2):
+        lo, hi = out.level_interval95.values[k, 0]
+        assert lo <= 0.001 <= hi, (k, lo, hi)
+        assert (tmp_path / f"fit.level{k}.nc").is_file()
+    assert out.levels_agree.values.tolist() == [1]
+    assert res.levels is not None and "level 1" in res.summary()
