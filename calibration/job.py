@@ -8,7 +8,7 @@ Job file::
     [[cases]]
     case = "lobovsky2014"            # built-in name or TOML path
     observations = "lobovsky2014"    # built-in dataset (lobovsky2014, martin-moyce) or CSV path
-    d = 0.02                         # optional overrides of the case
+    d = 0.02                         # optional overrides of the case; d = [0.02, 0.01]: a fit across resolutions
     t_end = 1.0
     [parameters]
     bvis = { lower = 1e-5, upper = 0.01, start = 0.002 }   # or start = "1d": the 1-D model's fit

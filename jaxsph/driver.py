@@ -129,8 +129,9 @@ class Program:
 class Progress:
     """One-line progress display on stderr: steps, simulated time, particle-steps/s, ETA."""
 
-    def __init__(self, total_steps, dt, n_particles, enabled=True, stream=None, unit="particle"):
-        self.total, self.dt, self.n, self.unit = total_steps, dt, n_particles, unit
+    def __init__(self, total_steps, dt, n_particles, enabled=True, stream=None, unit="particle", first_step=0):
+        # first_step: where this process began (a resumed run): rate and ETA count its own steps only
+        self.total, self.dt, self.n, self.unit, self.first = total_steps, dt, n_particles, unit, first_step
         self.enabled = enabled
         self.stream = stream or sys.stderr
         self.tty = getattr(self.stream, "isatty", lambda: False)()
@@ -145,8 +146,9 @@ class Progress:
             return
         self.last = now
         el = max(now - self.t0, 1e-9)
-        rate = steps * self.n / el
-        eta = (self.total - steps) * el / max(steps, 1)
+        done = steps - self.first
+        rate = done * self.n / el
+        eta = (self.total - steps) * el / max(done, 1)
         line = (f"step {steps}/{self.total}  t = {steps * self.dt:.4f} s  "
                 f"{rate:.3g} {self.unit}-steps/s  ETA {eta:.0f} s")
         end = "\n" if (final or not self.tty) else ""
@@ -214,7 +216,7 @@ def _run(program, progress, checkpoint, resume):
     t0 = _time.perf_counter()
     chunk_fn = p.compile(carry, step)
     compile_s = _time.perf_counter() - t0
-    prog = Progress(p.n_steps, p.dt, p.particles, enabled=progress, unit=p.unit)
+    prog = Progress(p.n_steps, p.dt, p.particles, enabled=progress, unit=p.unit, first_step=step)
     try:
         for chunk in range(step // p.output_every, p.n_outputs):
             start = carry

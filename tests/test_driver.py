@@ -168,3 +168,17 @@ def test_resume_needs_a_checkpoint_and_a_restartable_model(tmp_path):
         driver.run(p, resume=True)
     with pytest.raises(ValueError, match="cannot be written to a restart file"):
         driver.run(dataclasses.replace(p, restart=None), checkpoint=restart.Checkpoint(tmp_path / "x.npz"))
+
+
+def test_the_progress_line_of_a_resumed_run_counts_its_own_steps():
+    import io
+    import time
+
+    from jaxsph.driver import Progress
+
+    out = io.StringIO()
+    prog = Progress(2000, 0.1, 10, stream=out, first_step=1000)  # resumed at step 1000 of 2000
+    prog.t0 = time.perf_counter() - 10.0  # 500 steps of 10 particles in 10 s: 500 particle-steps/s
+    prog.update(1500, final=True)
+    line = out.getvalue()
+    assert "step 1500/2000" in line and "500 particle-steps/s" in line and "ETA 10 s" in line
