@@ -21,7 +21,8 @@ estimate are never computed twice.
 Value runs of one problem (the members and difference probes of an ensemble estimate) go
 to an executor's workers in batches of up to ``batch`` runs, each batch one compiled
 program over a leading member axis (:meth:`Problem.predict_batch`, :mod:`jaxsph.batch`):
-a small 2-D run leaves most of a core idle, a batch of them does not. With several
+on a CPU that saves per-program costs (1.23x the runs per hour of one program per run on
+2 cores, benchmarks/RESULTS.md), on a GPU it is what fills the device. With several
 workers the runs of a problem are shared out so that every worker gets a batch.
 """
 from __future__ import annotations
@@ -132,6 +133,10 @@ class _Executor:
     batch: int = BATCH
     parts: int = 1
 
+    def __post_init__(self):
+        if isinstance(self.batch, bool) or not isinstance(self.batch, int) or self.batch < 1:
+            raise ValueError(f"batch = {self.batch!r}: accepted a whole number >= 1")
+
     def map(self, problems, runs):
         """The results of ``runs``, in order (value runs in batches, see :func:`batches`)."""
         items = batches(runs, self.batch, self.parts)
@@ -166,6 +171,7 @@ class LocalProcesses(_Executor):
     batch: int = BATCH
 
     def __post_init__(self):
+        super().__post_init__()
         if self.workers is not None and self.workers < 1:
             raise ValueError(f"workers = {self.workers}: accepted range >= 1")
         self._pool = None
@@ -201,6 +207,7 @@ class Dask(_Executor):
     batch: int = BATCH
 
     def __post_init__(self):
+        super().__post_init__()
         try:
             import distributed
         except ImportError as err:  # optional dependency

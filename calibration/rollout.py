@@ -287,8 +287,9 @@ class Problem:
         # every member on member 0's model and builder (as the single runs): one compilation for all batches
         s0 = self.setup(0)
         setups = [dataclasses.replace(self.setup(m), model=s0.model, builder=s0.builder) for m in members]
-        program = jaxsph.batch.program(setups, params,
-                                       observe=jaxsph.observe_points(self.setup(0), self.points), result=series,
+        if "observe" not in self._templates:  # one function object: the batches share its compilation
+            self._templates["observe"] = jaxsph.observe_points(s0, self.points)
+        program = jaxsph.batch.program(setups, params, observe=self._templates["observe"], result=series,
                                        output_every=self.output_every, n_outputs=self.n_outputs)
         try:
             out, _ = jaxsph.run_program(program)

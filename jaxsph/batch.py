@@ -83,6 +83,18 @@ def make_advance(model, domain, builder, dt: float, n_steps: int):
 
 
 @functools.lru_cache(maxsize=64)
+def _over_members(observe):
+    """``observe(state, params)`` of one member, jitted over a batch's member axis (cached per function)."""
+    return compiler.jit(jax.vmap(observe))
+
+
+@functools.lru_cache(maxsize=64)
+def _near_wall_counts(model):
+    """(B,) particles within 2 h_max of a wall, per member (cached per model)."""
+    return compiler.jit(jax.vmap(lambda x: walls_mod.near_wall_count(x, model.walls, model.h_over_d_max * model.d)))
+
+
+@functools.lru_cache(maxsize=64)
 def _with_wall_capacity(model, capacity: int):
     """``model`` with a near-wall buffer of ``capacity`` slots (0: as it is); one object per
     pair, so that the cached chunks are found again."""
@@ -102,8 +114,7 @@ def _check_members(setups: Sequence[Setup]):
         if _without_lattice(s.case) != _without_lattice(s0.case):
             raise ValueError(f"batch member {k}: its case ({s.case.name!r}) differs from member 0's "
                              f"({s0.case.name!r}) in more than the lattice's jitter and seed and the parameters; "
-                             "the members of a "
-                             "batch differ only in their lattice and parameters")
+                             "the members of a batch differ only in their lattice and parameters")
 
 
 def _without_lattice(case) -> str:
@@ -139,7 +150,8 @@ def program(setups: Sequence[Setup], params: Sequence[Params] | None = None, *,
     (a list of B lists of dicts), ``faults`` the :class:`MemberFault` list (default: one
     Dataset with a ``member`` dimension, :func:`member_dataset`). output_every, n_outputs:
     steps per output and outputs, where they differ from the set-ups' (a calibration's
-    prediction grid; the default result then does not apply).
+    prediction grid). The compiled pieces are cached: programs of the same set-up's model and
+    builder and the same ``observe`` function compile once.
     """
     setups = list(setups)
     if not setups:
@@ -163,11 +175,11 @@ def _program(setups, params, observe, result, output_every, n_outputs):
         from .simulate import make_observe
 
         observe = make_observe(s0)
-    observe_b = compiler.jit(jax.vmap(observe))
+    observe_b = _over_members(observe)
     slots = {"near_wall_slots": 0}
-    near_count = compiler.jit(jax.vmap(
-        lambda x: walls_mod.near_wall_count(x, model.walls, model.h_over_d_max * model.d)))
+    near_count = _near_wall_counts(model)
     faults: list[MemberFault] = []
+    copied: set = set()  # failed members whose slots already hold a sound member's copy
     recorded = [0]  # outputs recorded so far (the initial one included): the index of the next
 
     def advance_for(capacity):
@@ -221,14 +233,14 @@ def _program(setups, params, observe, result, output_every, n_outputs):
     def after_output(carry, chunk, counters):
         states, lists = carry
         changed = False
-        gone = sorted(failed())
-        if gone:  # a failed member's slot goes on as a copy of a sound one (its outputs are NaN from its fault)
+        gone = failed()
+        if gone - copied:  # a failed member's slot goes on as a copy of a sound one (its outputs are NaN from its fault)
             src = next(k for k in range(b_n) if k not in gone)
-            take = np.array([src if k in gone else k for k in range(b_n)])
-            if not np.array_equal(take, np.arange(b_n)):
-                states = jax.tree.map(lambda x: x[take], states)
-                lists = jax.tree.map(lambda x: x[take], lists)
-                changed = True
+            take = np.array([src if k in gone - copied else k for k in range(b_n)])
+            states = jax.tree.map(lambda x: x[take], states)
+            lists = jax.tree.map(lambda x: x[take], lists)
+            copied.update(gone)
+            changed = True
         cap = slots["near_wall_slots"] or model.wall_capacity
         if cap is not None:
             grown = grown_wall_capacity(int(np.max(np.asarray(near_count(states.position)))), cap, n) or n

@@ -153,6 +153,14 @@ def test_job_file_is_validated_with_named_fields(tmp_path):
                        (_job(optimiser={}), "optimiser"),
                        (_job(estimator={"members": 1}), "estimator.members must be >= 2"),
                        (_job(parallel={"workers": 0}), "parallel.workers"),
+                       (_job(parallel={"batch": 0}), "parallel.batch"),
+                       (_job(cases=[{"case": "lobovsky2014", "observations": "lobovsky2014", "d": [0.02, 0.03]}]),
+                        "cases[0].d .* from coarse to fine"),
+                       (_job(cases=[{"case": "lobovsky2014", "observations": "lobovsky2014", "d": [0.02, 0.01]},
+                                    {"case": "lobovsky2014", "observations": "lobovsky2014", "d": [0.03]}]),
+                        "ladders of different lengths"),
+                       (_job(cases=[{"case": "lobovsky2014", "observations": "lobovsky2014", "d": []}]),
+                        "cases[0].d"),
                        (_job(optimizer={"kind": "sgd"}), "optimizer.kind"),
                        (_job(parameters={"bvis": {"lower": 0.1, "upper": 0.01}}), "bvis"),
                        (_job(cases=[{"case": "lobovsky2014"}]), "cases[0].observations"),
@@ -525,6 +533,13 @@ def test_value_runs_of_a_problem_go_in_batches_shared_out_over_workers():
     assert all(isinstance(it, Run) for it in batches(runs, batch=1, parts=2))
     with pytest.raises(ValueError, match="batch = 0: accepted range >= 1"):
         batches(runs, batch=0)
+    from calibration.parallel import InProcess, LocalProcesses
+
+    for bad in (0, 2.5):
+        with pytest.raises(ValueError, match=f"batch = {bad}: accepted a whole number >= 1"):
+            InProcess(batch=bad)
+        with pytest.raises(ValueError, match=f"batch = {bad}: accepted a whole number >= 1"):
+            LocalProcesses(2, batch=bad)
 
 
 def test_a_batched_prediction_is_each_members_own(tmp_path):

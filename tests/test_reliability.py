@@ -216,7 +216,8 @@ def test_a_mutated_case_is_accepted_or_refused_with_the_field_named(data):
         assert any(name in msg for name in _names(path)), (path, msg)
 
 
-BASE_JOBS = ("examples/jobs/martin_moyce_bvis.toml", "examples/jobs/lobovsky2014.toml")
+BASE_JOBS = ("examples/jobs/martin_moyce_bvis.toml", "examples/jobs/lobovsky2014.toml",
+             "examples/jobs/lobovsky2014_ladder.toml")
 
 
 @SETTINGS
