@@ -77,7 +77,8 @@ class FitResult:
         return float(np.sqrt(np.mean((y - self.y_obs) ** 2)))
 
     def summary(self) -> str:
-        lines = [f"loss {self.loss:.4g} after {len(self.history)} iterations, "
+        iterations = sum(1 for it in self.history if it.gradient is not None)
+        lines = [f"loss {self.loss:.4g} after {iterations} iterations ({len(self.history)} points evaluated), "
                  f"{self.simulations:.0f} simulations, {self.wall_time_s:.0f} s"]
         if self.y is not None and self.y_start is not None:
             lines.append(f"  RMSE vs filtered observations: {self.rmse(self.y_start):.4g} m at the start, "
