@@ -360,15 +360,9 @@ def run_job(job: Job, out, *, resume: bool = False, progress: bool = True) -> Fi
     ds = ds.merge(ladder_dataset(job, results))
     ds.attrs["ladder_files"] = " ".join(level_path(out, k).name for k in range(len(results)))
     jaxsph.write_netcdf(ds, out)
-    agree = ds.levels_agree.values.astype(bool)
-    if not agree.all():
-        bad = [n for n, a in zip(results[-1].names, agree) if not a]
-        warnings.warn("the levels of the fit across resolutions disagree beyond their 95 % intervals in "
-                      + ", ".join(f"{n}: " + ", ".join(f"d = {ds.level_d.values[k]:.4g} m: {ds.level_theta.sel(parameter=n).values[k]:.4g} "
-                                                       f"[{ds.level_interval95.sel(parameter=n).values[k, 0]:.4g}, "
-                                                       f"{ds.level_interval95.sel(parameter=n).values[k, 1]:.4g}]"
-                                                       for k in range(len(results))) for n in bad)
-                      + ": the fitted coefficient still depends on d there", stacklevel=2)
+    text = disagreement(ds)
+    if text:
+        warnings.warn(text, stacklevel=2)
     results[-1].levels = ds
     return results[-1]
 
@@ -393,7 +387,24 @@ def ladder_dataset(job: Job, results) -> xr.Dataset:
         "levels_agree": ("parameter", overlap.astype(np.int8),
                          {"long_name": "consecutive levels' 95 % intervals overlap", "flag_values": np.array([0, 1], np.int8),
                           "flag_meanings": "disagree agree"}),
-    }, coords={"level": ("level", np.arange(len(results)))})
+    }, coords={"level": ("level", np.arange(len(results))), "parameter": ("parameter", np.asarray(names, dtype=object))})
+
+
+def disagreement(ds: xr.Dataset) -> str | None:
+    """What a fit across resolutions (:func:`ladder_dataset`) says where consecutive levels'
+    95 % intervals do not overlap: every level's estimate and interval of those parameters
+    (None where all agree)."""
+    bad = [str(n) for n, a in zip(ds.parameter.values, ds.levels_agree.values) if not a]
+    if not bad:
+        return None
+
+    def levels(name):
+        th, ci = ds.level_theta.sel(parameter=name).values, ds.level_interval95.sel(parameter=name).values
+        return ", ".join(f"d = {d:.4g} m: {t:.4g} [{lo:.4g}, {hi:.4g}]"
+                         for d, t, (lo, hi) in zip(ds.level_d.values, th, ci))
+
+    return ("the levels of the fit across resolutions disagree beyond their 95 % intervals in "
+            + "; ".join(f"{n} ({levels(n)})" for n in bad) + ": the fitted coefficient still depends on d there")
 
 
 def _run_fit(job: Job, out, *, resume: bool = False, progress: bool = True, start=None) -> FitResult:

@@ -6,7 +6,8 @@ water-depth estimator (Eqs. 10-11). See README.md and docs/.
 
 ``jaxsph.__all__`` is the public API (what calibration and user code build on): the case,
 the SPH model's set-up, step, observables and run, ensembles run as one batch
-(:mod:`jaxsph.batch`), the run loop (:mod:`jaxsph.driver`), the 1-D model (:mod:`jaxsph.saint_venant`), precision, measured data and result files. The names
+(:mod:`jaxsph.batch`), the run loop (:mod:`jaxsph.driver`), the 1-D model
+(:mod:`jaxsph.saint_venant`), precision, measured data and result files. The names
 and the submodules are imported on first use, so that ``import jaxsph`` and the command
 line's ``--help`` do not wait for JAX.
 """

@@ -37,8 +37,8 @@ def escape_open_faces(state: ParticleState, model: forces.Model, domain: nb_mod.
     fault (:func:`fault_check`), never an escape."""
     gone = state.active & outside_box(state.position, domain)
     if model.walls.count:  # the wall distances only in a step where some particle is outside
-        gone = jax.lax.cond(collective.any_member(jnp.any(gone), model.batch_axis), lambda g: g & ~walls_mod.behind_wall(state.position, model.walls),
-                            lambda g: g, gone)
+        gone = jax.lax.cond(collective.any_member(jnp.any(gone), model.batch_axis),
+                            lambda g: g & ~walls_mod.behind_wall(state.position, model.walls), lambda g: g, gone)
     return state.replace(active=state.active & ~gone,
                          velocity=jnp.where(gone[:, None], 0.0, state.velocity),
                          acceleration=jnp.where(gone[:, None], 0.0, state.acceleration))

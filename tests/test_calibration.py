@@ -609,3 +609,25 @@ def test_a_twin_with_sparse_observations_fits_itself_at_its_truth():
     first = ctx.first(np.array([0.001]), EnsembleNoise(0.001))
     _, loss = ctx.loss(first.y)
     assert loss < 0.7
+
+
+def test_levels_of_a_fit_across_resolutions_agree_only_where_their_intervals_overlap():
+    from types import SimpleNamespace
+
+    from calibration.fit import FitResult
+    from calibration.job import disagreement, ladder_dataset
+
+    def result(theta, ci):
+        return FitResult(["avis", "bvis"], np.asarray(theta), 1.0, [], interval95=np.asarray(ci), simulations=10.0)
+
+    job = SimpleNamespace(levels=[[SimpleNamespace(case=SimpleNamespace(d=0.02))],
+                                  [SimpleNamespace(case=SimpleNamespace(d=0.01))]])
+    coarse = result([0.01, 0.001], [[0.005, 0.015], [0.0008, 0.0012]])
+    fine = result([0.012, 0.002], [[0.008, 0.016], [0.0015, 0.0025]])  # bvis: [0.0015, 0.0025] misses [0.0008, 0.0012]
+    ds = ladder_dataset(job, [coarse, fine])
+    np.testing.assert_array_equal(ds.levels_agree.values, [1, 0])
+    np.testing.assert_allclose(ds.level_d.values, [0.02, 0.01])
+    text = disagreement(ds)
+    assert "bvis (d = 0.02 m: 0.001 [0.0008, 0.0012], d = 0.01 m: 0.002 [0.0015, 0.0025])" in text
+    assert "avis" not in text
+    assert disagreement(ds.assign(levels_agree=("parameter", np.array([1, 1], np.int8)))) is None
