@@ -38,7 +38,7 @@ import xarray as xr
 from . import cases as cases_mod, compiler, driver, precision, stepping, walls as walls_mod
 from .collective import AXIS
 from .faults import fault_message
-from .setups import Setup, grown_wall_capacity, params_from_case, setup
+from .setups import Setup, grown_wall_capacity, initial_neighbors, params_from_case, setup
 from .state import Params
 
 
@@ -186,12 +186,7 @@ def _program(setups, params, observe, result, output_every, n_outputs):
         return make_advance(_with_wall_capacity(model, capacity), s0.domain, builder, s0.dt, output_every)
 
     def init():
-        lists = []
-        for s in setups:
-            nbrs = builder.allocate(s.initial.position)
-            if builder.overflowed(nbrs):  # the initial rates need every pair
-                nbrs = builder.reallocate(nbrs, extra_capacity=1)
-            lists.append(nbrs)
+        lists = [initial_neighbors(builder, s.initial.position) for s in setups]
         return stack([s.initial for s in setups]), stack(builder.stackable(lists))
 
     def compile_(carry, step):

@@ -226,6 +226,15 @@ WALL_CAPACITY_FULL = 0.8  # a buffer this full at an output grows before the nex
 WALL_CAPACITY_MAX = 0.75  # a buffer for more than this share of the particles saves nothing
 
 
+def initial_neighbors(builder, position):
+    """The neighbour list a run starts from: allocated at ``position`` and, for a builder
+    that sizes below the initial pairs, re-allocated once (the initial rates need them all)."""
+    nbrs = builder.allocate(position)
+    if builder.overflowed(nbrs):
+        nbrs = builder.reallocate(nbrs, extra_capacity=1)
+    return nbrs
+
+
 def wall_capacity(position, walls, h_max: float) -> int | None:
     """Size of the near-wall buffer of :func:`jaxsph.walls.wall_geometry` for a run
     starting at ``position``: a performance hint only (more particles near walls

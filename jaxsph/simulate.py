@@ -28,8 +28,8 @@ from ._version import __version__
 from .driver import MAX_REALLOCATIONS, Progress, SimulationError  # noqa: F401  (the model's interface)
 from .faults import FAULT_BEHIND_WALL, FAULT_NONFINITE, FAULT_OUTSIDE, fault_check, fault_message  # noqa: F401
 from .outflow import escaped, warn_if_escaped
-from .setups import (DT_TOLERANCE, Setup, grown_wall_capacity, params_from_case, section_grid,  # noqa: F401
-                     section_of, setup, wall_capacity)
+from .setups import (DT_TOLERANCE, Setup, grown_wall_capacity, initial_neighbors, params_from_case,  # noqa: F401
+                     section_grid, section_of, setup, wall_capacity)
 from .state import ParticleState, Params
 from .stepping import make_advance, make_step, scan_steps  # noqa: F401
 
@@ -148,10 +148,7 @@ def _program(s, snapshots):
         return advances[capacity]
 
     def init():
-        nbrs = builder.allocate(s.initial.position)
-        if builder.overflowed(nbrs):  # a builder that sizes below the initial pairs: the accelerations need them all
-            nbrs = builder.reallocate(nbrs, extra_capacity=1)
-        return s.initial, nbrs
+        return s.initial, initial_neighbors(builder, s.initial.position)
 
     def compile_(carry, step):
         state, nbrs = carry
