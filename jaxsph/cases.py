@@ -234,6 +234,13 @@ LIST_SCHEMA = {
         "z": (_interval, REQUIRED),
         "velocity": (_vector(2, 3), None),
     },
+    "obstacles": {  # solid boxes in the flow (jaxsph.obstacles); 2-D: rectangles in the x-z plane
+        "name": (_string, ""),
+        "x": (_interval, REQUIRED),
+        "y": (_interval, None),
+        "z": (_interval, REQUIRED),
+        "friction": (_boolean, True),
+    },
 }
 
 
@@ -320,6 +327,7 @@ class Case:
     oned: dict
     walls: list
     fluid: list
+    obstacles: list = dataclasses.field(default_factory=lambda: FrozenList())
     description: str = ""
     source: str = ""
     measurements: str = ""
@@ -440,7 +448,8 @@ def case_from_dict(raw: dict, path: str | None = None) -> Case:
         sections["neighbors"]["skin"] = DEFAULT_SKIN[base["dimensions"]]
     case = Case(name=base["name"], dimensions=base["dimensions"], description=base["description"],
                 source=base["source"], measurements=base["measurements"],
-                reference=base["reference"], walls=freeze(lists["walls"]), fluid=freeze(lists["fluid"]), path=path,
+                reference=base["reference"], walls=freeze(lists["walls"]), fluid=freeze(lists["fluid"]),
+                obstacles=freeze(lists["obstacles"]), path=path,
                 table=freeze(raw), **{k: freeze(v) for k, v in sections.items()})
     _check_consistency(case)
     return case
@@ -486,7 +495,7 @@ def _check_consistency(case: Case) -> None:
     """What the schema cannot check field by field: how the fields fit together (each step
     raises CaseError naming the field)."""
     for check in (_check_fluid_overlaps, _check_domain, _check_coupling, _check_channel, _check_fluid_blocks,
-                  _check_walls_and_forces, _check_outputs, _check_time_and_physics):
+                  _check_obstacles, _check_walls_and_forces, _check_outputs, _check_time_and_physics):
         check(case)
 
 
@@ -592,6 +601,54 @@ def _check_fluid_blocks(case: Case) -> None:
                 raise CaseError(f"fluid[{k}].{a} = [{lo}, {hi}] is thinner than one particle (d = {case.d} m)")
         if block["velocity"] is not None and len(block["velocity"]) != dim:
             raise CaseError(f"fluid[{k}].velocity must have {dim} components")
+
+
+def _boxes_overlap(a, b, axes) -> bool:
+    """Whether two boxes (dicts of [lower, upper] per axis) share a volume (touching is not overlap)."""
+    return all(min(a[ax][1], b[ax][1]) - max(a[ax][0], b[ax][0]) > 1e-9 for ax in axes)
+
+
+OBSTACLE_PERIODIC_MARGIN = 4.0  # in d: an obstacle's kernel support (2h, h <= 2d) stays off a periodic end
+
+
+def _check_obstacles(case: Case) -> None:
+    """Each obstacle inside the domain (in a channel, inside its width), at least one particle
+    thick, apart from the fluid blocks, the other obstacles and a periodic end."""
+    dim, dom, d = case.dimensions, case.domain, case.d
+    axes = ["x", "y", "z"] if dim == 3 else ["x", "z"]
+    chan = case.channel_geometry
+    for k, ob in enumerate(case.obstacles):
+        field = f"obstacles[{k}]" + (f" ('{ob['name']}')" if ob["name"] else "")
+        if dim == 3 and ob["y"] is None:
+            raise CaseError(f"{field}.y is required in 3-D")
+        if dim == 2 and ob["y"] is not None:
+            raise CaseError(f"{field}.y must not be given in 2-D (a 2-D obstacle is a rectangle in the x-z plane)")
+        for a in axes:
+            lo, hi = ob[a]
+            if lo < dom[a][0] - 1e-12 or hi > dom[a][1] + 1e-12:
+                raise CaseError(f"{field}.{a} = [{lo}, {hi}] lies outside domain.{a} = {list(dom[a])}: "
+                                "an obstacle stands inside the domain")
+            if hi - lo < d * (1 - 1e-9):
+                raise CaseError(f"{field}.{a} = [{lo}, {hi}] is thinner than one particle (d = {d} m)")
+        if chan is not None and dim == 3:
+            xs = np.linspace(ob["x"][0], ob["x"][1], 65)
+            half = 0.5 * float(np.min(chan.width_at(xs)))
+            if ob["y"][0] < -half - 1e-12 or ob["y"][1] > half + 1e-12:
+                raise CaseError(f"{field}.y = {list(ob['y'])} lies outside the channel, whose width is "
+                                f"{2 * half} m over x = {list(ob['x'])}: accepted within [{-half}, {half}]")
+        if dom["periodic_x"]:
+            margin = OBSTACLE_PERIODIC_MARGIN * d
+            if ob["x"][0] < dom["x"][0] + margin or ob["x"][1] > dom["x"][1] - margin:
+                raise CaseError(f"{field}.x = {list(ob['x'])}: with domain.periodic_x an obstacle keeps "
+                                f"{margin} m (4 d) from the periodic ends, accepted within "
+                                f"[{dom['x'][0] + margin}, {dom['x'][1] - margin}]")
+        for j, block in enumerate(case.fluid):
+            if _boxes_overlap(ob, block, axes):
+                raise CaseError(f"{field} overlaps fluid[{j}]: the water cannot start inside a solid; "
+                                "make the fluid block end at the obstacle's face")
+        for j in range(k):
+            if _boxes_overlap(ob, case.obstacles[j], axes):
+                raise CaseError(f"{field} overlaps obstacles[{j}]: obstacles may touch but not overlap")
 
 
 def _check_walls_and_forces(case: Case) -> None:

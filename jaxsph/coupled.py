@@ -109,6 +109,9 @@ def setup_coupled(case: cases_mod.Case, params: Params | None = None, *,
 
 def _setup_coupled(case, params, initial_capacity3):
     xi = case.coupling["x_interface"]
+    if case.obstacles:
+        raise cases_mod.CaseError("obstacles: the coupled model does not take obstacles yet; run the 2-D or 3-D "
+                                  "model (--model sph with the case's dimensions)")
     if xi is None:
         raise cases_mod.CaseError("--model coupled needs coupling.x_interface (m) in the case: where the 2-D model "
                                   "hands over to the 3-D one, upstream of the first width change")

@@ -174,6 +174,8 @@ def setup(case: cases_mod.Case | str, *, dx: float | None = None, friction=None)
 
     if isinstance(case, str):
         case = cases_mod.load_case(case)
+    if case.obstacles:
+        raise cases_mod.CaseError("obstacles: the 1-D model has no obstacles; run the 2-D or 3-D SPH model")
     opts = case.oned
     dx = dx or opts["dx"] or 0.5 * case.d
     if not dx > 0:

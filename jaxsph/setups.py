@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import cases as cases_mod, eos, forces, integrator, kernels, lattice, neighbors as nb_mod
-from . import precision, walls as walls_mod, width as width_mod
+from . import obstacles as obstacles_mod, precision, walls as walls_mod, width as width_mod
 from .state import ParticleState, Params, check_params
 
 
@@ -65,6 +65,15 @@ def _domain_walls(case, dim, chan=None):
     return planes
 
 
+def case_obstacles(case) -> tuple:
+    """The case's [[obstacles]] as static :class:`jaxsph.obstacles.Obstacle`'s."""
+    axes = ["x", "y", "z"] if case.dimensions == 3 else ["x", "z"]
+    return tuple(obstacles_mod.Obstacle(lower=tuple(float(ob[a][0]) for a in axes),
+                                        upper=tuple(float(ob[a][1]) for a in axes),
+                                        friction=1.0 if ob["friction"] else 0.0, name=ob["name"])
+                 for ob in case.obstacles)
+
+
 DT_TOLERANCE = 1.0001  # a time step this much above the stability bound is accepted as within it
 
 
@@ -105,7 +114,7 @@ def _setup(case, params, *, h_over_d_max, builder_factory, dt, channel, capacity
     chan = channel or case.channel_geometry
     with cases_mod.channel_errors():
         blocks = chan.blocks() if chan is not None and dim == 3 else ()
-        walls = walls_mod.make_walls(_domain_walls(case, dim, chan), dim, dtype, blocks)
+        walls = walls_mod.make_walls(_domain_walls(case, dim, chan), dim, dtype, blocks, case_obstacles(case))
     axes = ["x", "y", "z"] if dim == 3 else ["x", "z"]
     box = chan.domain(dim) if channel is not None else case.domain
     domain = nb_mod.Domain(lower=tuple(box[a][0] for a in axes),
@@ -132,6 +141,9 @@ def _setup(case, params, *, h_over_d_max, builder_factory, dt, channel, capacity
         output_every = max(1, int(round(interval / dt)))
     if chan is not None:
         pos, rho = chan.fill(dim, d, rho0=ph["rho0"], c_s=c_s, gamma=ph["gamma"], g=g)
+        if walls.obstacles:  # a channel's fill is level: the lattice inside an obstacle is solid
+            keep = ~np.asarray(obstacles_mod.inside_any(jnp.asarray(pos), walls.obstacles))
+            pos, rho = pos[keep], rho[keep]
         pos = lattice.jittered(pos, d, case.particles["jitter"], case.particles["seed"])
         vel = np.zeros_like(pos)
     else:

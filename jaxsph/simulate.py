@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from . import cases as cases_mod, compiler, precision
+from . import cases as cases_mod, compiler, obstacles as obstacles_mod, precision
 from . import depth as depth_mod, driver, io, walls as walls_mod, width as width_mod
 from ._version import __version__
 from .driver import MAX_REALLOCATIONS, Progress, SimulationError  # noqa: F401  (the model's interface)
@@ -221,6 +221,25 @@ def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: b
     return (ds, state) if return_state else ds
 
 
+def _datum_coords(setup_: Setup) -> dict:
+    """Coordinates saying what the depth profile (on the axis) and the gauges measure from:
+    the bed, or the top of an obstacle under the point (:func:`jaxsph.obstacles.datum`)."""
+    case, dim = setup_.case, setup_.model.dim
+    chan = case.channel_geometry
+    bed = (lambda x: np.asarray(chan.bed(x), float)) if chan is not None else \
+        (lambda x: np.full(np.shape(x), case.domain["z"][0], float))
+    profile = setup_.profile_x[:, None] if dim == 2 else np.stack([setup_.profile_x, 0 * setup_.profile_x], -1)
+    obs = setup_.model.walls.obstacles
+    zp, lp = obstacles_mod.datum(profile, obs, bed(setup_.profile_x))
+    zg, lg = obstacles_mod.datum(setup_.gauge_xy, obs, bed(setup_.gauge_xy[:, 0]))
+    what = "elevation the depth is measured from: the top of an obstacle under the point, else the bed"
+    return {"datum_z": ("x", zp, io.cf_attrs("m", what)),
+            "datum": ("x", np.asarray(lp, dtype=object), {"long_name": "what the depth on the axis is measured from"}),
+            "gauge_datum_z": ("gauge", zg, io.cf_attrs("m", what)),
+            "gauge_datum": ("gauge", np.asarray(lg, dtype=object),
+                            {"long_name": "what the gauge's depth is measured from"})}
+
+
 def make_dataset(setup_: Setup, times, records, snapshots, meta) -> xr.Dataset:
     """The result Dataset of an SPH run from its per-output records (``observe``), particle
     snapshots and the driver's ``meta``: CF attributes, the case, parameters and version."""
@@ -244,6 +263,8 @@ def make_dataset(setup_: Setup, times, records, snapshots, meta) -> xr.Dataset:
                            io.cf_attrs("m", "cross-section position along the channel"))
     coords["y"] = ("y", np.asarray(setup_.section_y, float), io.cf_attrs("m", "distance across the channel from its axis",
                                                                   axis="Y"))
+    if model.walls.obstacles:  # the depth over an obstacle is measured from its top
+        coords.update(_datum_coords(setup_))
     if dim == 3:
         coords["gauge_y"] = ("gauge", setup_.gauge_xy[:, 1] if len(setup_.gauge_names) else np.zeros(0),
                              io.cf_attrs("m", "gauge position across the channel"))

@@ -44,7 +44,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import collective, smallmat, wall_blocks
+from . import collective, obstacles as obstacles_mod, smallmat, wall_blocks
 from .plane_integrals import WallIntegrals, approach_limit, corner_volume_gradient, wall_integrals
 
 L_MIN_FRACTION = 0.1  # nu_b uses l_b >= 0.1 d: Eq. (9) is singular at l_b -> 0
@@ -62,6 +62,12 @@ class Walls(NamedTuple):
     offsets: jnp.ndarray
     friction: jnp.ndarray
     blocks: tuple = ()  # static jaxsph.wall_blocks.Block's: the solid beside a stepped channel (3-D)
+    obstacles: tuple = ()  # static jaxsph.obstacles.Obstacle's: solid boxes in the flow
+
+    @property
+    def solids(self) -> bool:
+        """Whether there are blocks or obstacles (solids with faces of finite extent)."""
+        return bool(self.blocks or self.obstacles)
 
     @property
     def count(self) -> int:
@@ -78,12 +84,17 @@ def plane_wall(point, normal, friction: bool = True):
     return n, float(np.dot(n, np.asarray(point, dtype=float))), 1.0 if friction else 0.0
 
 
-def make_walls(planes, dim: int, dtype=jnp.float32, blocks=()) -> Walls:
+def make_walls(planes, dim: int, dtype=jnp.float32, blocks=(), obstacles=()) -> Walls:
     """Stack ``plane_wall`` tuples into a :class:`Walls` pytree (with the solid
-    ``blocks`` of a stepped channel, :mod:`jaxsph.wall_blocks`; they need the planes
-    of their caps among ``planes``)."""
+    ``blocks`` of a stepped channel, :mod:`jaxsph.wall_blocks`, which need the planes
+    of their caps among ``planes``, and the ``obstacles`` in the flow,
+    :mod:`jaxsph.obstacles`, which stand inside the planes' domain)."""
     if blocks and not planes:
         raise ValueError("wall blocks need their cap planes among the walls")
+    if obstacles and not planes:
+        raise ValueError("obstacles need the domain's walls (at least the bed) among the walls")
+    if any(ob.dim != dim for ob in obstacles):
+        raise ValueError(f"obstacles must have {dim} coordinates")
     if not planes:
         return Walls(jnp.zeros((0, dim), dtype), jnp.zeros((0,), dtype), jnp.zeros((0,), dtype))
     normals = np.stack([p[0] for p in planes])
@@ -94,6 +105,7 @@ def make_walls(planes, dim: int, dtype=jnp.float32, blocks=()) -> Walls:
         jnp.asarray([p[1] for p in planes], dtype),
         jnp.asarray([p[2] for p in planes], dtype),
         tuple(blocks),
+        tuple(obstacles),
     )
 
 
@@ -130,9 +142,9 @@ class WallGeometry(NamedTuple):
     """Distances (N, W) of every particle to every wall, the wall integrals there,
     and corner_gradient (N, D): grad_i of the kernel volume behind both walls of
     every right-angle corner, which the sum over planes would count twice, minus
-    grad_i of the blocks' volume (a stepped channel). faces: the blocks' faces,
-    None without blocks: (normals (F, D) numpy, distance (N, F), weight (N, F),
-    integrals (N, F))."""
+    grad_i of the blocks' and obstacles' volume. faces: the blocks' and obstacles'
+    faces, None without either: (normals (F, D) numpy, distance (N, F), weight (N, F),
+    integrals (N, F), friction (F,) numpy)."""
 
     distance: jnp.ndarray
     integrals: WallIntegrals
@@ -141,11 +153,23 @@ class WallGeometry(NamedTuple):
 
 
 def behind_wall(position, walls: Walls):
-    """(N,) bool: behind a plane wall or inside a block's solid (a fault)."""
+    """(N,) bool: behind a plane wall or inside a block or an obstacle (a fault)."""
     out = jnp.any(wall_distances(position, walls) < 0, -1)
     if walls.blocks:
         out = out | wall_blocks.inside_any(position, walls.blocks)
+    if walls.obstacles:
+        out = out | obstacles_mod.inside_any(position, walls.obstacles)
     return out
+
+
+def _near_solids(position, walls: Walls, h):
+    """(N,) bool: within 2h of a block's or an obstacle's face."""
+    near = jnp.zeros(position.shape[:1], bool)
+    if walls.blocks:
+        near = near | wall_blocks.near_any(position, walls.blocks, h)
+    if walls.obstacles:
+        near = near | obstacles_mod.near_any(position, walls.obstacles, h)
+    return near
 
 
 def _block_terms(position, l, walls: Walls, h, dim: int):
@@ -162,7 +186,26 @@ def _block_terms(position, l, walls: Walls, h, dim: int):
         w = bg.face_weight[:, jf]
         fnj = jnp.asarray(np.stack([fn[f] for f in jf]), position.dtype)
         grad = grad + smallmat.matmul(w * dq_a, walls.normals[ia]) + smallmat.matmul(w * dq_f, fnj)
-    return grad, (fn, bg.face_distance, bg.face_weight, bg.face_integrals)
+    return grad, (bg.face_distance, bg.face_weight, bg.face_integrals)
+
+
+def _solid_terms(position, l, walls: Walls, h, dim: int):
+    """The extra gradient (N, D) of the blocks and obstacles and their faces' (distance,
+    weight, integrals), blocks' faces first. An obstacle lies inside the domain, apart
+    from the planes' half-spaces and the blocks, so its volume adds to theirs with no
+    corner term (:mod:`jaxsph.obstacles`)."""
+    parts, grad = [], jnp.zeros_like(position)
+    if walls.blocks:
+        g, faces = _block_terms(position, l, walls, h, dim)
+        grad, parts = grad + g, parts + [faces]
+    if walls.obstacles:
+        og = obstacles_mod.geometry(position, walls.obstacles, h, dim)
+        grad, parts = grad + og.extra_gradient, parts + [(og.face_distance, og.face_weight, og.face_integrals)]
+    if len(parts) == 1:
+        return grad, parts[0]
+    join = lambda *a: jnp.concatenate(a, -1)
+    return grad, (join(*(p[0] for p in parts)), join(*(p[1] for p in parts)),
+                  WallIntegrals(*(join(*f) for f in zip(*(p[2] for p in parts)))))
 
 
 def _tabulated(l, walls: Walls, h, dim: int):
@@ -183,8 +226,8 @@ def near_wall_count(position, walls: Walls, h) -> jnp.ndarray:
     if walls.count == 0:
         return jnp.zeros((), jnp.int32)
     near = jnp.any(wall_distances(position, walls) < 2.0 * h, -1)
-    if walls.blocks:
-        near = near | wall_blocks.near_any(position, walls.blocks, h)
+    if walls.solids:
+        near = near | _near_solids(position, walls, h)
     return jnp.sum(near.astype(jnp.int32))
 
 
@@ -207,27 +250,27 @@ def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = No
     n = position.shape[0]
 
     def full(_):
-        if not walls.blocks:
+        if not walls.solids:
             return _tabulated(l, walls, h, dim)
-        wi, grad = _tabulated(l, walls, h, dim)  # a stepped channel: the blocks' faces too
-        extra, (fn, fl, fw, fi) = _block_terms(position, l, walls, h, dim)
+        wi, grad = _tabulated(l, walls, h, dim)  # blocks and obstacles: their faces too
+        extra, (fl, fw, fi) = _solid_terms(position, l, walls, h, dim)
         return wi, grad + extra, (fl, fw, fi)
     if capacity is None or capacity >= n or walls.count == 0:
         out = full(None)
         return WallGeometry(l, out[0], out[1], _faces(walls, *out[2:]))
 
     near = jnp.any(l < 2.0 * h, -1)
-    if walls.blocks:
-        near = near | wall_blocks.near_any(position, walls.blocks, h)
+    if walls.solids:
+        near = near | _near_solids(position, walls, h)
 
     def compact(_):
         (sel,) = jnp.nonzero(near, size=capacity, fill_value=n)
         idx = jnp.minimum(sel, n - 1)
         put = lambda a: jnp.zeros((n,) + a.shape[1:], a.dtype).at[sel].set(a, mode="drop")
         wi_c, grad_c = _tabulated(l[idx], walls, h, dim)
-        if not walls.blocks:
+        if not walls.solids:
             return WallIntegrals(*(put(a) for a in wi_c)), put(grad_c)
-        extra, (fn, fl, fw, fi) = _block_terms(position[idx], l[idx], walls, h, dim)
+        extra, (fl, fw, fi) = _solid_terms(position[idx], l[idx], walls, h, dim)
         # a far particle's face distances are set large (no face within 2h), weights 0
         fl = jnp.full((n,) + fl.shape[1:], 4.0 * h, fl.dtype).at[sel].set(fl, mode="drop")
         return (WallIntegrals(*(put(a) for a in wi_c)), put(grad_c + extra),
@@ -239,11 +282,17 @@ def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = No
 
 
 def _faces(walls: Walls, faces=None):
-    """The WallGeometry.faces tuple: the static face normals with the computed arrays."""
+    """The WallGeometry.faces tuple: the static face normals with the computed arrays
+    and the static friction factors (blocks' faces first, as :func:`_solid_terms`)."""
     if faces is None:
         return None
-    normals = np.concatenate([np.stack(n) for n in _face_normals(walls.blocks)])
-    return (normals,) + tuple(faces)
+    normals = [np.stack(n) for n in _face_normals(walls.blocks)]
+    friction = [np.ones(len(n)) for n in normals]
+    if walls.obstacles:
+        on, _, of, _ = obstacles_mod.face_planes(walls.obstacles)
+        normals.append(on)
+        friction.append(of)
+    return (np.concatenate(normals),) + tuple(faces) + (np.concatenate(friction),)
 
 
 def _face_normals(blocks):
@@ -304,11 +353,14 @@ def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, 
     c_v = jnp.sum(nu_w * tangential_factor(beta, gamma, dim), -1)  # multiplies v
     c_n = nu_w * (gamma - gamma_t) / 3.0 * v_n  # extra along n
     accel = accel - kappa * (c_v[:, None] * velocity + smallmat.matmul(c_n, n))
-    if geom.faces is not None:  # the blocks' faces: the same friction, weighted by omega
-        fn, fl, fw, fi = geom.faces
+    if geom.faces is not None:  # the blocks' and obstacles' faces: as a plane's terms, weighted by omega
+        fn, fl, fw, fi, ff = geom.faces
         fn = jnp.asarray(fn, velocity.dtype)
+        # the hydrostatic continuation behind a face that is not vertical (an obstacle's top)
+        g_fn = smallmat.matmul(fn, gravity)  # (F,)
+        accel = accel - smallmat.matmul(fw * (fi.volume + jnp.maximum(fl, 0.0) * fi.plane) * g_fn, fn)
         l_b = jnp.maximum(fl, L_MIN_FRACTION * d)
-        nu_f = (nu_laminar + bvis * d**2 * speed / l_b) * fw
+        nu_f = (nu_laminar + bvis * d**2 * speed / l_b) * fw * jnp.asarray(ff, velocity.dtype)
         beta, gamma = fi.beta1 / l_b, fi.gamma1 / l_b
         gamma_t = (beta - gamma) / (dim - 1)
         c_v = jnp.sum(nu_f * tangential_factor(beta, gamma, dim), -1)
@@ -341,6 +393,8 @@ def contact_velocity(position, velocity, walls: Walls, *, l_contact, dt):
     velocity = velocity + smallmat.matmul(dv, walls.normals)
     if walls.blocks:  # the faces of a width step (wall_blocks.contact_velocity)
         velocity = wall_blocks.contact_velocity(position, velocity, walls.blocks, l_contact=l_contact, dt=dt)
+    if walls.obstacles:
+        velocity = obstacles_mod.contact_velocity(position, velocity, walls.obstacles, l_contact=l_contact, dt=dt)
     return velocity
 
 
@@ -364,7 +418,7 @@ def tangential_wall_support(accel_pressure, geom: WallGeometry, walls: Walls):
     frac = jnp.minimum(geom.integrals.volume, MAX_TANGENTIAL_FRACTION)
     normals = [walls.normals[k] for k in range(walls.count)]
     if geom.faces is not None:
-        fn, _, fw, fi = geom.faces
+        fn, _, fw, fi, _ = geom.faces
         frac = jnp.concatenate([frac, jnp.minimum(fw * fi.volume, MAX_TANGENTIAL_FRACTION)], -1)
         normals += [jnp.asarray(v, accel_pressure.dtype) for v in fn]
     scale = frac / (1.0 - frac)  # (N, W [+ F])

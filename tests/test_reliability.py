@@ -162,7 +162,8 @@ def test_the_command_line_answers_without_loading_jax():
 
 # --- fuzz: valid inputs mutated field by field -----------------------------------------
 
-BASE_CASES = ("ritter", "stoker", "lobovsky2014", "rajar-case1", "dambreak-3d", "straight-coupled")
+BASE_CASES = ("ritter", "stoker", "lobovsky2014", "rajar-case1", "dambreak-3d", "straight-coupled",
+              "dambreak-obstacle-3d")
 
 values = st.one_of(
     st.none(), st.booleans(), st.integers(-10**12, 10**12),
