@@ -234,6 +234,21 @@ def geometry(position, obstacles, h, dim: int) -> ObstacleGeometry:
     return ObstacleGeometry(jnp.sum(vol, -1), -grad, normals, friction, lf, weight, fi)
 
 
+CAPACITY_MARGIN = 1.5  # particles a shell can hold beyond its volume / d^D (compression, a loose lattice)
+
+
+def capacity(obstacles, d: float, h_max: float, dim: int) -> int:
+    """Slots for the particles within 2h of the obstacles (static): their 2h shells' volume
+    in particles of d^D, times CAPACITY_MARGIN. Water a few per cent compressed cannot
+    pack much closer than d; more particles than this fall back to evaluating every
+    particle near a wall (exact, slower)."""
+    shell = 0.0
+    for ob in obstacles:
+        size = np.asarray(ob.upper, float) - np.asarray(ob.lower, float)
+        shell += float(np.prod(size + 4.0 * h_max) - np.prod(size))
+    return int(np.ceil(CAPACITY_MARGIN * shell / d**dim)) + 1
+
+
 def inside_any(position, obstacles):
     """(N,) bool: inside some obstacle (a fault)."""
     out = jnp.zeros(position.shape[:1], bool)
@@ -288,5 +303,5 @@ def datum(points, obstacles, bed_z):
     return z, labels
 
 
-__all__ = ["Obstacle", "ObstacleGeometry", "box_volume", "box_volumes", "contact_velocity", "datum", "face_planes", "geometry",
+__all__ = ["Obstacle", "ObstacleGeometry", "box_volume", "box_volumes", "capacity", "contact_velocity", "datum", "face_planes", "geometry",
            "inside_any", "near_any", "octant_table", "octant_volume"]

@@ -172,6 +172,8 @@ def _setup(case, params, *, h_over_d_max, builder_factory, dt, channel, capacity
     model = forces.Model(dim=dim, d=d, rho0=ph["rho0"], gamma=ph["gamma"], c_s=c_s, gravity=gravity,
                          body_force=body, walls=walls, side_walls=case.side_walls, section=section,
                          h_over_d_max=hd_max, wall_capacity=wall_capacity(pos, walls, hd_max * d),
+                         obstacle_capacity=obstacles_mod.capacity(walls.obstacles, d, hd_max * d, dim)
+                         if walls.obstacles else None,
                          outflow_x=None if chan is None else chan.outflow_x)
     mult = case.neighbors["capacity_multiplier"]
     if case.neighbors["builder"] == "jax-md":

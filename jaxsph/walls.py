@@ -189,7 +189,32 @@ def _block_terms(position, l, walls: Walls, h, dim: int):
     return grad, (bg.face_distance, bg.face_weight, bg.face_integrals)
 
 
-def _solid_terms(position, l, walls: Walls, h, dim: int):
+def _obstacle_terms(position, walls: Walls, h, dim: int, capacity, batch_axis):
+    """The obstacles' extra gradient (N, D) and faces' (distance, weight, integrals),
+    evaluated only for the particles within 2h of an obstacle when ``capacity`` (static)
+    holds them (compacted, as :func:`wall_geometry` does for walls; beyond 2h every term
+    is zero: weight 0, distance 4h), else for all."""
+    n = position.shape[0]
+
+    def terms(x):
+        og = obstacles_mod.geometry(x, walls.obstacles, h, dim)
+        return og.extra_gradient, (og.face_distance, og.face_weight, og.face_integrals)
+
+    if capacity is None or capacity >= n:
+        return terms(position)
+    near = obstacles_mod.near_any(position, walls.obstacles, h)
+
+    def compact(_):
+        (sel,) = jnp.nonzero(near, size=capacity, fill_value=n)
+        put = lambda a, fill=0.0: jnp.full((n,) + a.shape[1:], fill, a.dtype).at[sel].set(a, mode="drop")
+        grad, (fl, fw, fi) = terms(position[jnp.minimum(sel, n - 1)])
+        return put(grad), (put(fl, 4.0 * h), put(fw), WallIntegrals(*(put(a) for a in fi)))
+
+    over = collective.any_member(jnp.sum(near.astype(jnp.int32)) > capacity, batch_axis)
+    return jax.lax.cond(over, lambda _: terms(position), compact, None)
+
+
+def _solid_terms(position, l, walls: Walls, h, dim: int, obstacle_capacity=None, batch_axis=None):
     """The extra gradient (N, D) of the blocks and obstacles and their faces' (distance,
     weight, integrals), blocks' faces first. An obstacle lies inside the domain, apart
     from the planes' half-spaces and the blocks, so its volume adds to theirs with no
@@ -199,8 +224,8 @@ def _solid_terms(position, l, walls: Walls, h, dim: int):
         g, faces = _block_terms(position, l, walls, h, dim)
         grad, parts = grad + g, parts + [faces]
     if walls.obstacles:
-        og = obstacles_mod.geometry(position, walls.obstacles, h, dim)
-        grad, parts = grad + og.extra_gradient, parts + [(og.face_distance, og.face_weight, og.face_integrals)]
+        g, faces = _obstacle_terms(position, walls, h, dim, obstacle_capacity, batch_axis)
+        grad, parts = grad + g, parts + [faces]
     if len(parts) == 1:
         return grad, parts[0]
     join = lambda *a: jnp.concatenate(a, -1)
@@ -232,7 +257,7 @@ def near_wall_count(position, walls: Walls, h) -> jnp.ndarray:
 
 
 def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = None,
-                  batch_axis: str | None = None) -> WallGeometry:
+                  batch_axis: str | None = None, obstacle_capacity: int | None = None) -> WallGeometry:
     """Distances, wall integrals and corner gradients of every particle (N, ...).
 
     The table lookups (all gathers; ~300 per particle with four walls and their
@@ -244,7 +269,8 @@ def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = No
     particles than ``capacity`` are near walls, the step falls back to the full
     evaluation (``lax.cond``): slower, never wrong. In a batch of members (``batch_axis``,
     :mod:`jaxsph.batch`) the whole batch falls back when one member's buffer is too small,
-    so that the branch stays a branch under ``vmap``.
+    so that the branch stays a branch under ``vmap``. ``obstacle_capacity`` (static): the
+    same for the obstacles' terms among those particles (:func:`jaxsph.obstacles.capacity`).
     """
     l = wall_distances(position, walls)
     n = position.shape[0]
@@ -253,7 +279,7 @@ def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = No
         if not walls.solids:
             return _tabulated(l, walls, h, dim)
         wi, grad = _tabulated(l, walls, h, dim)  # blocks and obstacles: their faces too
-        extra, (fl, fw, fi) = _solid_terms(position, l, walls, h, dim)
+        extra, (fl, fw, fi) = _solid_terms(position, l, walls, h, dim, obstacle_capacity, batch_axis)
         return wi, grad + extra, (fl, fw, fi)
     if capacity is None or capacity >= n or walls.count == 0:
         out = full(None)
@@ -270,7 +296,7 @@ def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = No
         wi_c, grad_c = _tabulated(l[idx], walls, h, dim)
         if not walls.solids:
             return WallIntegrals(*(put(a) for a in wi_c)), put(grad_c)
-        extra, (fl, fw, fi) = _solid_terms(position[idx], l[idx], walls, h, dim)
+        extra, (fl, fw, fi) = _solid_terms(position[idx], l[idx], walls, h, dim, obstacle_capacity, batch_axis)
         # a far particle's face distances are set large (no face within 2h), weights 0
         fl = jnp.full((n,) + fl.shape[1:], 4.0 * h, fl.dtype).at[sel].set(fl, mode="drop")
         return (WallIntegrals(*(put(a) for a in wi_c)), put(grad_c + extra),

@@ -87,8 +87,9 @@ def _walls_with_box(dim, dtype=jnp.float64):
 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_near_wall_compaction_with_obstacles_equals_full_evaluation(dim):
-    """The near-wall buffer holds the particles near obstacles too: the same terms as the
-    full evaluation (float64, to round-off)."""
+    """The near-wall buffer holds the particles near obstacles too, and the obstacles' own
+    buffer those near an obstacle: the same terms as the full evaluation (float64, to
+    round-off), also when the obstacles' buffer is too small (the full evaluation then)."""
     ws, box = _walls_with_box(dim)
     rng = np.random.default_rng(2)
     n = 300
@@ -100,12 +101,16 @@ def test_near_wall_compaction_with_obstacles_equals_full_evaluation(dim):
     full = walls.wall_geometry(x, ws, h, dim)
     near = int(walls.near_wall_count(x, ws, h))
     assert 0 < near < x.shape[0]
-    got = jax.jit(lambda x: walls.wall_geometry(x, ws, h, dim, near + 5))(x)
-    np.testing.assert_allclose(got.corner_gradient, full.corner_gradient, rtol=1e-12, atol=1e-12)
+    near_box = int(np.sum(np.asarray(obstacles.near_any(x, (box,), h))))
+    assert 0 < near_box < near
     # the faces' weighted volumes (what the terms take): omega alone is a ratio of two
     # volumes that are both ~1e-7 at the support's edge, where round-off reaches 1e-9 in it
     weighted = lambda g: np.asarray(g.faces[2]) * np.asarray(g.faces[3].volume)
-    np.testing.assert_allclose(weighted(got), weighted(full), rtol=1e-12, atol=1e-12)
+    # both buffers; the obstacles' too small (falls back); the obstacles' alone
+    for cap, ob_cap in ((near + 5, near_box + 3), (near + 5, near_box - 1), (None, near_box)):
+        got = jax.jit(lambda x: walls.wall_geometry(x, ws, h, dim, cap, obstacle_capacity=ob_cap))(x)
+        np.testing.assert_allclose(got.corner_gradient, full.corner_gradient, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(weighted(got), weighted(full), rtol=1e-12, atol=1e-12)
     assert np.abs(np.asarray(full.corner_gradient)).max() > 1.0  # the box's push is in it
     assert full.faces[0].shape == (2 * dim, dim) and np.all(full.faces[4] == 1.0)
 
@@ -241,3 +246,34 @@ def test_dam_break_against_an_obstacle_on_the_axis_stays_symmetric_3d():
     for k in range(len(ds.time)):
         assert np.abs(p[k][mirror] * flip - p[k]).max() < 1e-8 * d, float(ds.time[k])
     assert float(ds.total_mass[-1]) == float(ds.total_mass[0])
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_an_obstacle_in_a_channel_starts_dry_and_is_refused_outside_its_width(dim):
+    """A sill standing on a channel's bed inside the reservoir: the level fill leaves it dry
+    (no particle inside, the water over it one layer per d above its top), the depth over it
+    is measured from its top; in 3-D an obstacle reaching beyond the channel's width, and any
+    obstacle in the coupled model, are refused naming the field."""
+    d = 0.02
+    sill = {"name": "sill", "x": [-0.4, -0.3], "z": [0.0, 0.06]}
+    if dim == 3:
+        sill["y"] = [-0.05, 0.05]
+    raw = {"name": "channel-sill", "dimensions": dim, "particles": {"d": d},
+           "channel": {"width": [[-0.6, 0.1], [0.5, 0.1], [0.5, 0.2], [1.0, 0.2]], "x_gate": 0.0,
+                       "reservoir_depth": 0.12},
+           "coupling": {"x_interface": 0.35},
+           "time": {"t_end": 0.1, "output_interval": 0.05}, "obstacles": [sill],
+           "output": {"gauges": {"over": -0.35 if dim == 2 else [-0.35, 0.0]}}}
+    case = jaxsph.case_from_dict(raw)
+    s = jaxsph.setup(case)
+    x = s.initial.position[np.asarray(s.initial.active)]
+    assert not bool(obstacles.inside_any(x, s.model.walls.obstacles).any())
+    over = np.asarray((x[:, 0] > -0.4) & (x[:, 0] < -0.3))
+    assert int(over.sum()) > 0 and float(np.min(np.asarray(x[over, -1]))) == pytest.approx(0.06 + 0.5 * d)
+    assert s.model.walls.obstacles[0].name == "sill"
+    if dim == 3:
+        wide = dict(raw, obstacles=[dict(sill, y=[-0.06, 0.05])])
+        with pytest.raises(jaxsph.CaseError, match=r"obstacles\[0\] \('sill'\)\.y .* outside the channel"):
+            jaxsph.case_from_dict(wide)
+    with pytest.raises(jaxsph.CaseError, match="obstacles: the coupled model does not take obstacles"):
+        jaxsph.setup_coupled(case)
