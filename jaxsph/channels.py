@@ -23,8 +23,9 @@ The 2-D model is the width-averaged x-z plane: b(x) enters its side-wall frictio
 its dynamics (:mod:`jaxsph.width`; a coupled model's 2-D set: the friction only) and the
 coupling. In 3-D the side
 walls follow b(x) where it steps: plane walls at the widest reach's +-b_max/2 and solid
-blocks beside the narrower reaches (:mod:`jaxsph.wall_blocks`); a width that tapers
-linearly is refused in 3-D with a clear error.
+blocks beside the narrower reaches (:mod:`jaxsph.wall_blocks`); where the width tapers
+linearly, the blocks' side faces are vertical planes at an angle to x (a taper lies between
+reaches of constant width).
 """
 from __future__ import annotations
 
@@ -154,43 +155,79 @@ class Channel:
             dn_p[0], dn_n[0] = self.x_end, -1.0
             planes.append(("downstream end", dn_p, dn_n))
         if dim == 3:
-            half = 0.5 * max(b for _, _, b in self.reaches())
+            half = 0.5 * max(max(b0, b1) for _, _, b0, b1 in self.reaches())
             planes.append(("side y-", [0.0, -half, 0.0], [0.0, 1.0, 0.0]))
             planes.append(("side y+", [0.0, half, 0.0], [0.0, -1.0, 0.0]))
         return planes
 
     def reaches(self) -> list:
-        """(x0, x1, b) of the constant-width reaches inside this part's box (3-D walls
-        take sudden steps only: a width changing linearly along x is refused)."""
+        """(x0, x1, b0, b1) of the reaches inside this part's box, the width going linearly
+        from b0 to b1 (3-D: a tapered reach may not reach the box's ends, where its side
+        walls would meet an end wall or a cut at an angle)."""
         lo, hi = self.box_x
         out = []
         for (x0, b0), (x1, b1) in zip(self.width[:-1], self.width[1:]):
             if x1 <= lo or x0 >= hi or x1 == x0:
                 continue
-            if b1 != b0:
+            if b1 != b0 and (x0 < lo + 1e-12 or x1 > hi - 1e-12):
+                where = "start" if x0 < lo + 1e-12 else "end"
                 raise ChannelError(
-                    f"channel.width: the width changes linearly from {b0} m at x = {x0} m to {b1} m at x = {x1} m; "
-                    "3-D side walls take sudden steps only (a repeated x); use steps or the 2-D model (--model 2d)")
-            out.append((max(x0, lo), min(x1, hi), float(b0)))
+                    f"channel.width: the width tapers from {b0} m at x = {x0} m to {b1} m at x = {x1} m, up to the "
+                    f"{where} of the {'channel' if self.reach_lo is None and self.reach_hi is None else 'coupled part'}"
+                    f" ({lo} to {hi} m); in 3-D a taper lies between reaches of constant width: add a point of "
+                    "constant width at that end, or use the 2-D model (--model 2d)")
+            out.append((max(x0, lo), min(x1, hi), float(b0), float(b1)))
         return out
 
     def blocks(self) -> list:
-        """The solid blocks beside the narrower reaches (3-D; :mod:`jaxsph.wall_blocks`)."""
+        """The solid blocks beside the narrower and the tapered reaches (3-D;
+        :mod:`jaxsph.wall_blocks`): a tapered reach's side faces are vertical planes at an
+        angle to x; where two blocks meet at the same width (a change of taper) their end
+        planes are not faces."""
         from .wall_blocks import Block
 
         reach = self.reaches()
-        b_max = max(b for _, _, b in reach)
+        b_max = max(max(b0, b1) for _, _, b0, b1 in reach)
         lo, hi = self.box_x
         out = []
-        for x0, x1, b in reach:
-            if b >= b_max:
-                continue
+        kept = [r for r in reach if min(r[2], r[3]) < b_max]
+        for x0, x1, b0, b1 in kept:
+            slope = 0.5 * (b1 - b0) / (x1 - x0)  # of the y+ wall, y = b(x) / 2
+            norm = float(np.hypot(1.0, slope))
+            # no end face where the next block (or the one before) continues at the same width,
+            # nor where the block ends at the widest width (a taper reaching it)
+            up = any(abs(r[1] - x0) < 1e-12 and abs(r[3] - b0) < 1e-12 for r in kept)
+            down = any(abs(r[0] - x1) < 1e-12 and abs(r[2] - b1) < 1e-12 for r in kept)
             for side in (-1.0, 1.0):
-                face = ((0.0, -side, 0.0), -0.5 * b)
+                face = ((slope / norm, -side / norm, 0.0), (slope * x0 - 0.5 * b0) / norm)
                 cap = ((0.0, -side, 0.0), -0.5 * b_max)
                 out.append(Block(face=face, lo=((1.0, 0.0, 0.0), x0) if x0 > lo else None,
-                                 hi=((1.0, 0.0, 0.0), x1) if x1 < hi else None, cap=cap))
+                                 hi=((1.0, 0.0, 0.0), x1) if x1 < hi else None, cap=cap,
+                                 lo_face=not up and b0 < b_max, hi_face=not down and b1 < b_max))
         return out
+
+    def tapered(self, x) -> np.ndarray:
+        """Whether the width tapers (changes linearly) at ``x`` (bool array)."""
+        x = np.atleast_1d(np.asarray(x, float))
+        out = np.zeros(x.shape, bool)
+        for (x0, b0), (x1, b1) in zip(self.width[:-1], self.width[1:]):
+            if x1 > x0 and b1 != b0:
+                out |= (x > x0) & (x < x1)
+        return out
+
+    def across(self, x: float, d: float) -> tuple:
+        """(ny, dy): the 3-D fill's particles across the width at column ``x`` and their
+        spacing (m). Where the width is constant the lattice's, floor(b/d) at d (the water
+        d/2 or more from the walls); where it tapers, round(b/d) spread over b (dy within
+        d (1 +- 1/(2 ny))), so that the outer particles stand dy/2 from the oblique walls as
+        they stand d/2 from a wall along x: the lattice does not fit a wall at an angle, and
+        a gap up to d (the floor rule's) pulls the particles beside it towards the wall
+        (measured 10 m/s^2 in a 0.2 -> 0.12 m taper at d = 0.01 m, 1.8 m/s^2 with d/2)."""
+        b = float(self.width_at(x))
+        if self.tapered(x)[0]:
+            ny = max(1, int(round(b / d)))
+            return ny, b / ny
+        return int(np.floor(b / d + 1e-9)), d
 
     # --- the initial water ----------------------------------------------------------
     def fill(self, dim: int, d: float, *, rho0: float, c_s: float, gamma: float, g: float):
@@ -223,9 +260,8 @@ class Channel:
             if dim == 2:
                 pos.append(np.stack([np.full(layers, x), z], -1))
             else:
-                b = float(self.width_at(x))
-                ny = int(np.floor(b / d + 1e-9))
-                y = (np.arange(ny) - 0.5 * (ny - 1)) * d  # centred on the axis
+                ny, dy = self.across(x, d)
+                y = (np.arange(ny) - 0.5 * (ny - 1)) * dy  # centred on the axis
                 yy, zz = np.meshgrid(y, z, indexing="ij")
                 pos.append(np.stack([np.full(yy.size, x), yy.ravel(), zz.ravel()], -1))
         if not pos:

@@ -167,7 +167,7 @@ def _setup_coupled(case, params, initial_capacity3):
     nodes3 = 0 if ret is None else ret.columns * ret.layers * ret.rows
     most = n3_init + nodes3 + iface.rows * n2  # every 2-D particle handed over
     if ret is not None:  # or the 3-D reach full to the highest water on its lattice, + 20 %
-        b_max = max(bs for x0, x1, bs in part3.reaches())
+        b_max = max(max(b0, b1) for _, _, b0, b1 in part3.reaches())
         lattice = (xr - xi + 2 * iface.window) / d * math.ceil(case.max_fluid_height / d) * math.ceil(b_max / d)
         most = min(most, n3_init + nodes3 + int(1.2 * lattice))
     if initial_capacity3 is None:

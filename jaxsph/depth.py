@@ -160,13 +160,26 @@ def wall_fraction(points, walls, h, d, dim: int):
 def _block_volume(points, block, h, d):
     """The lattice sum inside one block's rectangle {behind its face, in front of its
     cap, lo < x < hi}: [Q(face, hi) - Q(face, lo)] - [Q(cap, hi) - Q(cap, lo)] with Q the
-    signed quadrant behind both planes (a missing hi: the half plane; a missing lo: 0)."""
+    signed quadrant behind both planes (a missing hi: the half plane; a missing lo: 0).
+    A block beside a tapered reach (its face at an angle to x, so that the lattice is not
+    aligned with it) takes the continuum's 2-D kernel volumes instead (the wall tables':
+    :func:`jaxsph.wall_blocks.signed_quadrant` at the face's angle)."""
+    from .wall_blocks import signed_half, signed_quadrant
+
     dist = lambda plane: points @ jnp.asarray(plane[0], points.dtype) - plane[1]
+    oblique = abs(float(block.face[0][0])) > 1e-12
+    if oblique:
+        half = lambda l: signed_half(l, h, 2)[0]
+        quad = lambda l, plane, end: signed_quadrant(l, dist(end), h, 2,
+                                                     round(float(np.dot(plane[0], end[0])), 9) or 0.0)[0]
+    else:
+        half = lambda l: _signed_half(l, h, d)
+        quad = lambda l, plane, end: _signed_quadrant(l, dist(end), h, d)
 
     def behind(plane):  # the sum behind ``plane`` and upstream of hi, downstream of lo
         l = dist(plane)
-        upper = _signed_half(l, h, d) if block.hi is None else _signed_quadrant(l, dist(block.hi), h, d)
-        lower = 0.0 if block.lo is None else _signed_quadrant(l, dist(block.lo), h, d)
+        upper = half(l) if block.hi is None else quad(l, plane, block.hi)
+        lower = 0.0 if block.lo is None else quad(l, plane, block.lo)
         return upper - lower
 
     return jnp.maximum(behind(block.face) - behind(block.cap), 0.0)

@@ -194,11 +194,50 @@ def _hermite_basis_dt(t):
     return (6 * t2 - 6 * t, 3 * t2 - 4 * t + 1, -6 * t2 + 6 * t, 3 * t2 - 2 * t)
 
 
-def corner_volume_gradient(l1, l2, h, dim: int):
+@functools.lru_cache(maxsize=None)
+def wedge_table(cos_phi: float, dim: int):
+    """The corner table of two planes whose normals n1, n2 meet at n1 . n2 = cos_phi (not a
+    right angle): Q_c(l1, l2) = int over {n1.s < -l1, n2.s < -l2} of W, in 3-D for two
+    vertical planes (the kernel integrated along their common vertical, the edge line L, as
+    :func:`corner_table`), with dQ/dl1, dQ/dl2 and d2Q/dl1dl2; (N_CORNER, N_CORNER), h = 1,
+    float64. cos_phi = 0 is :func:`corner_table`.
+
+    In the skew coordinates u = n1.s, v = n2.s (area element du dv / sin phi, |s|^2 =
+    (u^2 + v^2 - 2 u v cos phi) / sin^2 phi, and |s| >= |u|, |v|, so 0 <= u, v <= 2h)
+    Q_c = (1 / sin phi) int_{u > l1} int_{v > l2} L(|s|) du dv by the point symmetry of W:
+    reverse cumulative trapezoid sums on grids of step h/256 and h/128, combined by
+    Richardson extrapolation."""
+    if cos_phi == 0.0:
+        return corner_table(dim)
+    if not -1.0 < cos_phi < 1.0:
+        raise ValueError(f"wedge_table: cos_phi = {cos_phi}: accepted in (-1, 1) (planes that meet)")
+    c, sn = float(cos_phi), math.sqrt(1.0 - float(cos_phi) ** 2)
+
+    def build(m):
+        u = np.linspace(0.0, 2.0, m)
+        step = u[1] - u[0]
+        rho = np.sqrt(np.clip(u[:, None] ** 2 + u[None, :] ** 2 - 2.0 * c * u[:, None] * u[None, :], 0.0, None)) / sn
+        line = _edge_line(rho.reshape(-1), dim).reshape(rho.shape) / sn
+
+        def tail(f, axis):  # int_{x_i}^{2} f dx along axis, trapezoid
+            f = np.moveaxis(f, axis, 0)
+            seg = 0.5 * (f[1:] + f[:-1]) * step
+            return np.moveaxis(np.concatenate([np.cumsum(seg[::-1], 0)[::-1], np.zeros_like(f[:1])], 0), 0, axis)
+
+        return np.stack([tail(tail(line, 0), 1), -tail(line, 1), -tail(line, 0), line])
+
+    k = 2 * (N_CORNER - 1)
+    fine, coarse = build(2 * k + 1), build(k + 1)
+    out = (4.0 * fine[:, ::2, ::2] - coarse) / 3.0
+    return tuple(a[::2, ::2].copy() for a in out)
+
+
+def corner_volume_gradient(l1, l2, h, dim: int, cos_phi: float = 0.0):
     """(dQ/dl1, dQ/dl2) of :func:`corner_volume` (1/m), the exact derivatives of its
     bicubic interpolant in one pass (what the walls need; two jvps of Q cost 4x).
-    Zero where a distance is outside (0, 2h), as the clamped Q is flat there."""
-    q, d1, d2, c = (jnp.asarray(a, jnp.result_type(l1)).reshape(-1) for a in corner_table(dim))
+    Zero where a distance is outside (0, 2h), as the clamped Q is flat there.
+    cos_phi: the planes' normals' n1 . n2 (static; 0: a right angle, :func:`wedge_table`)."""
+    q, d1, d2, c = (jnp.asarray(a, jnp.result_type(l1)).reshape(-1) for a in wedge_table(cos_phi, dim))
     step = 2.0 / (N_CORNER - 1)
     raw = [l / h for l in (l1, l2)]
     lam = [jnp.clip(x, 0.0, 2.0) for x in raw]
@@ -220,11 +259,13 @@ def corner_volume_gradient(l1, l2, h, dim: int):
     return g1 * in1 / (h * step), g2 * in2 / (h * step)
 
 
-def corner_volume(l1, l2, h, dim: int):
+def corner_volume(l1, l2, h, dim: int, cos_phi: float = 0.0):
     """Q(l1, l2): kernel volume behind both walls of a right-angle corner (-),
-    bicubic Hermite interpolation of :func:`corner_table`; zero beyond 2h."""
+    bicubic Hermite interpolation of :func:`corner_table`; zero beyond 2h. cos_phi: the
+    planes' normals' n1 . n2 (static) for a corner at another angle (:func:`wedge_table`;
+    in 3-D two vertical planes)."""
     # flat tables and 1-D gathers (see wall_integrals)
-    q, d1, d2, c = (jnp.asarray(a, jnp.result_type(l1)).reshape(-1) for a in corner_table(dim))
+    q, d1, d2, c = (jnp.asarray(a, jnp.result_type(l1)).reshape(-1) for a in wedge_table(cos_phi, dim))
     step = 2.0 / (N_CORNER - 1)
     lam = [jnp.clip(l / h, 0.0, 2.0) for l in (l1, l2)]
     idx = [jnp.clip(jnp.floor(x / step).astype(jnp.int32), 0, N_CORNER - 2) for x in lam]

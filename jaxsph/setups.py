@@ -141,18 +141,23 @@ def _setup(case, params, *, h_over_d_max, builder_factory, dt, channel, capacity
         output_every = max(1, int(round(interval / dt)))
     if chan is not None:
         pos, rho = chan.fill(dim, d, rho0=ph["rho0"], c_s=c_s, gamma=ph["gamma"], g=g)
+        share = np.ones(pos.shape[0])
+        if dim == 3 and np.any(chan.tapered(pos[:, 0])):
+            # a tapered reach's particles stand dy apart across the width (Channel.across)
+            share = np.array([chan.across(x, d)[1] / d for x in pos[:, 0]])
         if walls.obstacles:  # a channel's fill is level: the lattice inside an obstacle is solid
             keep = ~np.asarray(obstacles_mod.inside_any(jnp.asarray(pos), walls.obstacles))
-            pos, rho = pos[keep], rho[keep]
+            pos, rho, share = pos[keep], rho[keep], share[keep]
         pos = lattice.jittered(pos, d, case.particles["jitter"], case.particles["seed"])
         vel = np.zeros_like(pos)
     else:
         pos, vel, rho = lattice.fluid_particles(case.fluid, dim, d, rho0=ph["rho0"], c_s=c_s,
                                                 gamma=ph["gamma"], g=g, jitter=case.particles["jitter"],
                                                 seed=case.particles["seed"])
+        share = np.ones(pos.shape[0])
     n = pos.shape[0]
     section = section_of(case, chan, dim, hd_max, width_dynamics)
-    mass = np.full((n,), ph["rho0"] * d**dim)
+    mass = np.full((n,), ph["rho0"] * d**dim) * share
     if width_mod.is_dynamic(section):
         # each particle stands for its section: its mass per metre of the reference width
         mass = mass * np.interp(pos[:, 0], section.x, section.b) / section.reference

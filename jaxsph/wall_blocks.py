@@ -47,15 +47,29 @@ from .plane_integrals import approach_limit, corner_volume, corner_volume_gradie
 class Block:
     """One solid block (static). Each plane is (unit normal (D,), offset c), n.r = c.
 
-    face: the block's side face (normal into the fluid).  lo, hi: the planes x = x_k and
-    x = x_{k+1}, normal +x (None: the block runs to -inf / +inf).  cap: the full side
-    wall of the widest reach on the same side.
+    face: the block's side face (normal into the fluid; vertical, along x or at an angle to
+    it where the width tapers).  lo, hi: the planes x = x_k and x = x_{k+1}, normal +x
+    (None: the block runs to -inf / +inf).  cap: the full side wall of the widest reach on
+    the same side.  lo_face, hi_face: whether the end plane is a face the water sees (a
+    step); False where the next block continues the side wall at the same width (a change
+    of taper), so that friction, support and contact act at the side faces only.
     """
 
     face: tuple
     lo: tuple | None
     hi: tuple | None
     cap: tuple
+    lo_face: bool = True
+    hi_face: bool = True
+
+    def faces(self) -> list:
+        """(unit normal into the fluid (D,), offset) of the faces the water sees."""
+        out = [(np.asarray(self.face[0], float), float(self.face[1]))]
+        if self.hi is not None and self.hi_face:
+            out.append((np.asarray(self.hi[0], float), float(self.hi[1])))
+        if self.lo is not None and self.lo_face:  # the end face at x_k looks upstream: the plane reversed
+            out.append((-np.asarray(self.lo[0], float), -float(self.lo[1])))
+        return out
 
 
 def _dist(position, plane):
@@ -69,17 +83,26 @@ def signed_half(l, h, dim):
     return jnp.where(l >= 0, wi.volume, 1.0 - wi.volume), -wi.plane
 
 
-def signed_quadrant(a, c, h, dim):
-    """(Q_s, dQ_s/da, dQ_s/dc) for signed distances a, c (module docstring)."""
+def signed_quadrant(a, c, h, dim, cos_phi: float = 0.0):
+    """(Q_s, dQ_s/da, dQ_s/dc) for signed distances a, c (module docstring) of two planes
+    whose normals meet at n_a . n_c = cos_phi (static; 0: a right angle). Where the signs
+    differ, one plane is reversed (the region in front of it is behind the reversed plane),
+    and the reversed pair meets at -cos_phi: its corner table is the other one."""
     A, C = jnp.abs(a), jnp.abs(c)
-    q = corner_volume(A, C, h, dim)
-    qa, qc = corner_volume_gradient(A, C, h, dim)
     wa, wc = wall_integrals(A, h, dim), wall_integrals(C, h, dim)
     pa, pc = a >= 0, c >= 0
-    val = jnp.where(pa & pc, q, jnp.where(pc, wc.volume - q, jnp.where(pa, wa.volume - q,
-                                                                         1.0 - wa.volume - wc.volume + q)))
-    da = jnp.where(pc, qa, -wa.plane - qa)
-    dc = jnp.where(pa, qc, -wc.plane - qc)
+    q = corner_volume(A, C, h, dim, cos_phi)
+    qa, qc = corner_volume_gradient(A, C, h, dim, cos_phi)
+    if cos_phi == 0.0:  # both pairs meet at a right angle: one table
+        qm, qam, qcm = q, qa, qc
+    else:
+        qm = corner_volume(A, C, h, dim, -cos_phi)
+        qam, qcm = corner_volume_gradient(A, C, h, dim, -cos_phi)
+    val = jnp.where(pa & pc, q, jnp.where(pc, wc.volume - qm, jnp.where(pa, wa.volume - qm,
+                                                                          1.0 - wa.volume - wc.volume + q)))
+    same = pa == pc
+    da = jnp.where(pc, jnp.where(same, qa, qam), -wa.plane - jnp.where(same, qa, qam))
+    dc = jnp.where(pa, jnp.where(same, qc, qcm), -wc.plane - jnp.where(same, qc, qcm))
     return val, da, dc
 
 
@@ -115,12 +138,17 @@ def _plan(blocks):
                     half += [(b.face, 1.0, k), (b.cap, -1.0, k)]
                 continue  # a block from -inf: its x < x_k quadrant is empty
             quad += [(b.face, end, sign, k), (b.cap, end, -sign, k)]
-        faces.append((np.asarray(b.face[0], float), float(b.face[1]), k))
-        if b.hi is not None:
-            faces.append((np.asarray(b.hi[0], float), float(b.hi[1]), k))
-        if b.lo is not None:  # the block's end face at x_k looks upstream: the plane reversed
-            faces.append((-np.asarray(b.lo[0], float), -float(b.lo[1]), k))
+        faces += [(n, c, k) for n, c in b.faces()]
     return quad, half, faces
+
+
+COS_DECIMALS = 9  # a corner's n_a . n_c, rounded: the key of its table (plane_integrals.wedge_table)
+
+
+def _cos(row) -> float:
+    """n_a . n_c of a quadrant row's two planes (static), 0.0 for a right angle."""
+    c = float(np.dot(np.asarray(row[0][0], float), np.asarray(row[1][0], float)))
+    return 0.0 if abs(c) < 1e-12 else round(c, COS_DECIMALS)
 
 
 def _planes(rows, dtype):
@@ -134,13 +162,17 @@ def block_geometry(position, blocks, h, dim: int) -> BlockGeometry:
     quad, half, faces = _plan(blocks)
     grad = jnp.zeros_like(position)
     vol = jnp.zeros(position.shape[:1] + (n_blocks,), dtype)
-    if quad:
-        na, ca = _planes([q[0] for q in quad], dtype)
-        nc, cc = _planes([q[1] for q in quad], dtype)
-        sign = np.array([q[2] for q in quad])
-        member = np.zeros((len(quad), n_blocks))
-        member[np.arange(len(quad)), [q[3] for q in quad]] = sign
-        v, da, dc = signed_quadrant(smallmat.matmul(position, na.T) - ca, smallmat.matmul(position, nc.T) - cc, h, dim)  # (N, Q)
+    # the quadrants, one evaluation per corner angle (a right angle, and the angles of a
+    # tapered face with the end planes)
+    for cos_phi in sorted({_cos(q) for q in quad}):
+        rows = [q for q in quad if _cos(q) == cos_phi]
+        na, ca = _planes([q[0] for q in rows], dtype)
+        nc, cc = _planes([q[1] for q in rows], dtype)
+        sign = np.array([q[2] for q in rows])
+        member = np.zeros((len(rows), n_blocks))
+        member[np.arange(len(rows)), [q[3] for q in rows]] = sign
+        v, da, dc = signed_quadrant(smallmat.matmul(position, na.T) - ca, smallmat.matmul(position, nc.T) - cc,
+                                    h, dim, cos_phi)  # (N, Q)
         sgn = jnp.asarray(sign, dtype)
         vol = vol + jnp.dot(v, jnp.asarray(member, dtype))
         grad = grad - smallmat.matmul(da * sgn, na) - smallmat.matmul(dc * sgn, nc)
@@ -218,9 +250,9 @@ def contact_velocity(position, velocity, blocks, *, l_contact, dt):
         if d_hi is not None:
             along = along & (d_hi < l_contact)
         faces = [(d_face, np.asarray(b.face[0], float), along)]
-        if d_lo is not None:
+        if d_lo is not None and b.lo_face:
             faces.append((d_lo, -np.asarray(b.lo[0], float), beside))
-        if d_hi is not None:
+        if d_hi is not None and b.hi_face:
             faces.append((d_hi, np.asarray(b.hi[0], float), beside))
         for l, normal, extent in faces:
             n = jnp.asarray(normal, position.dtype)

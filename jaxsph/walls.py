@@ -322,15 +322,7 @@ def _faces(walls: Walls, faces=None):
 
 
 def _face_normals(blocks):
-    out = []
-    for b in blocks:
-        ns = [np.asarray(b.face[0], float)]
-        if b.hi is not None:
-            ns.append(np.asarray(b.hi[0], float))
-        if b.lo is not None:
-            ns.append(-np.asarray(b.lo[0], float))
-        out.append(ns)
-    return out
+    return [[n for n, _ in b.faces()] for b in blocks]
 
 
 def wall_density_rate(geom: WallGeometry, velocity, rho, walls: Walls):

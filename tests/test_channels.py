@@ -3,6 +3,7 @@ particle counts, and the open outflow's mass accounting."""
 import numpy as np
 import pytest
 
+import jaxsph
 from jaxsph import cases, simulate
 from jaxsph.cases import CaseError
 
@@ -60,16 +61,21 @@ def test_channel_errors_name_the_field(channel, message):
         cases.case_from_dict(raw)
 
 
-def test_channel_refuses_fluid_blocks_and_3d_width_tapers():
+def test_channel_refuses_fluid_blocks_and_3d_tapers_at_its_ends():
     raw = _raw()
     raw["fluid"] = [{"x": [0.0, 0.2], "z": [0.0, 0.2]}]
     with pytest.raises(CaseError, match="remove the \\[\\[fluid\\]\\] blocks"):
         cases.case_from_dict(raw)
     taper = _raw()
-    taper["channel"]["width"] = [[-0.5, 0.4], [0.5, 0.4], [0.8, 0.6], [1.0, 0.6]]
-    with pytest.raises(CaseError, match="changes linearly from 0.4 m at x = 0.5 m to 0.6 m at x = 0.8 m; "
-                                        "3-D side walls take sudden steps only"):
+    taper["channel"]["width"] = [[-0.5, 0.4], [0.5, 0.4], [1.0, 0.6]]
+    with pytest.raises(CaseError, match="the width tapers from 0.4 m at x = 0.5 m to 0.6 m at x = 1.0 m, up to the "
+                                        "end of the channel .* in 3-D a taper lies between reaches of constant width"):
         cases.case_from_dict(taper).with_overrides(dimensions=3)
+    # a taper between reaches of constant width: blocks whose side faces are at an angle to x
+    taper["channel"]["width"] = [[-0.5, 0.4], [0.5, 0.4], [0.8, 0.6], [1.0, 0.6]]
+    t3 = cases.case_from_dict(taper).with_overrides(dimensions=3)
+    faces = [b.face[0] for b in t3.channel_geometry.blocks()]
+    assert len(faces) == 4 and sum(abs(n[0]) > 0.1 for n in faces) == 2  # the tapered reach's, both sides
     # sudden steps are walls in 3-D: channel A's expansion gives a solid block per side
     a3 = cases.load_case("rajar-case1").with_overrides(dimensions=3)
     assert len(a3.channel_geometry.blocks()) == 2
@@ -214,3 +220,34 @@ def test_the_initial_water_is_level_and_of_the_right_volume(fill):
     else:
         assert np.all((excess >= -1e-12) & (excess < d))
         assert 0.0 < volume - exact <= layer
+
+
+def test_a_lake_at_rest_in_a_tapered_3d_channel_stays_at_rest_and_level():
+    """A closed 3-D channel narrowing linearly from 0.16 to 0.10 m between two straight
+    reaches (side walls at 21 degrees to x there), water 0.06 m deep and level: the
+    hydrostatic test's bounds (tests/test_hydrostatic.py: rms speed < 5 % of sqrt(gH), the
+    scheme's acoustic noise being ~2 %; median drift < d/2), the depth level within the
+    paper's +-d/2 in the wide, tapered and narrow reaches, no particle behind a wall or in
+    a block, the mass exact. (The largest drifts, a few d, are bed-layer particles sliding
+    along the oblique wall's corner with the bed: docs/physics.md, "Channels".)"""
+    import math
+
+    from jaxsph import walls as walls_mod
+
+    d, H = 0.01, 0.06
+    raw = {"name": "tapered-lake", "dimensions": 3, "particles": {"d": d},
+           "channel": {"width": [[0.0, 0.16], [0.06, 0.16], [0.14, 0.10], [0.2, 0.10]], "x_gate": 0.1,
+                       "reservoir_depth": H, "tailwater_depth": H},
+           "time": {"t_end": 0.4, "output_interval": 0.05},
+           "output": {"gauges": {"wide": [0.03, 0.0], "taper": [0.1, 0.0], "narrow": [0.17, 0.0]}}}
+    case = cases.case_from_dict(raw)
+    s = jaxsph.setup(case)
+    assert sum(abs(b.face[0][0]) > 0.1 for b in s.model.walls.blocks) == 2  # the oblique faces
+    ds, state = jaxsph.run(case, setup_=s, return_state=True, snapshots=True)
+    mass = float(ds.total_mass[0])
+    assert np.sqrt(2.0 * float(ds.kinetic_energy.max()) / mass) < 0.05 * math.sqrt(9.81 * H)
+    disp = np.linalg.norm(ds.particle_position.values[-1] - ds.particle_position.values[0], axis=-1)
+    assert np.median(disp) < 0.5 * d
+    np.testing.assert_allclose(ds.gauge_depth.values, H, atol=0.5 * d)
+    assert not bool(walls_mod.behind_wall(state.position, s.model.walls).any())
+    assert float(ds.total_mass[-1]) == mass

@@ -169,10 +169,10 @@ def test_coupled_setup_errors_name_the_field():
     raw["coupling"] = {}
     with pytest.raises(jaxsph.CaseError, match="needs coupling.x_interface"):
         coupled.setup_coupled(jaxsph.cases.case_from_dict(raw))
-    # a width tapering linearly in the 3-D part cannot be walled in 3-D
+    # a width tapering up to the channel's end in the 3-D part cannot be walled there
     raw = jaxsph.load_case(CASE).raw
-    raw["channel"]["width"] = [[-0.6, 0.1], [0.8, 0.1], [1.2, 0.3], [1.6, 0.3]]
-    with pytest.raises(jaxsph.CaseError, match="3-D side walls take sudden steps only"):
+    raw["channel"]["width"] = [[-0.6, 0.1], [0.8, 0.1], [1.6, 0.3]]
+    with pytest.raises(jaxsph.CaseError, match="the width tapers from 0.1 m at x = 0.8 m to 0.3 m at x = 1.6 m, up to"):
         coupled.setup_coupled(jaxsph.cases.case_from_dict(raw))
     # an interface where the 2-D band upstream is not of constant width
     raw["channel"]["width"] = [[-0.6, 0.1], [0.3, 0.1], [0.3, 0.12], [1.6, 0.12]]

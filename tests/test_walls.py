@@ -319,3 +319,67 @@ def test_the_near_wall_buffer_grows_with_its_content():
     # rate, an e-fold every 120 steps (benchmarks/chaos.py, RESULTS.md); measured: equal bit for bit
     bound = 1e-16 * np.exp(ds.attrs["n_steps"] / 120)
     np.testing.assert_allclose(np.asarray(st.position), np.asarray(ref.position), rtol=0, atol=bound)
+
+
+def test_a_corner_at_any_angle_has_the_kernel_volume_of_its_sector():
+    """The corner table of two vertical planes whose normals meet at cos phi (a tapered
+    side wall and an end plane): at the corner line itself the kernel volume behind both is
+    the sector's share (pi - phi) / (2 pi) of the kernel (exact), at phi -> 90 degrees the
+    right-angle table (to 1e-8, its Richardson-extrapolated trapezoid sums), and its gradient
+    is the derivative of its interpolant."""
+    from jaxsph import plane_integrals
+
+    for c in (0.3, -0.4, 0.05):
+        v = float(plane_integrals.corner_volume(jnp.asarray(0.0), jnp.asarray(0.0), 1.0, 3, c))
+        assert v == pytest.approx((math.pi - math.acos(c)) / (2 * math.pi), abs=1e-7)
+        g = plane_integrals.corner_volume_gradient(jnp.asarray(0.3), jnp.asarray(0.45), 0.5, 3, c)
+        auto = jax.grad(lambda a: plane_integrals.corner_volume(a, jnp.asarray(0.45), 0.5, 3, c))(jnp.asarray(0.3))
+        assert float(g[0]) == pytest.approx(float(auto), rel=1e-9)
+    near = plane_integrals.wedge_table(1e-12, 3)
+    for a, b in zip(near, plane_integrals.corner_table(3)):
+        np.testing.assert_allclose(a, b, atol=1e-8)
+
+
+def _tapered_quadrature(p, h, width, n=96):
+    """Kernel volume of the solid beside a channel of piecewise-linear ``width`` ((x, b), ...)
+    up to its widest half-width, around p, by the midpoint rule on the support cube."""
+    from jaxsph import kernels
+
+    g = (np.arange(n) + 0.5) / n * 4 * h - 2 * h
+    X, Y, Z = np.meshgrid(g, g, g, indexing="ij")
+    w = np.asarray(kernels.kernel(jnp.asarray(np.sqrt(X**2 + Y**2 + Z**2)), h, 3)) * (4 * h / n) ** 3
+    xs, bs = zip(*width)
+    half = 0.5 * np.interp(p[0] + X, xs, bs)
+    y = np.abs(p[1] + Y)
+    return float(np.sum(w[(y > half) & (y < 0.5 * max(bs))]))
+
+
+def test_tapered_blocks_match_quadrature_and_the_gradient_is_their_derivative():
+    """A 3-D channel narrowing linearly from 0.5 to 0.2 m over 0.4 m between two straight
+    reaches: the blocks beside it (side faces at an angle to x, their corner tables at that
+    angle) against direct integration at points along the taper, at its two vertices (a
+    concave and a convex change of direction) and in the straight reaches; -grad of the
+    volume (autodiff) against the walls' gradient; no end face where the blocks continue
+    each other at the same width or a taper meets the widest reach. Midpoint rule on 96^3 nodes with faces cutting cells:
+    ~1e-4 absolute (as for the steps' blocks)."""
+    from jaxsph import wall_blocks
+    from jaxsph.channels import Channel
+
+    width = ((-1.0, 0.5), (-0.2, 0.5), (0.2, 0.2), (1.0, 0.2))
+    blocks = tuple(Channel(width=width).blocks())
+    assert len(blocks) == 4 and all(len(b.faces()) == 1 for b in blocks)  # side faces only: the walls run on
+    h = 0.04
+    pts = np.array([[-0.22, 0.22, 0.0],  # the wide reach just upstream of the taper (concave vertex)
+                    [-0.19, 0.22, 0.0],  # at the taper's start, in front of its face
+                    [0.0, 0.15, 0.0],    # along the taper
+                    [0.0, -0.16, 0.0],   # the other side
+                    [0.19, 0.08, 0.0],   # at the taper's end (convex vertex)
+                    [0.23, 0.08, 0.0],   # the narrow reach just downstream
+                    [0.6, 0.0, 0.0]])    # far from every wall
+    geo = wall_blocks.block_geometry(jnp.asarray(pts), blocks, h, 3)
+    for p, v in zip(pts, np.asarray(geo.volume)):
+        assert v == pytest.approx(_tapered_quadrature(p, h, width), abs=5e-4), p
+    vol = lambda x: jnp.sum(wall_blocks.block_geometry(x, blocks, h, 3).volume)
+    g = jax.grad(vol)(jnp.asarray(pts))
+    np.testing.assert_allclose(np.asarray(geo.extra_gradient), -np.asarray(g), rtol=1e-6, atol=1e-6 / h)
+    assert np.abs(np.asarray(g)[2]).max() > 1.0  # the taper's face pushes there
