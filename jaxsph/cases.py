@@ -586,21 +586,27 @@ def _check_channel(case: Case) -> None:
 
 def _check_fluid_blocks(case: Case) -> None:
     """Each fluid block inside the domain, thicker than a particle, its velocity of the dimensions."""
-    dim, dom = case.dimensions, case.domain
-    axes = ["x", "y", "z"] if dim == 3 else ["x", "z"]
+    dim = case.dimensions
     for k, block in enumerate(case.fluid):
-        if dim == 3 and block["y"] is None:
-            raise CaseError(f"fluid[{k}].y is required in 3-D")
-        if dim == 2 and block["y"] is not None:
-            raise CaseError(f"fluid[{k}].y must not be given in 2-D")
-        for a in axes:
-            lo, hi = block[a]
-            if lo < dom[a][0] - 1e-12 or hi > dom[a][1] + 1e-12:
-                raise CaseError(f"fluid[{k}].{a} = [{lo}, {hi}] lies outside domain.{a} = {dom[a]}")
-            if hi - lo < case.d * (1 - 1e-9):
-                raise CaseError(f"fluid[{k}].{a} = [{lo}, {hi}] is thinner than one particle (d = {case.d} m)")
+        _check_box(f"fluid[{k}]", block, case)
         if block["velocity"] is not None and len(block["velocity"]) != dim:
             raise CaseError(f"fluid[{k}].velocity must have {dim} components")
+
+
+def _check_box(field: str, box: dict, case: Case, note: str = "", note_2d: str = "") -> None:
+    """A box (a fluid block, an obstacle): y given exactly in 3-D, inside the domain, at least
+    one particle thick along every axis."""
+    dim, dom = case.dimensions, case.domain
+    if dim == 3 and box["y"] is None:
+        raise CaseError(f"{field}.y is required in 3-D")
+    if dim == 2 and box["y"] is not None:
+        raise CaseError(f"{field}.y must not be given in 2-D{note_2d}")
+    for a in (["x", "y", "z"] if dim == 3 else ["x", "z"]):
+        lo, hi = box[a]
+        if lo < dom[a][0] - 1e-12 or hi > dom[a][1] + 1e-12:
+            raise CaseError(f"{field}.{a} = [{lo}, {hi}] lies outside domain.{a} = {dom[a]}{note}")
+        if hi - lo < case.d * (1 - 1e-9):
+            raise CaseError(f"{field}.{a} = [{lo}, {hi}] is thinner than one particle (d = {case.d} m)")
 
 
 def _boxes_overlap(a, b, axes) -> bool:
@@ -619,17 +625,8 @@ def _check_obstacles(case: Case) -> None:
     chan = case.channel_geometry
     for k, ob in enumerate(case.obstacles):
         field = f"obstacles[{k}]" + (f" ('{ob['name']}')" if ob["name"] else "")
-        if dim == 3 and ob["y"] is None:
-            raise CaseError(f"{field}.y is required in 3-D")
-        if dim == 2 and ob["y"] is not None:
-            raise CaseError(f"{field}.y must not be given in 2-D (a 2-D obstacle is a rectangle in the x-z plane)")
-        for a in axes:
-            lo, hi = ob[a]
-            if lo < dom[a][0] - 1e-12 or hi > dom[a][1] + 1e-12:
-                raise CaseError(f"{field}.{a} = [{lo}, {hi}] lies outside domain.{a} = {list(dom[a])}: "
-                                "an obstacle stands inside the domain")
-            if hi - lo < d * (1 - 1e-9):
-                raise CaseError(f"{field}.{a} = [{lo}, {hi}] is thinner than one particle (d = {d} m)")
+        _check_box(field, ob, case, note=": an obstacle stands inside the domain",
+                   note_2d=" (a 2-D obstacle is a rectangle in the x-z plane)")
         if chan is not None and dim == 3:
             xs = np.linspace(ob["x"][0], ob["x"][1], 65)
             half = 0.5 * float(np.min(chan.width_at(xs)))

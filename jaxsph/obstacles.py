@@ -35,6 +35,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import itertools
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -194,21 +195,19 @@ def box_volume(position, obstacle: Obstacle, h):
     return v[:, 0], g
 
 
-class ObstacleGeometry:
+class ObstacleGeometry(NamedTuple):
     """Per particle, as :class:`jaxsph.wall_blocks.BlockGeometry`: volume (N,) the obstacles
     cut off; extra_gradient (N, D) = -grad of it; face_normals (F, D) numpy (into the fluid);
     face_friction (F,) numpy; face_distance (N, F) m; face_weight (N, F) omega;
     face_integrals at max(face distance, 0)."""
 
-    def __init__(self, volume, extra_gradient, face_normals, face_friction, face_distance, face_weight,
-                 face_integrals):
-        self.volume = volume
-        self.extra_gradient = extra_gradient
-        self.face_normals = face_normals
-        self.face_friction = face_friction
-        self.face_distance = face_distance
-        self.face_weight = face_weight
-        self.face_integrals = face_integrals
+    volume: jnp.ndarray
+    extra_gradient: jnp.ndarray
+    face_normals: np.ndarray
+    face_friction: np.ndarray
+    face_distance: jnp.ndarray
+    face_weight: jnp.ndarray
+    face_integrals: tuple
 
 
 def face_planes(obstacles):
