@@ -15,7 +15,7 @@ FAULT_NONFINITE = 1
 FAULT_BEHIND_WALL = 2
 FAULT_OUTSIDE = 4
 _FAULT_NAMES = {FAULT_NONFINITE: "non-finite position/velocity/density",
-                FAULT_BEHIND_WALL: "particle behind a wall",
+                FAULT_BEHIND_WALL: "particle behind a wall (or inside a solid block or obstacle)",
                 FAULT_OUTSIDE: "particle outside the domain"}
 
 
