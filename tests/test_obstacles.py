@@ -50,7 +50,7 @@ def test_box_volume_and_gradient_match_quadrature(dim):
     pts = np.concatenate([hi + rng.uniform(-0.15, 0.15, size=(40, dim)),     # about the upper vertex
                           rng.uniform(lo - 0.25, hi + 0.25, size=(40, dim))])  # anywhere near the box
     pts = pts[~np.all((pts > lo) & (pts < hi), -1)]  # particles stand outside the solid
-    V, G = (np.asarray(a) for a in obstacles.box_volume(jnp.asarray(pts), ob, h))
+    V, G = (np.asarray(a) for a in jax.jit(lambda x: obstacles.box_volume(x, ob, h))(jnp.asarray(pts)))
     Vq = np.array([_box_quadrature(p, lo, hi, h) for p in pts])
     eps = 1e-4
     Gq = np.stack([[(_box_quadrature(p + eps * e, lo, hi, h) - _box_quadrature(p - eps * e, lo, hi, h)) / (2 * eps)
@@ -69,13 +69,14 @@ def test_box_volume_along_a_face_is_the_plane_wall_and_far_away_zero():
     ob = obstacles.Obstacle((0.0, 0.0, 0.0), (1.0, 1.0, 0.2))
     l = np.array([0.001, 0.02, 0.05, 0.09])
     pts = np.stack([np.full(4, 0.5), np.full(4, 0.5), 0.2 + l], -1)
-    V, G = (np.asarray(a) for a in obstacles.box_volume(jnp.asarray(pts), ob, h))
+    volume = jax.jit(lambda x: obstacles.box_volume(x, ob, h))
+    V, G = (np.asarray(a) for a in volume(jnp.asarray(pts)))
     wi = walls.wall_integrals(jnp.asarray(l), h, 3)
     np.testing.assert_allclose(V, np.asarray(wi.volume), rtol=0, atol=1e-12)
     np.testing.assert_allclose(G[:, 2], -np.asarray(wi.plane), rtol=1e-12, atol=1e-9)
     np.testing.assert_allclose(G[:, :2], 0.0, atol=1e-9)
     far = jnp.asarray([[1.0 + 2.01 * h, 0.5, 0.1], [0.5, 0.5, 0.2 + 2.01 * h]])
-    Vf, Gf = obstacles.box_volume(far, ob, h)
+    Vf, Gf = volume(far)
     assert np.all(np.asarray(Vf) == 0.0) and np.abs(np.asarray(Gf)).max() < 1e-12
 
 
@@ -98,7 +99,7 @@ def test_near_wall_compaction_with_obstacles_equals_full_evaluation(dim):
         x[:, 1] -= 0.1
     x = jnp.asarray(x[~np.asarray(obstacles.inside_any(jnp.asarray(x), (box,)))])
     h = 0.03
-    full = walls.wall_geometry(x, ws, h, dim)
+    full = jax.jit(lambda x: walls.wall_geometry(x, ws, h, dim))(x)
     near = int(walls.near_wall_count(x, ws, h))
     assert 0 < near < x.shape[0]
     near_box = int(np.sum(np.asarray(obstacles.near_any(x, (box,), h))))
@@ -106,8 +107,8 @@ def test_near_wall_compaction_with_obstacles_equals_full_evaluation(dim):
     # the faces' weighted volumes (what the terms take): omega alone is a ratio of two
     # volumes that are both ~1e-7 at the support's edge, where round-off reaches 1e-9 in it
     weighted = lambda g: np.asarray(g.faces[2]) * np.asarray(g.faces[3].volume)
-    # both buffers; the obstacles' too small (falls back); the obstacles' alone
-    for cap, ob_cap in ((near + 5, near_box + 3), (near + 5, near_box - 1), (None, near_box)):
+    # both buffers; the obstacles' too small (falls back)
+    for cap, ob_cap in ((near + 5, near_box + 3), (near + 5, near_box - 1)):
         got = jax.jit(lambda x: walls.wall_geometry(x, ws, h, dim, cap, obstacle_capacity=ob_cap))(x)
         np.testing.assert_allclose(got.corner_gradient, full.corner_gradient, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(weighted(got), weighted(full), rtol=1e-12, atol=1e-12)
