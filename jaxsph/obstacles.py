@@ -19,7 +19,8 @@ F_1 = Gamma (a half-space), F_2 = Q (a right-angle corner), from the exact table
 (3-D only). O is zero unless the particle is within 2h of a corner (vertex) of the box,
 so along a face and an edge the volume and its gradient are as exact as a plane's and a
 corner's; within 2h of a vertex they carry the octant table's trilinear interpolation
-error (< 4e-4 of the largest gradient, measured by the tests).
+error (at most ~3e-4 / h in grad V, against a largest |grad V| of ~0.7 / h:
+tests/test_obstacles.py).
 
 What the walls need from V: its gradient -grad V (pressure-normal and continuity terms,
 exact through the chain rule, as for the blocks of :mod:`jaxsph.wall_blocks`), and per
@@ -302,5 +303,5 @@ def datum(points, obstacles, bed_z):
     return z, labels
 
 
-__all__ = ["Obstacle", "ObstacleGeometry", "box_volume", "box_volumes", "capacity", "contact_velocity", "datum", "face_planes", "geometry",
-           "inside_any", "near_any", "octant_table", "octant_volume"]
+__all__ = ["Obstacle", "ObstacleGeometry", "box_volume", "box_volumes", "capacity", "contact_velocity", "datum",
+           "face_planes", "geometry", "inside_any", "near_any", "octant_table", "octant_volume"]

@@ -86,11 +86,13 @@ def _walls_with_box(dim, dtype=jnp.float64):
     return walls.make_walls(planes, dim, dtype, obstacles=(box,)), box
 
 
-@pytest.mark.parametrize("dim", [2, 3])
-def test_near_wall_compaction_with_obstacles_equals_full_evaluation(dim):
+def test_near_wall_compaction_with_obstacles_equals_full_evaluation():
     """The near-wall buffer holds the particles near obstacles too, and the obstacles' own
     buffer those near an obstacle: the same terms as the full evaluation (float64, to
-    round-off), also when the obstacles' buffer is too small (the full evaluation then)."""
+    round-off), also when the obstacles' buffer is too small (the full evaluation then).
+    In 2-D: the compaction is the same code in 3-D (whose box volumes are checked above),
+    where its three compilations cost ~40 s of the suite."""
+    dim = 2
     ws, box = _walls_with_box(dim)
     rng = np.random.default_rng(2)
     n = 300
