@@ -373,10 +373,14 @@ def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, 
     accel = accel - kappa * (c_v[:, None] * velocity + smallmat.matmul(c_n, n))
     if geom.faces is not None:  # the blocks' and obstacles' faces: as a plane's terms, weighted by omega
         fn, fl, fw, fi, ff = geom.faces
+        # the hydrostatic continuation behind the faces that are not vertical (an obstacle's
+        # top and bottom; static selection: a vertical face's g . n is 0)
+        flat = np.nonzero(np.abs(np.asarray(fn)[:, -1]) > 0.0)[0]
         fn = jnp.asarray(fn, velocity.dtype)
-        # the hydrostatic continuation behind a face that is not vertical (an obstacle's top)
-        g_fn = smallmat.matmul(fn, gravity)  # (F,)
-        accel = accel - smallmat.matmul(fw * (fi.volume + jnp.maximum(fl, 0.0) * fi.plane) * g_fn, fn)
+        if flat.size:
+            g_fn = smallmat.matmul(fn[flat], gravity)  # (F',)
+            cont = fw[:, flat] * (fi.volume[:, flat] + jnp.maximum(fl[:, flat], 0.0) * fi.plane[:, flat]) * g_fn
+            accel = accel - smallmat.matmul(cont, fn[flat])
         l_b = jnp.maximum(fl, L_MIN_FRACTION * d)
         nu_f = (nu_laminar + bvis * d**2 * speed / l_b) * fw * jnp.asarray(ff, velocity.dtype)
         beta, gamma = fi.beta1 / l_b, fi.gamma1 / l_b
