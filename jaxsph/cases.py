@@ -203,6 +203,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "coupling": {  # optional: the 2-D/3-D coupled model of a channel case (jaxsph.coupling)
         "x_interface": (_number(), None),  # m: 2-D upstream, 3-D downstream
         "x_return": (_number(), None),  # m: optional, 3-D upstream, 2-D again downstream (jaxsph.collapse)
+        # one-way: the paper's (2-D -> 3-D at x_c, 3-D -> 2-D at x_r); two-way: water crosses both back
+        "direction": (_choice("one-way", "two-way"), "one-way"),
     },
     "oned": {  # the 1-D Saint-Venant model (jaxsph.saint_venant, `--model 1d`)
         "dx": (_number(1e-5, 100.0), None),  # m; default d / 2

@@ -10,8 +10,9 @@ mass only on average. Here the width-integrated mass is handed over exactly:
 * A 3-D particle that crosses x_r leaves the 3-D set; its mass (and its mass-weighted
   x, z, u, w, density) goes into the *transit* of its layer (z binned by d above the
   bed at x_r). Each layer's transit is a 2-D particle being filled, its *nursery*: a
-  slot of the 2-D set at the transit's centre of mass, moving with its mean velocity,
-  with mass transit / b (kg per m of width), not integrated. When the transit reaches
+  slot of the 2-D set at the transit's centre of mass, moving with its mean velocity
+  (up to d past x_r, within its layer), with mass transit / b (kg per m of width), not
+  integrated. When the transit reaches
   one 2-D particle, rho0 d^2 b, the nursery becomes an ordinary 2-D particle where it
   stands (nothing jumps) and the remainder starts the layer's next nursery. A steady
   flux u through a layer fills a nursery in d / u, so the 2-D particles it makes are
@@ -28,9 +29,15 @@ mass only on average. Here the width-integrated mass is handed over exactly:
 
 The 2-D list is rebuilt in a step that starts a new nursery (its slot was free); the
 3-D list never needs it. Mass (kg, width-integrated): 2-D particles (nurseries
-included) x b + 3-D particles + outflow; nodes are not counted. The return is one-way
-like the upstream interface: 2-D particles that go back upstream of x_r are counted and
-the driver warns.
+included) x b + 3-D particles + outflow; nodes are not counted. One-way, 2-D particles
+that go back upstream of x_r are counted and the driver warns; two-way (``two_way``), each
+becomes n 3-D particles where it stands.
+
+The same machinery, mirrored (``side = -1``), is the 3-D -> 2-D half of a two-way
+interface x_c: 3-D water that goes back upstream of x_c fills nurseries there, whose n
+images the 3-D set sees; the 2-D set sees the 3-D water downstream through ghost nodes
+on rows that move with the flow (:func:`_belt`); the 3-D set sees the 2-D water through
+:mod:`jaxsph.coupling`'s images.
 """
 from __future__ import annotations
 
@@ -71,19 +78,36 @@ class Return:
     band2: int
     band3: int
     x_end: float = math.inf  # the channel's downstream end
+    side: int = 1  # +1: the 3-D set upstream of x (a return x_r); -1: downstream of it (x_c, two-way)
+    two_way: bool = False  # 2-D water going back upstream of x_r is multiplied across the width (side +1)
+    entry: int = 0  # most 2-D particles that go back into the 3-D reach in one step (two-way)
 
     @property
     def spacing(self) -> float:
         return self.width / self.rows
+
+    @property
+    def key(self) -> str:
+        """The CoupledState field holding this interface's ReturnState."""
+        return "ret" if self.side > 0 else "back"
+
+    @property
+    def line(self) -> float:
+        """Where 3-D water leaves into the 2-D set (m): x_r, or x_c."""
+        return self.x
+
+    @property
+    def y_rows(self) -> np.ndarray:
+        return (np.arange(self.rows) - 0.5 * (self.rows - 1)) * self.spacing
 
     def bed(self, x):
         return -self.slope * (x - self.bed_x0)
 
     @property
     def node_xz2(self) -> np.ndarray:
-        """(C L, 2) the 2-D ghost nodes upstream of x_r."""
+        """(C L, 2) the 2-D ghost nodes on the 3-D side (upstream of x_r, downstream of x_c)."""
         i, j = np.meshgrid(np.arange(self.columns), np.arange(self.layers), indexing="ij")
-        x = self.x - (i.ravel() + 0.5) * self.d
+        x = self.line - self.side * (i.ravel() + 0.5) * self.d
         return np.stack([x, self.bed(x) + (j.ravel() + 0.5) * self.d], -1)
 
     @property
@@ -97,7 +121,7 @@ class Return:
     def node_xyz3(self) -> np.ndarray:
         """(C L n, 3) the 3-D image nodes: column-layer major, row minor."""
         xz = np.repeat(self.node_xz3, self.rows, 0)
-        y = np.tile((np.arange(self.rows) - 0.5 * (self.rows - 1)) * self.spacing, self.columns * self.layers)
+        y = np.tile(self.y_rows, self.columns * self.layers)
         return np.stack([xz[:, 0], y, xz[:, 1]], -1)
 
     @property
@@ -107,7 +131,9 @@ class Return:
 
 
 def make_return(x: float, width: float, d: float, rho0: float, window: float, cutoff: float, max_depth: float,
-                slope: float, bed_x0: float, split: float, upstream_width: float, x_end: float) -> Return:
+                slope: float, bed_x0: float, split: float, upstream_width: float, x_end: float, *,
+                side: int = 1, two_way: bool = False) -> Return:
+    """A return x_r (side +1) or the 3-D -> 2-D half of a two-way interface x_c (side -1)."""
     rows = max(1, int(round(width / d)))
     layers = int(math.ceil(max_depth / d)) + 2
     columns = int(math.ceil(window / d))
@@ -115,7 +141,8 @@ def make_return(x: float, width: float, d: float, rho0: float, window: float, cu
     return Return(x=float(x), width=float(width), rows=rows, layers=layers, columns=columns, d=float(d),
                   rho0=float(rho0), slope=float(slope), bed_x0=float(bed_x0), split=float(split),
                   upstream_width=float(upstream_width),
-                  band2=int(2 * span * (layers + 2)), band3=int(2 * span * (layers + 2) * rows), x_end=float(x_end))
+                  band2=int(2 * span * (layers + 2)), band3=int(2 * span * (layers + 2) * rows), x_end=float(x_end),
+                  side=int(side), two_way=bool(two_way), entry=2 * layers)
 
 
 @jax.tree_util.register_dataclass
@@ -124,10 +151,14 @@ class ReturnState:
     """transit: (L,) kg (width-integrated) crossed into each layer and not yet a whole 2-D
     particle; sums: (L, 5) its mass-weighted x, z, u, w, density.  nursery: (L,) int32
     the layers' nursery slots in the 2-D set.  node2: (C L,) int32 2-D slots of the ghost
-    nodes; node3: (C L n,) int32 3-D slots of the image nodes.  returned: () kg crossed
-    so far.  backflow: () int32, most 2-D particles seen upstream of x_r.  short: () bool,
-    no free 2-D slot for a nursery (the run stops).  overflow: () bool, a band held more
-    particles than its work array."""
+    nodes; node3: (C L n,) int32 3-D slots of the image nodes (x_r), or (L n,) of the
+    nurseries' images (x_c).  returned: () kg crossed into the 2-D set so far.  entered:
+    () kg of 2-D water multiplied back into the 3-D set so far (two-way x_r).  belt: (L, 2)
+    at x_c, each layer's ghost-node row's shift along x (m, in [-d/2, d/2)) and the speed it
+    moves at (m/s); head: (L,) int32 the row's slot that is its first column.  backflow:
+    () int32, most 2-D particles seen upstream of x_r.  short: () bool, no free 2-D slot
+    for a nursery (the run stops).  overflow: () bool, a band held more particles than
+    its work array."""
 
     transit: jnp.ndarray
     sums: jnp.ndarray
@@ -135,12 +166,23 @@ class ReturnState:
     node2: jnp.ndarray
     node3: jnp.ndarray
     returned: jnp.ndarray
+    entered: jnp.ndarray
+    belt: jnp.ndarray
+    head: jnp.ndarray
     backflow: jnp.ndarray
     short: jnp.ndarray
     overflow: jnp.ndarray
 
     def replace(self, **kw) -> "ReturnState":
         return dataclasses.replace(self, **kw)
+
+
+def state_of(cs, ret: Return) -> ReturnState:
+    return getattr(cs, ret.key)
+
+
+def _with(cs, ret: Return, rs: ReturnState):
+    return cs.replace(**{ret.key: rs})
 
 
 def _free(state, k):
@@ -151,20 +193,28 @@ def _free(state, k):
 
 
 def attach(cs, ret: Return):
-    """``cs`` (a :class:`jaxsph.coupling.CoupledState`) with the return interface's node
-    and nursery slots taken from the free slots of both sets (host side, once)."""
+    """``cs`` (a :class:`jaxsph.coupling.CoupledState`) with the interface's node and
+    nursery slots taken from the free slots of both sets (host side, once). At x_r the
+    3-D slots are the image nodes; at x_c (side -1) they are the nurseries' images, n
+    per layer (the 3-D set's view of the water in transit; x_c's 2-D particles have
+    their own moving images, :mod:`jaxsph.coupling`)."""
     two, three = cs.two, cs.three
     ng, nl = ret.columns * ret.layers, ret.layers
     s2 = _free(two, ng + nl)
     node2, nursery = s2[:ng], s2[ng:]
-    node3 = _free(three, ng * ret.rows)
-    park = np.stack([np.full(nl, ret.x), ret.bed(ret.x) + (np.arange(nl) + 0.5) * ret.d], -1)
+    park = np.stack([np.full(nl, ret.line), ret.bed(ret.line) + (np.arange(nl) + 0.5) * ret.d], -1)
+    if ret.side > 0:
+        node3 = _free(three, ng * ret.rows)
+        xyz3 = ret.node_xyz3
+    else:
+        node3 = _free(three, nl * ret.rows)
+        xyz3 = np.stack([np.repeat(park[:, 0], ret.rows), np.tile(ret.y_rows, nl), np.repeat(park[:, 1], ret.rows)], -1)
     dt2, dt3 = two.position.dtype, three.position.dtype
     two = two.replace(position=two.position.at[node2].set(jnp.asarray(ret.node_xz2, dt2))
                       .at[nursery].set(jnp.asarray(park, dt2)),
                       velocity=two.velocity.at[s2].set(0.0), density=two.density.at[s2].set(ret.rho0),
                       active=two.active.at[s2].set(True))
-    three = three.replace(position=three.position.at[node3].set(jnp.asarray(ret.node_xyz3, dt3)),
+    three = three.replace(position=three.position.at[node3].set(jnp.asarray(xyz3, dt3)),
                           velocity=three.velocity.at[node3].set(0.0), density=three.density.at[node3].set(ret.rho0),
                           active=three.active.at[node3].set(True))
     phase = cs.phase.at[node2].set(NODE).at[nursery].set(NURSERY)
@@ -172,9 +222,10 @@ def attach(cs, ret: Return):
     f = jnp.float32 if dt3 == jnp.float32 else dt3
     rs = ReturnState(transit=jnp.zeros((nl,), f), sums=jnp.zeros((nl, 5), f),
                      nursery=jnp.asarray(nursery, jnp.int32), node2=jnp.asarray(node2, jnp.int32),
-                     node3=jnp.asarray(node3, jnp.int32), returned=jnp.zeros((), f),
+                     node3=jnp.asarray(node3, jnp.int32), returned=jnp.zeros((), f), entered=jnp.zeros((), f),
+                     belt=jnp.zeros((nl, 2), f), head=jnp.zeros((nl,), jnp.int32),
                      backflow=jnp.zeros((), jnp.int32), short=jnp.zeros((), bool), overflow=jnp.zeros((), bool))
-    return cs.replace(two=two, three=three, phase=phase, image=image, ret=rs)
+    return _with(cs.replace(two=two, three=three, phase=phase, image=image), ret, rs)
 
 
 def _band(active, x, lo, hi, k):
@@ -203,24 +254,42 @@ def _nodes(xz, pos_xz, vel_xz, rho, mass, ok, h, rho0, d, per_width, bed):
 
 
 def exchange(cs, ret: Return, h, dt: float):
-    """The return interface after a step of both sets (module docstring).
+    """The interface after a step of both sets (module docstring).
 
-    Returns (state, started: () bool, a nursery slot was newly taken: rebuild the 2-D list).
+    Returns (state, started, entered): () bools, a nursery slot was newly taken (rebuild
+    the 2-D list; at x_c the 3-D list too: the nursery's images moved there), 2-D water
+    was multiplied into new 3-D slots (two-way x_r: rebuild the 3-D list).
     """
-    rs = cs.ret  # the in-transit water moves with its mean velocity
-    cs = cs.replace(ret=rs.replace(sums=rs.sums.at[:, 0].add(rs.sums[:, 2] * dt).at[:, 1].add(rs.sums[:, 3] * dt)))
+    # the in-transit water moves with its mean velocity, up to d past the line and within its layer
+    rs = state_of(cs, ret)
+    d, m = ret.d, rs.transit
+    lo, hi = (ret.line, ret.line + d) if ret.side > 0 else (ret.line - d, ret.line)
+    x = jnp.clip(rs.sums[:, 0] + rs.sums[:, 2] * dt, lo * m, hi * m)
+    bottom = ret.bed(ret.line) + jnp.arange(ret.layers, dtype=m.dtype) * d
+    z = jnp.clip(rs.sums[:, 1] + rs.sums[:, 3] * dt, bottom * m, (bottom + d) * m)
+    cs = _with(cs, ret, rs.replace(sums=rs.sums.at[:, 0].set(x).at[:, 1].set(z)))
     cs = _leave_three(cs, ret)
     cs, started = _start_particles(cs, ret)
     cs = _place_nurseries(cs, ret)
-    cs = _set_nodes(cs, ret, h)
-    return _count_backflow(cs, ret), started
+    cs, moved = _set_nodes(cs, ret, h, dt)
+    started = started | moved
+    entered = jnp.zeros((), bool)
+    if ret.side < 0:
+        cs = _image_nurseries(cs, ret)
+    elif ret.two_way:
+        cs, entered = _enter_three(cs, ret)
+    if ret.side > 0:
+        cs = _count_backflow(cs, ret)
+    return cs, started, entered
 
 
 def _leave_three(cs, ret: Return):
-    """1. 3-D particles past x_r leave the 3-D set into their layer's transit."""
-    three, rs, L = cs.three, cs.ret, ret.layers
+    """1. 3-D particles past the line (downstream of x_r, upstream of x_c - d/2) leave the
+    3-D set into their layer's transit."""
+    three, rs, L = cs.three, state_of(cs, ret), ret.layers
     x3, z3 = three.position[:, 0], three.position[:, 2]
-    cross = three.active & ~cs.image & (x3 >= ret.x)
+    past = x3 >= ret.line if ret.side > 0 else x3 < ret.line
+    cross = three.active & ~cs.image & past
     layer = jnp.clip(jnp.floor((z3 - ret.bed(x3)) / ret.d), 0, L - 1).astype(jnp.int32)
     m = jnp.where(cross, three.mass, 0.0).astype(rs.transit.dtype)
     q = jnp.stack([x3, z3, three.velocity[:, 0], three.velocity[:, 2], three.density], -1).astype(m.dtype)
@@ -229,13 +298,13 @@ def _leave_three(cs, ret: Return):
                     returned=rs.returned + jnp.sum(m))
     three = three.replace(active=three.active & ~cross, mass=jnp.where(cross, 0.0, three.mass),
                           velocity=jnp.where(cross[:, None], 0.0, three.velocity))
-    return cs.replace(three=three, ret=rs)
+    return _with(cs.replace(three=three), ret, rs)
 
 
 def _start_particles(cs, ret: Return):
     """2. A full nursery becomes a 2-D particle where it stands; the rest of its transit
     starts the next one in a free 2-D slot. Returns (state, whether a slot was taken)."""
-    two, rs, phase = cs.two, cs.ret, cs.phase
+    two, rs, phase = cs.two, state_of(cs, ret), cs.phase
     n2, L, d = two.capacity, ret.layers, ret.d
     transit, sums = rs.transit, rs.sums
     full = transit >= ret.particle_mass
@@ -253,7 +322,7 @@ def _start_particles(cs, ret: Return):
                       density=set2(two.density, mean[:, 4]), mass=set2(two.mass, jnp.broadcast_to(m2, (L,))))
     phase = phase.at[done].set(PLAIN, mode="drop")
     excess = transit - ret.particle_mass
-    rest = jnp.concatenate([jnp.full((L, 1), ret.x, mean.dtype), mean[:, 1:]], -1) * excess[:, None]
+    rest = jnp.concatenate([jnp.full((L, 1), ret.line, mean.dtype), mean[:, 1:]], -1) * excess[:, None]
     fresh = jnp.where(ok, slot, n2)
     phase = phase.at[fresh].set(NURSERY, mode="drop")
     two = two.replace(active=two.active.at[fresh].set(True, mode="drop"),
@@ -261,17 +330,17 @@ def _start_particles(cs, ret: Return):
                       density_rate=two.density_rate.at[fresh].set(0.0, mode="drop"))
     rs = rs.replace(transit=jnp.where(ok, excess, transit), sums=jnp.where(ok[:, None], rest, sums),
                     nursery=jnp.where(ok, slot, old), short=rs.short | jnp.any(full & ~ok))
-    return cs.replace(two=two, phase=phase, ret=rs), jnp.any(ok)
+    return _with(cs.replace(two=two, phase=phase), ret, rs), jnp.any(ok)
 
 
 def _place_nurseries(cs, ret: Return):
     """Every nursery: its transit's centre of mass, mean velocity and density; mass per width."""
-    two, rs, L, d = cs.two, cs.ret, ret.layers, ret.d
+    two, rs, L, d = cs.two, state_of(cs, ret), ret.layers, ret.d
     dtype = cs.three.position.dtype
     transit, nursery = rs.transit, rs.nursery
     has = transit > 0
     mean = rs.sums / jnp.where(has, transit, 1.0)[:, None]
-    park = jnp.stack([jnp.full((L,), ret.x, dtype), ret.bed(ret.x) + (jnp.arange(L, dtype=dtype) + 0.5) * d], -1)
+    park = jnp.stack([jnp.full((L,), ret.line, dtype), ret.bed(ret.line) + (jnp.arange(L, dtype=dtype) + 0.5) * d], -1)
     npos = jnp.where(has[:, None], mean[:, :2].astype(dtype), park)
     two = two.replace(position=two.position.at[nursery].set(npos.astype(two.position.dtype)),
                       velocity=two.velocity.at[nursery].set(jnp.where(has[:, None], mean[:, 2:4], 0.0).astype(dtype)),
@@ -280,20 +349,48 @@ def _place_nurseries(cs, ret: Return):
     return cs.replace(two=two)
 
 
-def _set_nodes(cs, ret: Return, h):
+def _belt(rs, ret: Return, dt, dtype):
+    """At x_c: each layer's row of ghost nodes moves along x with the width-averaged 3-D
+    flow at its first column, so that the 2-D particles beside it keep their spacing to it
+    as they would to the water they see (fixed nodes stood d/2 to 3 d/2 from them as they
+    moved, and the changing kernel gradient held the flow back at the interface). Past
+    d/2 the row's last slot moves to the other end (the first column to the last in a
+    backflow). Returns (node positions (C L, 2), shift, head, whether a slot moved)."""
+    d, L, C = ret.d, ret.layers, ret.columns
+    shift = rs.belt[:, 0] + rs.belt[:, 1] * dt
+    fwd, bwd = shift >= 0.5 * d, shift < -0.5 * d
+    shift = shift - d * fwd + d * bwd
+    head = (rs.head - fwd.astype(jnp.int32) + bwd.astype(jnp.int32)) % C
+    i, j = np.arange(C * L) // L, np.arange(C * L) % L  # node2's slots: column major, layer minor
+    k = (jnp.asarray(i) - head[j]) % C
+    x = ret.line + (k + 0.5).astype(dtype) * d + shift[j].astype(dtype)
+    return jnp.stack([x, ret.bed(x) + (jnp.asarray(j, dtype) + 0.5) * d], -1), shift, head, jnp.any(fwd | bwd)
+
+
+def _set_nodes(cs, ret: Return, h, dt):
     """3. The nodes on either side, from the other set (both from the state before either
-    changes); the step drifted them with their velocity: back onto the lattice."""
-    two, three, rs = cs.two, cs.three, cs.ret
+    changes); the step drifted them with their velocity: back onto the lattice. At x_c
+    (side -1) only the 2-D ghost nodes, on rows that move with the flow (:func:`_belt`):
+    the 3-D set sees the 2-D water through images. Returns (state, whether a node slot
+    jumped: rebuild the 2-D list)."""
+    two, three, rs = cs.two, cs.three, state_of(cs, ret)
     d, xr = ret.d, ret.x
     dtype = three.position.dtype
     reach = 2.0 * h + d
-    span = ret.columns * d + reach
-    i2, ok2, over2 = _band(two.active, two.position[:, 0], xr - reach, xr + span, ret.band2)
-    i3, ok3, over3 = _band(three.active, three.position[:, 0], xr - span, xr + reach, ret.band3)
-    xz3 = jnp.asarray(ret.node_xz3, dtype)
-    xz2 = jnp.asarray(ret.node_xz2, dtype)
-    v3n, r3n, f3n = _nodes(xz3, two.position[i2], two.velocity[i2], two.density[i2], two.mass[i2], ok2, h,
-                           ret.rho0, d, 1.0, ret.bed(xz3[:, 0]))
+    span = ret.columns * d + reach + (d if ret.side < 0 else 0.0)  # at x_c the rows reach d/2 further
+    line = ret.line
+    lo3, hi3 = (line - span, line + reach) if ret.side > 0 else (line - reach, line + span)
+    i3, ok3, over3 = _band(three.active, three.position[:, 0], lo3, hi3, ret.band3)
+    over2, moved = False, jnp.zeros((), bool)
+    if ret.side > 0:
+        xz2 = jnp.asarray(ret.node_xz2, dtype)
+    else:
+        xz2, shift, head, moved = _belt(rs, ret, dt, dtype)
+    if ret.side > 0:
+        i2, ok2, over2 = _band(two.active, two.position[:, 0], xr - reach, xr + span, ret.band2)
+        xz3 = jnp.asarray(ret.node_xz3, dtype)
+        v3n, r3n, f3n = _nodes(xz3, two.position[i2], two.velocity[i2], two.density[i2], two.mass[i2], ok2, h,
+                               ret.rho0, d, 1.0, ret.bed(xz3[:, 0]))
     p3 = three.position[i3][:, jnp.array([0, 2])]
     v3 = three.velocity[i3][:, jnp.array([0, 2])]
     v2n, r2n, f2n = _nodes(xz2, p3, v3, three.density[i3], three.mass[i3], ok3, h, ret.rho0, d, ret.width,
@@ -302,21 +399,81 @@ def _set_nodes(cs, ret: Return, h):
                       velocity=two.velocity.at[rs.node2].set(v2n.astype(dtype)),
                       density=two.density.at[rs.node2].set(r2n.astype(dtype)),
                       mass=two.mass.at[rs.node2].set((ret.rho0 * d * d * f2n).astype(dtype)))
-    rep = lambda a: jnp.repeat(a, ret.rows, 0)
-    vel3 = jnp.stack([v3n[:, 0], jnp.zeros_like(v3n[:, 0]), v3n[:, 1]], -1)
-    three = three.replace(position=three.position.at[rs.node3].set(jnp.asarray(ret.node_xyz3, dtype)),
-                          velocity=three.velocity.at[rs.node3].set(rep(vel3).astype(dtype)),
-                          density=three.density.at[rs.node3].set(rep(r3n).astype(dtype)),
-                          mass=three.mass.at[rs.node3].set(rep(ret.rho0 * d * d * ret.spacing * f3n).astype(dtype)))
-    return cs.replace(two=two, three=three, ret=rs.replace(overflow=rs.overflow | over2 | over3))
+    if ret.side < 0:
+        first = head * ret.layers + jnp.arange(ret.layers)  # each layer's first column
+        rs = rs.replace(belt=jnp.stack([shift, v2n[first, 0]], -1).astype(rs.belt.dtype), head=head)
+    if ret.side > 0:
+        rep = lambda a: jnp.repeat(a, ret.rows, 0)
+        vel3 = jnp.stack([v3n[:, 0], jnp.zeros_like(v3n[:, 0]), v3n[:, 1]], -1)
+        three = three.replace(position=three.position.at[rs.node3].set(jnp.asarray(ret.node_xyz3, dtype)),
+                              velocity=three.velocity.at[rs.node3].set(rep(vel3).astype(dtype)),
+                              density=three.density.at[rs.node3].set(rep(r3n).astype(dtype)),
+                              mass=three.mass.at[rs.node3].set(rep(ret.rho0 * d * d * ret.spacing * f3n).astype(dtype)))
+    return _with(cs.replace(two=two, three=three), ret, rs.replace(overflow=rs.overflow | over2 | over3)), moved
+
+
+def _image_nurseries(cs, ret: Return):
+    """3'. At x_c: every nursery's n images in the 3-D set (its x, z, velocity (u, 0, w)
+    and density on the rows across the width, mass per width times the row spacing), so
+    that the 3-D set sees the water in transit where the 2-D set does."""
+    two, three, rs, n = cs.two, cs.three, state_of(cs, ret), ret.rows
+    dtype = three.position.dtype
+    src = rs.nursery
+    rep = lambda a: jnp.repeat(a, n)
+    y = jnp.tile(jnp.asarray(ret.y_rows, dtype), ret.layers)
+    pos = jnp.stack([rep(two.position[src, 0]), y, rep(two.position[src, 1])], -1)
+    vel = jnp.stack([rep(two.velocity[src, 0]), jnp.zeros_like(y), rep(two.velocity[src, 1])], -1)
+    put = lambda a, v: a.at[rs.node3].set(v.astype(a.dtype))
+    three = three.replace(position=put(three.position, pos), velocity=put(three.velocity, vel),
+                          density=put(three.density, rep(two.density[src])),
+                          mass=put(three.mass, rep(two.mass[src]) * ret.spacing))
+    return cs.replace(three=three)
+
+
+def _enter_three(cs, ret: Return):
+    """3'. Two-way x_r: a 2-D particle that went back upstream of x_r - d/2 becomes n 3-D
+    particles where it stands, on the rows across the width (its x, z, velocity (u, 0, w),
+    rates and density; mass per width times the row spacing: the width-integrated mass is
+    exact), and its 2-D slot is freed. Returns (state, whether 3-D slots were taken)."""
+    two, three, rs, n = cs.two, cs.three, state_of(cs, ret), ret.rows
+    n2, n3, k = two.capacity, three.capacity, ret.entry
+    x2 = two.position[:, 0]
+    back = two.active & (cs.phase == PLAIN) & (x2 > ret.split) & (x2 < ret.x - 0.5 * ret.d)
+    idx = jnp.nonzero(back, size=k, fill_value=n2)[0]
+    ok = idx < n2
+    src = jnp.minimum(idx, n2 - 1)
+    free = ~three.active & (three.mass == 0)
+    enough = jnp.sum(ok, dtype=jnp.int32) * n <= jnp.sum(free, dtype=jnp.int32)
+    take = ok & enough
+    slots = jnp.where(take[:, None], jnp.nonzero(free, size=k * n, fill_value=n3)[0].reshape(k, n), n3).reshape(-1)
+    dtype = three.position.dtype
+    rep = lambda a: jnp.repeat(a[src], n)
+    y = jnp.tile(jnp.asarray(ret.y_rows, dtype), k)
+    zero = jnp.zeros_like(y)
+    put = lambda a, v: a.at[slots].set(v.astype(a.dtype), mode="drop")
+    three = three.replace(
+        position=put(three.position, jnp.stack([rep(two.position[:, 0]), y, rep(two.position[:, 1])], -1)),
+        velocity=put(three.velocity, jnp.stack([rep(two.velocity[:, 0]), zero, rep(two.velocity[:, 1])], -1)),
+        acceleration=put(three.acceleration, jnp.stack([rep(two.acceleration[:, 0]), zero,
+                                                        rep(two.acceleration[:, 1])], -1)),
+        density=put(three.density, rep(two.density)), density_rate=put(three.density_rate, rep(two.density_rate)),
+        mass=put(three.mass, rep(two.mass) * ret.spacing), active=put(three.active, jnp.ones_like(y, bool)))
+    gone = jnp.where(take, idx, n2)
+    moved = jnp.sum(jnp.where(take, two.mass[src], 0.0)) * ret.width
+    two = two.replace(active=two.active.at[gone].set(False, mode="drop"), mass=two.mass.at[gone].set(0.0, mode="drop"))
+    rs = rs.replace(entered=rs.entered + moved.astype(rs.entered.dtype),
+                    overflow=rs.overflow | (jnp.sum(back, dtype=jnp.int32) > k))
+    cs = cs.replace(two=two, three=three, short=cs.short | (jnp.any(ok) & ~enough))
+    return _with(cs, ret, rs), jnp.any(take)
 
 
 def _count_backflow(cs, ret: Return):
-    """4. 2-D particles that went back upstream of x_r (the return is one-way)."""
-    two, rs = cs.two, cs.ret
+    """4. 2-D particles that went back upstream of x_r (one-way: the driver warns; two-way:
+    none stay there)."""
+    two, rs = cs.two, state_of(cs, ret)
     x2 = two.position[:, 0]
     back = two.active & (cs.phase == PLAIN) & (x2 > ret.split) & (x2 < ret.x - 0.5 * ret.d)
-    return cs.replace(ret=rs.replace(backflow=jnp.maximum(rs.backflow, jnp.sum(back, dtype=jnp.int32))))
+    return _with(cs, ret, rs.replace(backflow=jnp.maximum(rs.backflow, jnp.sum(back, dtype=jnp.int32))))
 
 
 def width_of(ret: Return, x):

@@ -46,6 +46,7 @@ class CoupledSetup:
     n_outputs: int
     max_capacity3: int = 0  # the 3-D buffer never needs more (n slots per 2-D particle)
     ret: collapse.Return | None = None  # the 3-D -> 2-D return of a chain (coupling.x_return)
+    back: collapse.Return | None = None  # a two-way interface's 3-D -> 2-D half at x_c
 
     @property
     def n_steps(self) -> int:
@@ -115,10 +116,13 @@ def _setup_coupled(case, params, initial_capacity3):
     if xi is None:
         raise cases_mod.CaseError("--model coupled needs coupling.x_interface (m) in the case: where the 2-D model "
                                   "hands over to the 3-D one, upstream of the first width change")
+    two_way = case.coupling["direction"] == "two-way"
+    chan = case.channel_geometry
+    if two_way:  # between two lattice columns: the 2-D set's last column and the ghost nodes d apart
+        xi = chan.gate + round((xi - chan.gate) / case.d) * case.d
     case2 = case.with_overrides(dimensions=2)
     case3 = case.with_overrides(dimensions=3)
     params = params or simulate.params_from_case(case)
-    chan = case.channel_geometry
     d = case.d
     hd = float(params.h_over_d)
     margin2 = coupling.box_margin(d, hd, case2.neighbors["skin"])
@@ -137,7 +141,7 @@ def _setup_coupled(case, params, initial_capacity3):
                                       "downstream is width-averaged); move it")
     cutoff = kernels.SUPPORT * hd * d  # the models' (setup builds them for this h/d)
     iface = coupling.make_interface(xi, b, d, cutoff, case3.neighbors["skin"] * hd * d,
-                                    case.max_fluid_height)
+                                    case.max_fluid_height, two_way=two_way)
     # A wet bed's water in the ghost band [x_c, x_c + W) starts in the 2-D set and is handed
     # over before the first step (run_coupled: coupling.exchange on the initial state): its
     # 2-D slots become the ghosts of their copies, so the 2-D model's open end sees the
@@ -149,13 +153,22 @@ def _setup_coupled(case, params, initial_capacity3):
         part2 = chan if xr is not None else chan.part(None, seeded, margin2 - iface.window)  # box: x_c + margin2
         part3 = chan.part(xi, xr, margin3)
     fill = lambda c, dim: c.fill(dim, d, rho0=1.0, c_s=1.0, gamma=7.0, g=9.81)[0]
-    ret, cap2 = None, None
+    n3_init = int(fill(part3, 3).shape[0]) if chan.tailwater_depth > 0 else 0
+    ret, back, cap2 = None, None, None
+    rho0 = case.physics["rho0"]
     if xr is not None:
-        ret = collapse.make_return(xr, b_r, d, case.physics["rho0"], iface.window, cutoff,
-                                   case.max_fluid_height, chan.slope, chan.gate, xi + iface.window, b, chan.x_end)
+        ret = collapse.make_return(xr, b_r, d, rho0, iface.window, cutoff, case.max_fluid_height, chan.slope,
+                                   chan.gate, xi + iface.window, b, chan.x_end, two_way=two_way)
         n_up = fill(chan.part(None, xi, margin2), 2).shape[0]
         # nodes, nurseries, the initial water and the 2-D particles the return can make
         cap2 = fill(chan, 2).shape[0] + (ret.columns + 2) * ret.layers + int(math.ceil(n_up * b / b_r))
+    if two_way:
+        back = collapse.make_return(xi, b, d, rho0, iface.window, cutoff, case.max_fluid_height, chan.slope,
+                                    chan.gate, xi, b, chan.x_end, side=-1)
+        # its nodes and nurseries, and the 2-D particles the initial 3-D water can make going
+        # back upstream (a handed-over particle's slot is freed: its water comes back into it)
+        cap2 = (cap2 or fill(part2, 2).shape[0]) + (back.columns + 2) * back.layers + int(
+            math.ceil(n3_init / iface.rows))
     s2 = simulate.setup(case2, params, channel=part2, capacity=cap2, width_dynamics=False)
     if ret is not None:  # the 3-D reach's water is the 3-D set's
         x0 = s2.initial.position[:, 0]
@@ -163,8 +176,7 @@ def _setup_coupled(case, params, initial_capacity3):
         s2.initial = s2.initial.replace(active=s2.initial.active & ~mid,
                                         mass=jnp.where(mid, 0.0, s2.initial.mass))
     n2 = s2.initial.capacity
-    n3_init = int(fill(part3, 3).shape[0]) if chan.tailwater_depth > 0 else 0
-    nodes3 = 0 if ret is None else ret.columns * ret.layers * ret.rows
+    nodes3 = (0 if ret is None else ret.columns * ret.layers * ret.rows) + (0 if back is None else back.layers * back.rows)
     most = n3_init + nodes3 + iface.rows * n2  # every 2-D particle handed over
     if ret is not None:  # or the 3-D reach full to the highest water on its lattice, + 20 %
         b_max = max(max(b0, b1) for _, _, b0, b1 in part3.reaches())
@@ -183,7 +195,7 @@ def _setup_coupled(case, params, initial_capacity3):
     s3.initial = s3.initial.replace(active=s3.initial.active & ~seed, mass=jnp.where(seed, 0.0, s3.initial.mass))
     s3.model = _with_wall_capacity(s3.model, s3.initial.capacity)
     return CoupledSetup(case=case3, params=params, two=s2, three=s3, iface=iface, dt=s2.dt,
-                        output_every=s2.output_every, n_outputs=s2.n_outputs, max_capacity3=most, ret=ret)
+                        output_every=s2.output_every, n_outputs=s2.n_outputs, max_capacity3=most, ret=ret, back=back)
 
 
 def _with_wall_capacity(model, slots: int):
@@ -209,9 +221,10 @@ def dense_block(n: int, iface: coupling.Interface, domain: nb_mod.Domain, d: flo
     return np.stack([iface.x + (col + 0.5) * d, iface.y_rows[row], z0 + (lay + 0.5) * d], -1)
 
 
-def _hint2(s2, ret: collapse.Return) -> np.ndarray:
-    """Positions to size a chain's 2-D neighbour list on: the initial water, and its
-    free slots on the lattice downstream of x_r, column by column (not all parked in
+def _hint2(s2, ret: collapse.Return, domain: nb_mod.Domain) -> np.ndarray:
+    """Positions to size the 2-D neighbour list of a run with a 3-D -> 2-D interface on:
+    the initial water, and its free slots on the lattice where that interface makes 2-D
+    particles (downstream of x_r, upstream of x_c), column by column (not all parked in
     one point, which would size the list for every slot in one cell)."""
     state = s2.initial if isinstance(s2, simulate.Setup) else s2
     pos = np.asarray(state.position)
@@ -219,8 +232,8 @@ def _hint2(s2, ret: collapse.Return) -> np.ndarray:
     n = int((~act).sum())
     layers = ret.layers - 2
     k = np.arange(n)
-    x = ret.x + (k // layers + 0.5) * ret.d
-    x = np.minimum(x, ret.x_end - 0.5 * ret.d)
+    x = ret.line + ret.side * (k // layers + 0.5) * ret.d
+    x = np.clip(x, domain.lower[0] + 0.5 * ret.d, min(ret.x_end, domain.upper[0]) - 0.5 * ret.d)
     z = ret.bed(x) + (k % layers + 0.5) * ret.d
     out = pos.copy()
     out[~act] = np.stack([x, z], -1)
@@ -228,7 +241,7 @@ def _hint2(s2, ret: collapse.Return) -> np.ndarray:
 
 
 def make_coupled_step(cs_: CoupledSetup):
-    s2, s3, iface, ret = cs_.two, cs_.three, cs_.iface, cs_.ret
+    s2, s3, iface, ret, back = cs_.two, cs_.three, cs_.iface, cs_.ret, cs_.back
     init2, step2 = stepping.make_step(s2.model, s2.domain, s2.builder, cs_.dt, escape=False)
     init3, step3 = stepping.make_step(s3.model, s3.domain, s3.builder, cs_.dt, escape=False)
     reach = s3.builder.cutoff + s3.builder.skin
@@ -247,17 +260,28 @@ def make_coupled_step(cs_: CoupledSetup):
         return jax.lax.cond(moving, interfaces, lambda c, b2, b3, p: (c, b2, b3), cs, nb2, nb3, params)
 
     def interfaces(cs, nb2, nb3, params):
+        h = params.h_over_d * s3.model.d
+        rebuild2 = rebuild3 = False
+        if back is not None:  # 3-D water gone back upstream of x_c into 2-D particles, first: a
+            # particle made there is imaged below in the same step
+            cs, rebuild2, _ = collapse.exchange(cs, back, h, cs_.dt)
+            rebuild3 = rebuild2  # the new nursery's images moved to the line
         cs, new = coupling.exchange(cs, iface)
         x3 = cs.three.position
         nb3 = nb3.set(reference_position=jnp.where(new[:, None], x3, nb3.reference_position))
         # a new image closer than cutoff + skin to a 3-D particle needs its pairs now
         x_new = jnp.max(jnp.where(new, x3[:, 0], -jnp.inf))
-        unsafe = x_new > coupling.min_real_x(cs) - reach
+        unsafe = (x_new > coupling.min_real_x(cs) - reach) | rebuild3
         nb3 = jax.lax.cond(unsafe, lambda: s3.builder.rebuild(x3, nb3, cs.three.active), lambda: nb3)
         if ret is not None:
-            cs, started = collapse.exchange(cs, ret, params.h_over_d * s3.model.d, cs_.dt)
+            cs, started, entered = collapse.exchange(cs, ret, h, cs_.dt)
+            rebuild2 = rebuild2 | started
+            if ret.two_way:  # new 3-D particles: their slots were free (not in the 3-D list)
+                nb3 = jax.lax.cond(entered, lambda: s3.builder.rebuild(cs.three.position, nb3, cs.three.active),
+                                   lambda: nb3)
+        if back is not None or ret is not None:
             # a new nursery's slot was free (not in the 2-D list)
-            nb2 = jax.lax.cond(started, lambda: s2.builder.rebuild(cs.two.position, nb2, cs.two.active),
+            nb2 = jax.lax.cond(rebuild2, lambda: s2.builder.rebuild(cs.two.position, nb2, cs.two.active),
                                lambda: nb2)
         return cs, nb2, nb3
 
@@ -320,11 +344,10 @@ def make_observe(cs_: CoupledSetup):
                                                walls=s3.model.walls, d=d)
         pick = lambda x, xy: jnp.where((x < xc) | (x >= xr), dep2(x), dep3(xy))
         profile_xy = jnp.stack([px, jnp.zeros_like(px)], -1)
-        real2 = two.active & (cs.phase != coupling.GHOST)
+        real2 = two.active & (cs.phase != coupling.GHOST) & (cs.phase != collapse.NODE)
         width2 = b
         out2 = 0.0
         if ret is not None:
-            real2 &= cs.phase != collapse.NODE
             width2 = collapse.width_of(ret, two.position[:, 0])
             out2 = jnp.sum(jnp.where(two.active, 0.0, two.mass)) * ret.width
         real3 = three.active & ~cs.image
@@ -332,13 +355,13 @@ def make_observe(cs_: CoupledSetup):
         m3 = jnp.where(real3, three.mass, 0.0)
         ke = 0.5 * (jnp.sum(m2 * jnp.sum(two.velocity**2, -1)) + jnp.sum(m3 * jnp.sum(three.velocity**2, -1)))
         pe = -(jnp.sum(m2 * (two.position @ g2)) + jnp.sum(m3 * (three.position @ g3)))
-        whole2 = real2 if ret is None else real2 & (cs.phase != collapse.NURSERY)
+        whole2 = real2 & (cs.phase != collapse.NURSERY)
         front = jnp.maximum(depth_mod.wave_front(two.position[:, 0], whole2, d),
                             depth_mod.wave_front(three.position[:, 0], real3, d))
         speed2 = jnp.sqrt(jnp.sum(two.velocity**2, -1))
         speed3 = jnp.sqrt(jnp.sum(three.velocity**2, -1))
         # the flow arriving at the interface: 2-D particles in the last 2 d before x_c
-        near = real2 & (two.position[:, 0] >= xc - 2 * d) & (two.position[:, 0] < xc)
+        near = whole2 & (two.position[:, 0] >= xc - 2 * d) & (two.position[:, 0] < xc)
         cnt = jnp.sum(near.astype(dtype))
         u_c = jnp.sum(jnp.where(near, two.velocity[:, 0], 0.0)) / jnp.maximum(cnt, 1.0)
         h_c = dep2(jnp.asarray([xc], dtype))[0]
@@ -374,6 +397,7 @@ def make_observe(cs_: CoupledSetup):
             "mass_2d": jnp.sum(m2),
             "mass_3d": jnp.sum(m3),
             "interface_mass": cs.handed.astype(dtype) * m2_particle * b,
+            "interface_mass_upstream": jnp.zeros((), dtype) if cs.back is None else cs.back.returned.astype(dtype),
             "interface_depth": h_c,
             "interface_velocity": u_c,
             "interface_froude": jnp.where(h_c > 0, u_c / jnp.sqrt(g * jnp.maximum(h_c, 1e-12)), 0.0),
@@ -406,7 +430,7 @@ def return_observables(cs: coupling.CoupledState, ret: collapse.Return, h, real2
     p = two.position[jnp.minimum(idx, two.capacity - 1)]
     r2 = jnp.sum((p[:, None, :] - p[None, :, :]) ** 2, -1)
     r2 = jnp.where(ok[:, None] & ok[None, :] & ~jnp.eye(k, dtype=bool), r2, jnp.inf)
-    return {"return_mass": rs.returned, "return_transit_mass": jnp.sum(rs.transit),
+    return {"return_mass": rs.returned, "return_mass_upstream": rs.entered, "return_transit_mass": jnp.sum(rs.transit),
             "return_depth": dep, "return_velocity": u,
             "return_froude": jnp.where(dep > 0, u / jnp.sqrt(g * jnp.maximum(dep, 1e-12)), 0.0),
             "return_backflow_particles": rs.backflow, "return_min_spacing": jnp.sqrt(jnp.min(r2))}
@@ -414,6 +438,7 @@ def return_observables(cs: coupling.CoupledState, ret: collapse.Return, h, real2
 
 _RETURN = {
     "return_mass": ("kg", "mass handed from the 3-D to the downstream 2-D set so far (width-integrated)"),
+    "return_mass_upstream": ("kg", "mass handed back from the downstream 2-D to the 3-D set so far (two-way)"),
     "return_transit_mass": ("kg", "of it, mass still in transit (nurseries: 2-D particles being filled)"),
     "return_depth": ("m", "water depth 1.5 d downstream of the return interface (2-D set)"),
     "return_velocity": ("m s-1", "mean velocity along x of the 2-D particles within 3 d downstream of x_r"),
@@ -429,6 +454,7 @@ _EXTRA = {
     "mass_2d": ("kg", "width-integrated mass of the 2-D set (2-D mass x b)"),
     "mass_3d": ("kg", "mass of the 3-D set"),
     "interface_mass": ("kg", "mass handed from the 2-D to the 3-D set so far (width-integrated)"),
+    "interface_mass_upstream": ("kg", "mass handed back from the 3-D to the 2-D set at x_c so far (two-way)"),
     "interface_depth": ("m", "water depth at the interface (2-D set)"),
     "interface_velocity": ("m s-1", "mean velocity along x arriving at the interface (2-D particles within 2 d)"),
     "interface_froude": ("1", "Froude number u / sqrt(g h) at the interface"),
@@ -450,8 +476,9 @@ def program(cs_: CoupledSetup) -> driver.Program:
 
 def _program(cs_):
     case, params = cs_.case, cs_.params
-    s2, s3, iface, ret = cs_.two, cs_.three, cs_.iface, cs_.ret
+    s2, s3, iface, ret, back = cs_.two, cs_.three, cs_.iface, cs_.ret, cs_.back
     observe = make_observe(cs_)
+    hint_of = ret or back  # the interface where 2-D particles are made, if any
     advances = {}
 
     def advance_for(capacity):
@@ -481,11 +508,15 @@ def _program(cs_):
         return c, list3(c)
 
     def initial():
-        nb2 = s2.builder.allocate(s2.initial.position if ret is None else jnp.asarray(_hint2(s2, ret), s2.dtype))
+        nb2 = s2.builder.allocate(s2.initial.position if hint_of is None
+                                  else jnp.asarray(_hint2(s2, hint_of, s2.domain), s2.dtype))
         cs = coupling.init_state(s2.initial, s3.initial, iface)
-        if ret is not None:
-            cs = collapse.attach(cs, ret)
+        for r in (ret, back):
+            if r is not None:
+                cs = collapse.attach(cs, r)
         cs, _ = coupling.exchange(cs, iface)  # the initial window's images, the seeded band's ghosts
+        if back is not None:  # ... or the ghost nodes that show the 2-D set the seeded band's copies
+            cs, _, _ = collapse.exchange(cs, back, params.h_over_d * s3.model.d, 0.0)
         cs = cs.replace(handed=jnp.zeros_like(cs.handed))  # the seeded water was not handed over: no flux
         return cs, nb2, list3(cs)  # the first chunk sets the initial rates (stepping.scan_steps)
 
@@ -512,21 +543,23 @@ def _program(cs_):
             if short:  # the 3-D buffer ran out of free slots: a larger one, the chunk again
                 c0, b30 = resize(c0, bucket(max(3 * c0.three.capacity // 2, 5 * wanted(c0) // 4)))
                 counters["buffer_resizes_3d"] += 1
-            if o2 and ret is None:
+            if o2 and hint_of is None:
                 b20 = s2.builder.reallocate(b20, extra_capacity=int(2 ** attempt))
             elif o2:  # where the list was built, its free slots spread as in _hint2
                 hint = np.where(np.asarray(c0.two.active)[:, None], np.asarray(b20.reference_position),
-                                _hint2(c0.two, ret))
+                                _hint2(c0.two, hint_of, s2.domain))
                 b20 = s2.builder.allocate(jnp.asarray(hint, s2.dtype), extra_capacity=int(2 ** attempt))
             if o3:
                 b30 = list3(c0, extra=int(2 ** (attempt + 1)))
             return driver.Redo((c0, b20, b30))
         t_kept = step * cs_.dt
-        if ret is not None and (bool(new.ret.short) or bool(new.ret.overflow)):
-            what = (f"no free 2-D slot for a new 2-D particle ({s2.initial.capacity} slots)" if bool(new.ret.short)
-                    else "more particles near it than its work arrays hold")
-            return driver.Fault(f"return interface at x = {ret.x} m: {what}; results after t = {t_kept:.6g} s "
-                                "would be wrong")
+        for r, name in ((ret, "return interface"), (back, "coupling interface (3-D -> 2-D)")):
+            rs = None if r is None else collapse.state_of(new, r)
+            if rs is not None and (bool(rs.short) or bool(rs.overflow)):
+                what = (f"no free 2-D slot for a new 2-D particle ({s2.initial.capacity} slots)" if bool(rs.short)
+                        else "more particles near it than its work arrays hold")
+                return driver.Fault(f"{name} at x = {r.x} m: {what}; results after t = {t_kept:.6g} s "
+                                    "would be wrong")
         if bool(new.overflow):
             return driver.Fault(f"coupling interface at x = {iface.x} m: more than {iface.buffer} 2-D particles in "
                                 f"its band (the interface buffer); results after t = {t_kept:.6g} s would be wrong")
@@ -560,9 +593,10 @@ def _program(cs_):
 
     def finish(ds, carry):
         ds.attrs["buffer_slots_3d"] = int(carry[0].three.capacity)
-        coupling.warn_if_not_one_way(ds.interface_froude.values, ds.interface_depth.values,
-                                     int(ds.backflow_particles.values[-1]), case.d, iface.x)
-        if ret is not None:
+        if not iface.two_way:
+            coupling.warn_if_not_one_way(ds.interface_froude.values, ds.interface_depth.values,
+                                         int(ds.backflow_particles.values[-1]), case.d, iface.x)
+        if ret is not None and not ret.two_way:
             collapse.warn_if_backflow(int(ds.return_backflow_particles.values[-1]), ret.x)
         return ds
 
@@ -576,7 +610,7 @@ def _program(cs_):
         particles=int(np.sum(np.asarray(s2.initial.active))), init=lambda: start_carry, compile=compile_,
         check=check, observe=lambda c: observe(c[0], params),
         dataset=lambda times, records, snaps, meta: _dataset(cs_, times, records, meta, snaps),
-        snapshot=(lambda c: snapshot(c[0], ret)) if case.output["snapshots"] else None,
+        snapshot=(lambda c: snapshot(c[0])) if case.output["snapshots"] else None,
         after_output=after_output, finish=finish, restart=restartable, counters=("buffer_resizes_3d",))
 
 
@@ -614,15 +648,13 @@ def _one_way_hint(which: int, code: int, bad, state, iface: coupling.Interface, 
             "of where the flow goes back, or use the full 3-D model")
 
 
-def snapshot(cs: coupling.CoupledState, ret=None) -> dict:
+def snapshot(cs: coupling.CoupledState) -> dict:
     """The real particles of both sets at one output (numpy): 2-D ones at y = 0 (not the
     ghosts, nodes or nurseries, which are the other set's water), 3-D ones (not the images);
     ``set`` says which, ``mass`` is per unit width for a 2-D particle, kg for a 3-D one."""
     two, three = jax.device_get(cs.two), jax.device_get(cs.three)
     phase = np.asarray(cs.phase)
-    real2 = np.asarray(two.active) & (phase != coupling.GHOST)
-    if ret is not None:
-        real2 &= (phase != collapse.NODE) & (phase != collapse.NURSERY)
+    real2 = np.asarray(two.active) & (phase != coupling.GHOST) & (phase != collapse.NODE) & (phase != collapse.NURSERY)
     real3 = np.asarray(three.active) & ~np.asarray(cs.image)
     n2 = real2.size
     lift = lambda a: np.stack([a[:, 0], np.zeros(n2, a.dtype), a[:, 1]], -1)
@@ -653,7 +685,7 @@ def _dataset(cs_: CoupledSetup, times, records, meta, snaps=()):
         ds.attrs.update({"model": "coupled 2-D/3-D/2-D", "return_x_m": cs_.ret.x, "return_width_m": cs_.ret.width})
     ds["total_mass"].attrs["long_name"] = "total fluid mass (width-integrated: 2-D mass x b + 3-D mass)"
     iface = cs_.iface
-    ds.attrs.update({"interface_x_m": iface.x,
+    ds.attrs.update({"interface_x_m": iface.x, "coupling_direction": "two-way" if iface.two_way else "one-way",
                      "interface_width_m": iface.width, "interface_rows": iface.rows,
                      "interface_band_m": iface.window, "buffer_resizes_3d": int(meta.get("buffer_resizes_3d", 0)),
                      "n_particles": int(records[0]["particles_2d"]) + int(records[0]["particles_3d"])})

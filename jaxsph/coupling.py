@@ -31,7 +31,10 @@ downstream except through the ghosts' pressure within 2h. That is right where th
 flow at x_c is supercritical (the expansions of channel A); where it is not (a surge
 running upstream into the narrow reach, the paper's open problem), the run records the
 interface Froude number and the 3-D particles that went back upstream of x_c, and the
-driver warns.
+driver warns. A two-way interface (``Interface.two_way``) frees a handed-over slot
+instead of making it a ghost: the 2-D set sees the 3-D water downstream through moving
+rows of ghost nodes, and 3-D water that goes back upstream of x_c is collapsed into 2-D
+particles (:mod:`jaxsph.collapse` with side -1).
 """
 from __future__ import annotations
 
@@ -60,6 +63,9 @@ class Interface:
     x: the interface x_c.  width: the channel width b at x_c.  rows: copies across, n.
     window: W, the length of the image band upstream and of the ghost band downstream.
     buffer: most 2-D particles in either band (compacted work arrays; more is reported).
+    two_way: a handed-over 2-D slot is freed instead of becoming a ghost; the 2-D set sees
+    the 3-D water downstream through fixed ghost nodes, and 3-D water that goes back
+    upstream is collapsed into 2-D particles (:mod:`jaxsph.collapse`, side -1).
     """
 
     x: float
@@ -67,6 +73,7 @@ class Interface:
     rows: int
     window: float
     buffer: int
+    two_way: bool = False  # coupling.direction = "two-way": no ghosts, water crosses back (jaxsph.collapse)
 
     @property
     def spacing(self) -> float:
@@ -91,12 +98,14 @@ def box_margin(d: float, h_over_d: float, skin_h: float) -> float:
     return 2.0 * h + skin_h * h + 4.0 * d
 
 
-def make_interface(x: float, width: float, d: float, cutoff: float, skin: float, max_depth: float) -> Interface:
+def make_interface(x: float, width: float, d: float, cutoff: float, skin: float, max_depth: float,
+                   two_way: bool = False) -> Interface:
     rows = max(1, int(round(width / d)))
     window = cutoff + skin + 2.0 * d
     # particles of the 2-D set in a band of length W (+ hysteresis), at twice the lattice density
     buffer = int(2 * math.ceil(1.25 * window / d + 2) * math.ceil(max_depth / d + 2))
-    return Interface(x=float(x), width=float(width), rows=rows, window=float(window), buffer=buffer)
+    return Interface(x=float(x), width=float(width), rows=rows, window=float(window), buffer=buffer,
+                     two_way=bool(two_way))
 
 
 @jax.tree_util.register_dataclass
@@ -128,6 +137,7 @@ class CoupledState:
     short: jnp.ndarray
     outflow3: jnp.ndarray
     ret: object = None  # jaxsph.collapse.ReturnState of a chain 2-D -> 3-D -> 2-D, else None
+    back: object = None  # jaxsph.collapse.ReturnState of a two-way interface's 3-D -> 2-D half, else None
 
     def replace(self, **kw) -> "CoupledState":
         return dataclasses.replace(self, **kw)
@@ -162,7 +172,8 @@ def exchange(cs: CoupledState, iface: Interface):
     cs, new = _image_entering(cs, iface)
     cs, imaged = _move_images(cs, iface, new)
     cs = _hand_over(cs, iface, imaged)
-    cs = _average_ghosts(cs, iface)
+    if not iface.two_way:
+        cs = _average_ghosts(cs, iface)
     real3 = cs.three.active & ~cs.image
     backflow = jnp.maximum(cs.backflow, jnp.sum(real3 & (cs.three.position[:, 0] < iface.x - iface.spacing),
                                                 dtype=jnp.int32))
@@ -229,13 +240,18 @@ def _move_images(cs: CoupledState, iface: Interface, new):
 
 
 def _hand_over(cs: CoupledState, iface: Interface, imaged) -> CoupledState:
-    """4. A particle past x_c gives its images to the 3-D set and becomes a ghost."""
+    """4. A particle past x_c gives its images to the 3-D set and becomes a ghost (two-way:
+    its slot is freed; the ghost nodes show the 2-D set its copies)."""
     ok, src, slots2 = imaged
     n3 = cs.three.capacity
     cross = (cs.phase == IMAGED) & (cs.two.position[:, 0] >= iface.x)
     image = cs.image.at[jnp.where(cross[src][:, None] & ok[:, None], slots2, n3).reshape(-1)].set(False, mode="drop")
-    return cs.replace(image=image, phase=jnp.where(cross, GHOST, cs.phase),
-                      handed=cs.handed + jnp.sum(cross, dtype=jnp.int32))
+    handed = cs.handed + jnp.sum(cross, dtype=jnp.int32)
+    if iface.two_way:
+        two = cs.two.replace(active=cs.two.active & ~cross, mass=jnp.where(cross, 0.0, cs.two.mass))
+        return cs.replace(two=two, image=image, phase=jnp.where(cross, PLAIN, cs.phase),
+                          links=jnp.where(cross[:, None], n3, cs.links), handed=handed)
+    return cs.replace(image=image, phase=jnp.where(cross, GHOST, cs.phase), handed=handed)
 
 
 def _average_ghosts(cs: CoupledState, iface: Interface) -> CoupledState:
@@ -291,10 +307,12 @@ def resize_three(cs: CoupledState, capacity: int, park, rho0: float) -> CoupledS
                           active=put(three.active, False), acceleration=put(three.acceleration, 0.0),
                           density_rate=put(three.density_rate, 0.0))
     remap = lambda idx: jnp.asarray(new_of[np.asarray(idx)].astype(np.int32))
-    ret = cs.ret
+    ret, back = cs.ret, cs.back
     if ret is not None:
         ret = ret.replace(node3=remap(ret.node3))
-    return cs.replace(three=three, image=put(cs.image, False), links=remap(cs.links), ret=ret,
+    if back is not None:
+        back = back.replace(node3=remap(back.node3))
+    return cs.replace(three=three, image=put(cs.image, False), links=remap(cs.links), ret=ret, back=back,
                       short=jnp.zeros((), bool),
                       outflow3=jnp.asarray(float(cs.outflow3) + gone, cs.outflow3.dtype))
 
@@ -315,11 +333,10 @@ def width_integrated_mass(cs: CoupledState, iface: Interface, ret=None):
     m3 = np.asarray(three.mass, np.float64)
     a2, a3 = np.asarray(two.active), np.asarray(three.active)
     b = np.full(m2.shape, iface.width)
-    counted = a2 & (phase != GHOST)
+    counted = a2 & (phase != GHOST) & (phase != NODE)
     out2 = 0.0
     if ret is not None:
         b = np.where(np.asarray(two.position)[:, 0] < ret.split, iface.width, ret.width)
-        counted &= phase != NODE
         out2 = float(np.sum(m2[~a2]) * ret.width)  # the downstream 2-D reach's outflow
     m2d = float(np.sum((m2 * b)[counted]))
     m3d = float(np.sum(m3[a3 & ~image]))
