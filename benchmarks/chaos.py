@@ -120,8 +120,8 @@ def main():
         for name, n_h, t_h, rate, mx in horizon(problem, space, theta):
             print(f"| {name} | {n_h} | {t_h:.3f} | {rate:.4f} (e-fold every {1 / rate if rate > 0 else np.inf:.0f}) "
                   f"| {mx:.3g} |")
-    print(f"\n| parameter (+10 %) | tau (s) | window | realisation spread (mm) | change of ensemble mean (mm) | "
-          f"s.e. of change (mm) | change / s.e. |")
+    print("\n| parameter (+10 %) | tau (s) | window | realisation spread (mm) | change of ensemble mean (mm) | "
+          "s.e. of change (mm) | change / s.e. |")
     print("|---|---|---|---|---|---|---|")
     for name, tau, wname, spread, change, se, snr in noise(problem, space, theta, args.members,
                                                             [0.0, 0.02, 0.05, 0.1], args.params, args.split):

@@ -9,6 +9,9 @@ as netCDF for `jaxsph plot`.
     python benchmarks/coupled_vs_3d.py straight-chain                # the chain 2-D -> 3-D -> 2-D
     python benchmarks/coupled_vs_3d.py rajar-case1 --x-return 40     # a chain of a case without one
     python benchmarks/coupled_vs_3d.py rajar-case1 --bvis 0.004      # one bvis for both models
+    python benchmarks/coupled_vs_3d.py surge-upstream-coupled --with-2d   # two-way; the 2-D run beside
+    python benchmarks/coupled_vs_3d.py straight-coupled --direction two-way --t-end 1.6 \
+        --set 'channel.width=[[-0.6, 0.1], [0.6, 0.1]]' --set 'channel.downstream="wall"'  # a reflected surge
 
 A case the coupled model cannot run yet is reported with the reason. Paste the table into
 benchmarks/RESULTS.md with the command, the machine and the date.
@@ -23,18 +26,34 @@ import time
 import numpy as np
 
 
+def _with(case, settings):
+    """The case with ``TABLE.KEY=VALUE`` settings (VALUE in TOML) applied to its raw form."""
+    import tomllib
+
+    import jaxsph
+
+    raw = case.raw
+    raw.pop("domain", None)  # the channel's own
+    for item in settings:
+        key, value = item.split("=", 1)
+        table, field = key.split(".")
+        raw.setdefault(table, {})[field] = tomllib.loads(f"v = {value}")["v"]
+    return jaxsph.cases.case_from_dict(raw, path=case.path)
+
+
 def compare(name: str, d: float | None, t_end: float | None, x_return: float | None = None,
-            progress: bool = False, save: str | None = None, bvis: float | None = None):
+            progress: bool = False, save: str | None = None, bvis: float | None = None,
+            settings=(), with_2d: bool = False):
     import jaxsph
     from jaxsph import coupled
 
     case = jaxsph.load_case(name)
-    if x_return is not None:
-        raw = case.raw
-        raw.setdefault("coupling", {})["x_return"] = x_return
-        case = jaxsph.cases.case_from_dict(raw, path=case.path)
+    settings = list(settings) + ([] if x_return is None else [f"coupling.x_return={x_return}"])
+    if settings:
+        case = _with(case, settings)
     case = case.with_overrides(d=d, t_end=t_end, bvis=bvis)
-    print(f"  bvis = {case.physics['bvis']} in both models; the 2-D set's side walls: {case.side_walls}")
+    print(f"  bvis = {case.physics['bvis']} in both models; the 2-D set's side walls: {case.side_walls}; "
+          f"coupling {case.coupling['direction']}")
     try:
         cs_ = coupled.setup_coupled(case)
     except jaxsph.CaseError as err:
@@ -81,10 +100,30 @@ def compare(name: str, d: float | None, t_end: float | None, x_return: float | N
             r3, rc = (np.sqrt(np.mean((v - one)[wet] ** 2)) for v in (b, a))
             print(f"  {float(dc.time[k]):8.3f}   {np.max(np.abs(diff)):10.4f}   {np.sqrt(np.mean(diff**2)):10.4f}"
                   f"   {r3:10.4f}   {rc:10.4f}")
+    runs = [("coupled", dc), ("3d", d3), ("1d", d1)]
+    if with_2d:
+        d2, t2 = timed(lambda: jaxsph.run(case.with_overrides(dimensions=2), progress=progress))
+        runs.append(("2d", d2))
+        x, x_c, dd = dc.x.values, dc.attrs["interface_x_m"], case.d
+        up, down = x < x_c - 1.5 * dd, x > x_c + 1.5 * dd
+        print(f"  width-averaged 2-D run beside it ({t2:.1f} s); in d = {dd} m, at each output: max |coupled - 2-D| "
+              "upstream of x_c - 1.5 d, max |coupled - 3-D| downstream of x_c + 1.5 d, max |2-D - 3-D| and RMSE "
+              "|coupled - 3-D|, |2-D - 3-D| over the wet axis")
+        for k in range(min(dc.sizes["time"], d2.sizes["time"])):
+            a, b, c = dc.depth.values[k], d3.depth.values[k], d2.depth.values[k]
+            wet = (a > 0.5 * dd) | (b > 0.5 * dd)
+            if wet.any():
+                rms = lambda v: np.sqrt(np.mean((v - b)[wet] ** 2)) / dd
+                print(f"  {float(dc.time[k]):8.3f}   {np.max(np.abs(a - c)[up]) / dd:6.2f}   "
+                      f"{np.max(np.abs(a - b)[down]) / dd:6.2f}   {np.max(np.abs(c - b)[wet]) / dd:6.2f}   "
+                      f"{rms(a):6.2f}   {rms(c):6.2f}")
+        if "interface_mass_upstream" in dc:
+            print(f"  through x_c: {float(dc.interface_mass[-1]):.4g} kg downstream, "
+                  f"{float(dc.interface_mass_upstream[-1]):.4g} kg upstream")
     if save:
         from jaxsph import io
 
-        for tag, ds in (("coupled", dc), ("3d", d3), ("1d", d1)):
+        for tag, ds in runs:
             print(f"  wrote {io.write_netcdf(ds, os.path.join(save, f'{name}_{tag}.nc'))}")
     return dc, d3
 
@@ -97,12 +136,18 @@ def main():
     ap.add_argument("--x-return", type=float, help="add a 3-D -> 2-D return at this x (m): the chain")
     ap.add_argument("--bvis", type=float, help="the wall coefficient of both models (default: the case's)")
     ap.add_argument("--progress", action="store_true", help="show each run's progress (stderr)")
-    ap.add_argument("--save", metavar="DIR", help="write the three results (netCDF) there, for `jaxsph plot`")
+    ap.add_argument("--save", metavar="DIR", help="write the results (netCDF) there, for `jaxsph plot`")
+    ap.add_argument("--direction", choices=("one-way", "two-way"), help="the coupling's (default: the case's)")
+    ap.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                    help="a case setting (VALUE in TOML), e.g. channel.downstream='\"wall\"'")
+    ap.add_argument("--with-2d", action="store_true",
+                    help="also run the width-averaged 2-D model: the coupled run's reference upstream of x_c")
     args = ap.parse_args()
     print(f"# {time.strftime('%Y-%m-%d %H:%M')} {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores; python benchmarks/coupled_vs_3d.py {' '.join(args.cases)}")
     for name in args.cases:
-        compare(name, args.d, args.t_end, args.x_return, args.progress, args.save, args.bvis)
+        settings = args.set + ([f'coupling.direction="{args.direction}"'] if args.direction else [])
+        compare(name, args.d, args.t_end, args.x_return, args.progress, args.save, args.bvis, settings, args.with_2d)
 
 
 if __name__ == "__main__":

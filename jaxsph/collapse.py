@@ -44,6 +44,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -253,13 +254,24 @@ def _nodes(xz, pos_xz, vel_xz, rho, mass, ok, h, rho0, d, per_width, bed):
     return vel, dens, frac
 
 
-def exchange(cs, ret: Return, h, dt: float):
-    """The interface after a step of both sets (module docstring).
+class Exchanged(NamedTuple):
+    """What an exchange changed that the neighbour lists must know. started: () bool, a
+    nursery slot was newly taken (rebuild the 2-D list; at x_c the 3-D list too: the
+    nursery's images moved there).  arrived: () bool, a ghost node moved to x_c, among 2-D
+    particles (rebuild the 2-D list).  entered: () bool, 2-D water was multiplied into new 3-D
+    slots (two-way x_r: rebuild the 3-D list).  jumped: (N2,) bool, 2-D node slots moved
+    to where no 2-D particle is within reach (their missing pairs cannot matter: set their
+    reference positions, so that the list's trigger does not fire)."""
 
-    Returns (state, started, entered): () bools, a nursery slot was newly taken (rebuild
-    the 2-D list; at x_c the 3-D list too: the nursery's images moved there), 2-D water
-    was multiplied into new 3-D slots (two-way x_r: rebuild the 3-D list).
-    """
+    started: jnp.ndarray
+    entered: jnp.ndarray
+    jumped: jnp.ndarray
+    arrived: jnp.ndarray
+
+
+def exchange(cs, ret: Return, h, dt: float):
+    """The interface after a step of both sets (module docstring). Returns (state,
+    :class:`Exchanged`)."""
     # the in-transit water moves with its mean velocity, up to d past the line and within its layer
     rs = state_of(cs, ret)
     d, m = ret.d, rs.transit
@@ -271,8 +283,7 @@ def exchange(cs, ret: Return, h, dt: float):
     cs = _leave_three(cs, ret)
     cs, started = _start_particles(cs, ret)
     cs = _place_nurseries(cs, ret)
-    cs, moved = _set_nodes(cs, ret, h, dt)
-    started = started | moved
+    cs, jumped, arrived = _set_nodes(cs, ret, h, dt)
     entered = jnp.zeros((), bool)
     if ret.side < 0:
         cs = _image_nurseries(cs, ret)
@@ -280,7 +291,7 @@ def exchange(cs, ret: Return, h, dt: float):
         cs, entered = _enter_three(cs, ret)
     if ret.side > 0:
         cs = _count_backflow(cs, ret)
-    return cs, started, entered
+    return cs, Exchanged(started, entered, jumped, arrived)
 
 
 def _leave_three(cs, ret: Return):
@@ -350,12 +361,16 @@ def _place_nurseries(cs, ret: Return):
 
 
 def _belt(rs, ret: Return, dt, dtype):
-    """At x_c: each layer's row of ghost nodes moves along x with the width-averaged 3-D
-    flow at its first column, so that the 2-D particles beside it keep their spacing to it
-    as they would to the water they see (fixed nodes stood d/2 to 3 d/2 from them as they
-    moved, and the changing kernel gradient held the flow back at the interface). Past
-    d/2 the row's last slot moves to the other end (the first column to the last in a
-    backflow). Returns (node positions (C L, 2), shift, head, whether a slot moved)."""
+    """At x_c: each layer's row of ghost nodes moves upstream with the width-averaged 3-D
+    flow at its first column, so that the 2-D particles made from the water going back
+    keep their spacing to it (fixed nodes fell behind them, d/2 to 3 d/2 away, and the
+    changing kernel gradient held the backflow back at the interface). Past -d/2 the row's
+    first slot moves to its far end, beyond the reach of every 2-D particle (no pair is
+    missed). Downstream, past +d/2, the last slot moves to x_c, among the 2-D particles
+    there (the 2-D list is rebuilt): a row held at +d/2 stood d to 2 d from the particles
+    handed over at x_c, and the forward flow's axis depth moved 1.3 d from the full 3-D
+    run's against 0.8 d. Returns (node positions (C L, 2), shift, head, (C L,) bool the
+    slots that moved to the far end, () bool whether one moved to x_c)."""
     d, L, C = ret.d, ret.layers, ret.columns
     shift = rs.belt[:, 0] + rs.belt[:, 1] * dt
     fwd, bwd = shift >= 0.5 * d, shift < -0.5 * d
@@ -364,15 +379,16 @@ def _belt(rs, ret: Return, dt, dtype):
     i, j = np.arange(C * L) // L, np.arange(C * L) % L  # node2's slots: column major, layer minor
     k = (jnp.asarray(i) - head[j]) % C
     x = ret.line + (k + 0.5).astype(dtype) * d + shift[j].astype(dtype)
-    return jnp.stack([x, ret.bed(x) + (jnp.asarray(j, dtype) + 0.5) * d], -1), shift, head, jnp.any(fwd | bwd)
+    xz = jnp.stack([x, ret.bed(x) + (jnp.asarray(j, dtype) + 0.5) * d], -1)
+    return xz, shift, head, bwd[j] & (k == C - 1), jnp.any(fwd)
 
 
 def _set_nodes(cs, ret: Return, h, dt):
     """3. The nodes on either side, from the other set (both from the state before either
     changes); the step drifted them with their velocity: back onto the lattice. At x_c
     (side -1) only the 2-D ghost nodes, on rows that move with the flow (:func:`_belt`):
-    the 3-D set sees the 2-D water through images. Returns (state, whether a node slot
-    jumped: rebuild the 2-D list)."""
+    the 3-D set sees the 2-D water through images. Returns (state, (N2,) bool the node
+    slots that jumped to the far end of their row, () bool whether one jumped to x_c)."""
     two, three, rs = cs.two, cs.three, state_of(cs, ret)
     d, xr = ret.d, ret.x
     dtype = three.position.dtype
@@ -381,11 +397,12 @@ def _set_nodes(cs, ret: Return, h, dt):
     line = ret.line
     lo3, hi3 = (line - span, line + reach) if ret.side > 0 else (line - reach, line + span)
     i3, ok3, over3 = _band(three.active, three.position[:, 0], lo3, hi3, ret.band3)
-    over2, moved = False, jnp.zeros((), bool)
+    over2, jumped, arrived = False, jnp.zeros((two.capacity,), bool), jnp.zeros((), bool)
     if ret.side > 0:
         xz2 = jnp.asarray(ret.node_xz2, dtype)
     else:
-        xz2, shift, head, moved = _belt(rs, ret, dt, dtype)
+        xz2, shift, head, wrapped, arrived = _belt(rs, ret, dt, dtype)
+        jumped = jumped.at[rs.node2].set(wrapped)
     if ret.side > 0:
         i2, ok2, over2 = _band(two.active, two.position[:, 0], xr - reach, xr + span, ret.band2)
         xz3 = jnp.asarray(ret.node_xz3, dtype)
@@ -409,7 +426,7 @@ def _set_nodes(cs, ret: Return, h, dt):
                               velocity=three.velocity.at[rs.node3].set(rep(vel3).astype(dtype)),
                               density=three.density.at[rs.node3].set(rep(r3n).astype(dtype)),
                               mass=three.mass.at[rs.node3].set(rep(ret.rho0 * d * d * ret.spacing * f3n).astype(dtype)))
-    return _with(cs.replace(two=two, three=three), ret, rs.replace(overflow=rs.overflow | over2 | over3)), moved
+    return _with(cs.replace(two=two, three=three), ret, rs.replace(overflow=rs.overflow | over2 | over3)), jumped, arrived
 
 
 def _image_nurseries(cs, ret: Return):

@@ -264,8 +264,9 @@ def make_coupled_step(cs_: CoupledSetup):
         rebuild2 = rebuild3 = False
         if back is not None:  # 3-D water gone back upstream of x_c into 2-D particles, first: a
             # particle made there is imaged below in the same step
-            cs, rebuild2, _ = collapse.exchange(cs, back, h, cs_.dt)
-            rebuild3 = rebuild2  # the new nursery's images moved to the line
+            cs, ch = collapse.exchange(cs, back, h, cs_.dt)
+            rebuild2, rebuild3 = ch.started | ch.arrived, ch.started  # a new nursery's images moved too
+            nb2 = nb2.set(reference_position=jnp.where(ch.jumped[:, None], cs.two.position, nb2.reference_position))
         cs, new = coupling.exchange(cs, iface)
         x3 = cs.three.position
         nb3 = nb3.set(reference_position=jnp.where(new[:, None], x3, nb3.reference_position))
@@ -274,10 +275,10 @@ def make_coupled_step(cs_: CoupledSetup):
         unsafe = (x_new > coupling.min_real_x(cs) - reach) | rebuild3
         nb3 = jax.lax.cond(unsafe, lambda: s3.builder.rebuild(x3, nb3, cs.three.active), lambda: nb3)
         if ret is not None:
-            cs, started, entered = collapse.exchange(cs, ret, h, cs_.dt)
-            rebuild2 = rebuild2 | started
+            cs, ch = collapse.exchange(cs, ret, h, cs_.dt)
+            rebuild2 = rebuild2 | ch.started
             if ret.two_way:  # new 3-D particles: their slots were free (not in the 3-D list)
-                nb3 = jax.lax.cond(entered, lambda: s3.builder.rebuild(cs.three.position, nb3, cs.three.active),
+                nb3 = jax.lax.cond(ch.entered, lambda: s3.builder.rebuild(cs.three.position, nb3, cs.three.active),
                                    lambda: nb3)
         if back is not None or ret is not None:
             # a new nursery's slot was free (not in the 2-D list)
@@ -516,7 +517,7 @@ def _program(cs_):
                 cs = collapse.attach(cs, r)
         cs, _ = coupling.exchange(cs, iface)  # the initial window's images, the seeded band's ghosts
         if back is not None:  # ... or the ghost nodes that show the 2-D set the seeded band's copies
-            cs, _, _ = collapse.exchange(cs, back, params.h_over_d * s3.model.d, 0.0)
+            cs, _ = collapse.exchange(cs, back, params.h_over_d * s3.model.d, 0.0)
         cs = cs.replace(handed=jnp.zeros_like(cs.handed))  # the seeded water was not handed over: no flux
         return cs, nb2, list3(cs)  # the first chunk sets the initial rates (stepping.scan_steps)
 

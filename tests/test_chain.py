@@ -38,7 +38,8 @@ def test_return_hands_over_the_width_integrated_mass_exactly():
     two = particle_set(np.zeros((0, 2)), 0.0, cap=40)
     cs, iface = _state(two, three, ret)
     before = sum(coupling.width_integrated_mass(cs, iface, ret))
-    cs, started, _ = jax.jit(lambda c: collapse.exchange(c, ret, h=D, dt=1e-4))(cs)
+    cs, ch = jax.jit(lambda c: collapse.exchange(c, ret, h=D, dt=1e-4))(cs)
+    started = ch.started
     assert bool(started)  # layer 0 held 6/5 of a 2-D particle: one made, a new nursery
     phase = np.asarray(cs.phase)
     made = np.flatnonzero((phase == coupling.PLAIN) & np.asarray(cs.two.active))
@@ -88,7 +89,7 @@ def test_return_nodes_carry_the_other_sets_uniform_flow():
                     three=three.replace(mass=three.mass.at[rs.node3].set(m_i),
                                         density=three.density.at[rs.node3].set(1003.0),
                                         velocity=three.velocity.at[rs.node3].set(np.array([0.6, 0.0, 0.02]))))
-    cs, _, _ = jax.jit(lambda c: collapse.exchange(c, ret, h=D, dt=0.0))(cs)
+    cs, _ = jax.jit(lambda c: collapse.exchange(c, ret, h=D, dt=0.0))(cs)
     g = np.asarray(rs.node2)
     np.testing.assert_allclose(np.asarray(cs.two.mass)[g], np.where(wet, RHO0 * D * D, 0.0), rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(np.asarray(cs.two.velocity)[g][wet], [[0.6, 0.02]] * wet.sum(), rtol=1e-6)

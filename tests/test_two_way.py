@@ -39,7 +39,8 @@ def test_3d_water_gone_back_upstream_of_x_c_becomes_2d_particles_exactly():
     two = particle_set(np.zeros((0, 2)), 0.0, cap=40)
     cs = collapse.attach(coupling.init_state(two, three, iface), back)
     before = sum(coupling.width_integrated_mass(cs, iface))
-    cs, started, entered = jax.jit(lambda c: collapse.exchange(c, back, h=D, dt=1e-4))(cs)
+    cs, ch = jax.jit(lambda c: collapse.exchange(c, back, h=D, dt=1e-4))(cs)
+    started, entered = ch.started, ch.entered
     assert bool(started) and not bool(entered)
     phase = np.asarray(cs.phase)
     made = np.flatnonzero((phase == coupling.PLAIN) & np.asarray(cs.two.active))
@@ -80,7 +81,8 @@ def test_2d_water_gone_back_upstream_of_x_r_becomes_3d_particles_exactly():
     three = particle_set(np.zeros((0, 3)), 0.0, cap=400)
     cs = collapse.attach(coupling.init_state(two, three, iface), ret)
     before = sum(coupling.width_integrated_mass(cs, iface, ret))
-    cs, started, entered = jax.jit(lambda c: collapse.exchange(c, ret, h=D, dt=0.0))(cs)
+    cs, ch = jax.jit(lambda c: collapse.exchange(c, ret, h=D, dt=0.0))(cs)
+    started, entered = ch.started, ch.entered
     assert bool(entered) and not bool(started)
     a2 = np.asarray(cs.two.active)
     assert not a2[0] and not a2[1] and a2[2] and a2[3]
