@@ -134,7 +134,7 @@ def test_the_surge_through_the_interface_is_the_2d_model_upstream_and_the_3d_mod
     """The coupled run is the width-averaged model upstream of x_c and the 3-D model
     downstream: at every output its axis depth equals the 2-D run's upstream of x_c - 1.5 d
     and the full 3-D run's downstream of x_c + 1.5 d within d (the issue's bound; measured
-    0.68 d and 0.50 d at d = 0.02 m), and the change of depth across x_c (x_c -+ 1.5 d) the
+    0.73 d and 0.20 d at d = 0.02 m), and the change of depth across x_c (x_c -+ 1.5 d) the
     full run's own within d. The width-averaged model itself differs from the full 3-D one
     by up to 1.16 d at the bore running upstream, which is why the reach upstream is judged
     against it. The water that went upstream through x_c (the depth-integrated gain
