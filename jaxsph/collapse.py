@@ -295,8 +295,8 @@ def exchange(cs, ret: Return, h, dt: float):
 
 
 def _leave_three(cs, ret: Return):
-    """1. 3-D particles past the line (downstream of x_r, upstream of x_c - d/2) leave the
-    3-D set into their layer's transit."""
+    """1. 3-D particles past the line (downstream of x_r, upstream of x_c) leave the 3-D
+    set into their layer's transit."""
     three, rs, L = cs.three, state_of(cs, ret), ret.layers
     x3, z3 = three.position[:, 0], three.position[:, 2]
     past = x3 >= ret.line if ret.side > 0 else x3 < ret.line
