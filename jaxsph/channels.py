@@ -131,10 +131,10 @@ class Channel:
         water 2 H; splashes of that height (side-wall reflections meeting on the axis
         below an expansion) were measured to leave a box of 1 + 1 times H."""
         z_lo = float(min(self.bed(self.x_start), self.bed(self.x_end)))
-        z_hi = z_lo + (1.0 + headroom) * (self.top - z_lo)
-        out = {"x": list(self.box_x), "z": [z_lo, z_hi]}
+        z_hi = float(z_lo + (1.0 + headroom) * (self.top - z_lo))
+        out = {"x": [float(v) for v in self.box_x], "z": [z_lo, z_hi]}  # plain floats: written to TOML
         if dim == 3:
-            out["y"] = [-0.5 * self.max_width, 0.5 * self.max_width]
+            out["y"] = [float(-0.5 * self.max_width), float(0.5 * self.max_width)]
         return out
 
     def walls(self, dim: int) -> list:
