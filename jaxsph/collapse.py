@@ -10,13 +10,19 @@ mass only on average. Here the width-integrated mass is handed over exactly:
 * A 3-D particle that crosses x_r leaves the 3-D set; its mass (and its mass-weighted
   x, z, u, w, density) goes into the *transit* of its layer (z binned by d above the
   bed at x_r). Each layer's transit is a 2-D particle being filled, its *nursery*: a
-  slot of the 2-D set at the transit's centre of mass, moving with its mean velocity
-  (up to d past x_r, within its layer), with mass transit / b (kg per m of width), not
-  integrated. When the transit reaches
+  slot of the 2-D set at the transit's centre of mass, moving with its mean velocity,
+  with mass transit / b (kg per m of width), not integrated. When the transit reaches
   one 2-D particle, rho0 d^2 b, the nursery becomes an ordinary 2-D particle where it
   stands (nothing jumps) and the remainder starts the layer's next nursery. A steady
   flux u through a layer fills a nursery in d / u, so the 2-D particles it makes are
-  spaced d along x, as on the lattice.
+  spaced d along x, as on the lattice. Sparse water (a partly wet top layer, a splash)
+  fills it more slowly than it moves: once its centre leaves its cell (d past the line,
+  its layer's height with d/2 leeway) the nursery becomes a lighter 2-D particle of
+  the mass it holds, where it stands, and the layer starts an empty one. (Held at the
+  cell's edge instead, a nursery kept the velocity of water that had moved on: where
+  that differed from its neighbours', their continuity saw a convergence that never
+  happened, and a splash that went back upstream at x_c raised their density by up to
+  8 % and pushed the water there upstream.)
 * Neighbours across x_r are given by fixed *nodes* instead of copies: 2-D ghost nodes
   on the lattice (x_r - (i + 1/2) d, z_bed + (j + 1/2) d), i < C, carry the width
   average of the 3-D flow there; 3-D image nodes (x_r + (i + 1/2) d, y_k, z_bed +
@@ -272,14 +278,9 @@ class Exchanged(NamedTuple):
 def exchange(cs, ret: Return, h, dt: float):
     """The interface after a step of both sets (module docstring). Returns (state,
     :class:`Exchanged`)."""
-    # the in-transit water moves with its mean velocity, up to d past the line and within its layer
+    # the in-transit water moves with its mean velocity (its nursery is closed once out of its cell)
     rs = state_of(cs, ret)
-    d, m = ret.d, rs.transit
-    lo, hi = (ret.line, ret.line + d) if ret.side > 0 else (ret.line - d, ret.line)
-    x = jnp.clip(rs.sums[:, 0] + rs.sums[:, 2] * dt, lo * m, hi * m)
-    bottom = ret.bed(ret.line) + jnp.arange(ret.layers, dtype=m.dtype) * d
-    z = jnp.clip(rs.sums[:, 1] + rs.sums[:, 3] * dt, bottom * m, (bottom + d) * m)
-    cs = _with(cs, ret, rs.replace(sums=rs.sums.at[:, 0].set(x).at[:, 1].set(z)))
+    cs = _with(cs, ret, rs.replace(sums=rs.sums.at[:, :2].add(rs.sums[:, 2:4] * dt)))
     cs = _leave_three(cs, ret)
     cs, started = _start_particles(cs, ret)
     cs = _place_nurseries(cs, ret)
@@ -312,13 +313,27 @@ def _leave_three(cs, ret: Return):
     return _with(cs.replace(three=three), ret, rs)
 
 
+def _outside_cell(ret: Return, transit, sums):
+    """(L,) bool: the layer's water in transit has moved out of its cell, the d past the
+    line along x and its layer's height (with d/2 leeway) in z."""
+    d = ret.d
+    mean = sums[:, :2] / jnp.where(transit > 0, transit, 1.0)[:, None]
+    lo, hi = (ret.line, ret.line + d) if ret.side > 0 else (ret.line - d, ret.line)
+    bottom = ret.bed(ret.line) + jnp.arange(ret.layers, dtype=mean.dtype) * d
+    out = (mean[:, 0] < lo) | (mean[:, 0] > hi) | (mean[:, 1] < bottom - 0.5 * d) | (mean[:, 1] > bottom + 1.5 * d)
+    return (transit > 0) & out
+
+
 def _start_particles(cs, ret: Return):
-    """2. A full nursery becomes a 2-D particle where it stands; the rest of its transit
-    starts the next one in a free 2-D slot. Returns (state, whether a slot was taken)."""
+    """2. A full nursery becomes a 2-D particle where it stands, and the rest of its transit
+    starts the next one in a free 2-D slot; a nursery whose water moved out of its cell
+    (:func:`_outside_cell`: sparse water, a splash) becomes a 2-D particle of the mass it
+    holds, and the layer's next one starts empty. Returns (state, whether a slot was taken)."""
     two, rs, phase = cs.two, state_of(cs, ret), cs.phase
     n2, L, d = two.capacity, ret.layers, ret.d
     transit, sums = rs.transit, rs.sums
-    full = transit >= ret.particle_mass
+    whole = transit >= ret.particle_mass * (1.0 - 1e-6)  # float32 sums of 3-D masses fall short by round-off
+    full = whole | _outside_cell(ret, transit, sums)
     free2 = ~two.active & (two.mass == 0)
     free_list = jnp.nonzero(free2, size=L, fill_value=n2)[0].astype(jnp.int32)
     rank = jnp.cumsum(full, dtype=jnp.int32) - 1
@@ -327,12 +342,15 @@ def _start_particles(cs, ret: Return):
     mean = sums / jnp.where(transit > 0, transit, 1.0)[:, None]
     old = rs.nursery
     done = jnp.where(ok, old, n2)
-    m2 = jnp.asarray(ret.rho0 * d * d, two.mass.dtype)
+    # a whole particle's remainder below 1e-4 of a particle is round-off: the particle takes it
+    excess = jnp.where(whole, transit - ret.particle_mass, 0.0)
+    exact = whole & (excess > 1e-4 * ret.particle_mass)
+    excess = jnp.where(exact, excess, 0.0)
     set2 = lambda a, v: a.at[done].set(v.astype(a.dtype), mode="drop")
     two = two.replace(position=set2(two.position, mean[:, :2]), velocity=set2(two.velocity, mean[:, 2:4]),
-                      density=set2(two.density, mean[:, 4]), mass=set2(two.mass, jnp.broadcast_to(m2, (L,))))
+                      density=set2(two.density, mean[:, 4]),
+                      mass=set2(two.mass, jnp.where(exact, ret.rho0 * d * d, transit / ret.width)))
     phase = phase.at[done].set(PLAIN, mode="drop")
-    excess = transit - ret.particle_mass
     rest = jnp.concatenate([jnp.full((L, 1), ret.line, mean.dtype), mean[:, 1:]], -1) * excess[:, None]
     fresh = jnp.where(ok, slot, n2)
     phase = phase.at[fresh].set(NURSERY, mode="drop")

@@ -325,7 +325,6 @@ def make_observe(cs_: CoupledSetup):
     xr = np.inf if ret is None else ret.x
     xc, b = iface.x, iface.width
     g = abs(s3.model.gravity[-1])
-    m2_particle = s2.model.rho0 * d**2  # every 2-D particle: kg per m of width
     n_band = 2 * iface.buffer * iface.rows
     px = jnp.asarray(s3.profile_x, dtype)
     gxy = jnp.asarray(s3.gauge_xy.reshape(-1, 2), dtype)
@@ -397,7 +396,7 @@ def make_observe(cs_: CoupledSetup):
             "particles_3d": jnp.sum(real3.astype(jnp.int32)),
             "mass_2d": jnp.sum(m2),
             "mass_3d": jnp.sum(m3),
-            "interface_mass": cs.handed.astype(dtype) * m2_particle * b,
+            "interface_mass": cs.handed.astype(dtype) * b,
             "interface_mass_upstream": jnp.zeros((), dtype) if cs.back is None else cs.back.returned.astype(dtype),
             "interface_depth": h_c,
             "interface_velocity": u_c,
@@ -424,7 +423,9 @@ def return_observables(cs: coupling.CoupledState, ret: collapse.Return, h, real2
     near = real2 & (x2 >= xr) & (x2 < xr + 3 * d) & (cs.phase == coupling.PLAIN)
     cnt = jnp.sum(near.astype(x2.dtype))
     u = jnp.sum(jnp.where(near, two.velocity[:, 0], 0.0)) / jnp.maximum(cnt, 1.0)
-    whole = real2 & (cs.phase == coupling.PLAIN) & (x2 >= xr) & (x2 < xr + ret.columns * d)
+    # whole: a full particle's mass (a nursery closed early makes a lighter one, collapse._start_particles)
+    whole = real2 & (cs.phase == coupling.PLAIN) & (x2 >= xr) & (x2 < xr + ret.columns * d) & (
+        two.mass >= (1.0 - 1e-4) * ret.rho0 * d * d)
     k = ret.band2
     idx = jnp.nonzero(whole, size=k, fill_value=two.capacity)[0]
     ok = idx < two.capacity

@@ -116,8 +116,8 @@ class CoupledState:
     two: the 2-D set (N2 slots).  three: the 3-D set (N3 slots).
     phase: (N2,) int32, PLAIN / IMAGED / GHOST.  links: (N2, n) int32, the 3-D slots
     of a slot's images or copies (N3: none).  image: (N3,) bool, the slot holds an
-    image (not integrated, not counted).  handed: () int32, 2-D particles handed to the
-    3-D set so far.  backflow: () int32, the most 3-D particles upstream of x_c - d at
+    image (not integrated, not counted).  handed: () kg per m of width, the 2-D mass
+    handed to the 3-D set so far.  backflow: () int32, the most 3-D particles upstream of x_c - d at
     any step (0 for a one-way interface that works).  overflow: () bool, a band held
     more 2-D particles than the interface's buffer (the run is then wrong: reported).
     short: () bool, the 3-D buffer had too few free slots for the images wanted (the
@@ -147,7 +147,7 @@ def init_state(two: ParticleState, three: ParticleState, iface: Interface) -> Co
     n2, n3 = two.capacity, three.capacity
     return CoupledState(two=two, three=three, phase=jnp.full((n2,), PLAIN, jnp.int32),
                         links=jnp.full((n2, iface.rows), n3, jnp.int32), image=jnp.zeros((n3,), bool),
-                        handed=jnp.zeros((), jnp.int32), backflow=jnp.zeros((), jnp.int32),
+                        handed=jnp.zeros((), two.mass.dtype), backflow=jnp.zeros((), jnp.int32),
                         overflow=jnp.zeros((), bool), short=jnp.zeros((), bool),
                         outflow3=jnp.zeros((), three.mass.dtype))
 
@@ -246,7 +246,7 @@ def _hand_over(cs: CoupledState, iface: Interface, imaged) -> CoupledState:
     n3 = cs.three.capacity
     cross = (cs.phase == IMAGED) & (cs.two.position[:, 0] >= iface.x)
     image = cs.image.at[jnp.where(cross[src][:, None] & ok[:, None], slots2, n3).reshape(-1)].set(False, mode="drop")
-    handed = cs.handed + jnp.sum(cross, dtype=jnp.int32)
+    handed = cs.handed + jnp.sum(jnp.where(cross, cs.two.mass, 0.0))
     if iface.two_way:
         two = cs.two.replace(active=cs.two.active & ~cross, mass=jnp.where(cross, 0.0, cs.two.mass))
         return cs.replace(two=two, image=image, phase=jnp.where(cross, PLAIN, cs.phase),

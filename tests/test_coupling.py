@@ -25,7 +25,7 @@ def test_hand_over_images_rows_then_makes_particles_and_ghosts():
     cs, new = coupling.exchange(cs, iface)
     phase = np.asarray(cs.phase)
     assert phase.tolist() == [coupling.PLAIN, coupling.IMAGED, coupling.GHOST]
-    assert int(new.sum()) == 10 and int(cs.handed) == 1
+    assert int(new.sum()) == 10 and float(cs.handed) == pytest.approx(m2)
     links = np.asarray(cs.links)
     img = np.asarray(cs.three.position)[links[1]]
     # images: the 2-D x, z on rows s = b/n apart, centred, inside the walls at +-b/2

@@ -157,6 +157,50 @@ def test_the_surge_through_the_interface_is_the_2d_model_upstream_and_the_3d_mod
     assert g_2 < g_3 and g_c > 0.8 * g_2, (g_c, g_2, g_3)
 
 
+BORE = "data/cases/bore-reflected-coupled.toml"
+
+
+@pytest.fixture(scope="module")
+def bore_runs():
+    case = jaxsph.load_case(BORE)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # two-way: no one-way warning
+        ds = coupled.run_coupled(case)
+    full = jaxsph.run(case.with_overrides(dimensions=3))
+    flat = jaxsph.run(case.with_overrides(dimensions=2))
+    return case, ds, full, flat
+
+
+def test_a_bore_reflected_back_through_the_interface_is_the_full_3d_runs(bore_runs):
+    """A dam-break bore on a wet bed reflects from the closed end (x = 0.6 m, in the 3-D
+    reach) and runs back upstream through x_c = 0.2 m (from ~1.2 s), water crossing x_c
+    upstream behind it; width-integrated mass exact. The bore that reaches the end wall was
+    made by the 2-D reach: where its front runs through the 3-D reach and up the wall, the
+    coupled run's axis depth differs from the full run's by up to 1.2 d and 1.9 d (measured;
+    the width-averaged model's own: 0.8 d and 2.0 d), a front arriving a little earlier or
+    later. So at every output the bound is on the RMSE over the wet axis: within d/2 of the
+    full 3-D run (measured <= 0.37 d; the 2-D run's <= 0.39 d). Once the reflected bore has
+    passed x_c (t >= 1.2 s) the issue's bound holds pointwise on both sides: downstream of
+    x_c + 1.5 d within d of the full 3-D run (measured <= 0.7 d), upstream of x_c - 1.5 d
+    within d of the 2-D run (measured <= 0.7 d)."""
+    case, ds, full, flat = bore_runs
+    d, x_c = case.d, ds.attrs["interface_x_m"]
+    m0 = float(ds.total_mass[0])
+    np.testing.assert_allclose(ds.total_mass.values + ds.outflow_mass.values, m0, rtol=1e-6)
+    t, up_mass = ds.time.values, ds.interface_mass_upstream.values
+    assert up_mass[t < 1.1].max() < 0.05 * up_mass[-1] and up_mass[-1] > 0.1, up_mass  # crossed behind the bore
+    assert int(ds.backflow_particles[-1]) == 0
+    x = ds.x.values
+    up, down = x < x_c - 1.5 * d, x > x_c + 1.5 * d
+    for k in range(ds.sizes["time"]):
+        c, f, w = ds.depth.values[k], full.depth.values[k], flat.depth.values[k]
+        wet = (c > 0.5 * d) | (f > 0.5 * d)
+        assert np.sqrt(np.mean((c - f)[wet] ** 2)) < 0.5 * d, t[k]
+        if t[k] >= 1.2 - 1e-9:
+            assert np.max(np.abs(c - f)[down]) < d, t[k]
+            assert np.max(np.abs(c - w)[up]) < d, t[k]
+
+
 def test_a_pool_across_a_two_way_interface_stays_still():
     """Still water both sides of the gate and through a two-way interface, closed ends:
     no particle of still water moves d/2 (it would have left its lattice cell), nothing
