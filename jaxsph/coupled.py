@@ -97,6 +97,22 @@ def shrink_pays(cap: int, new_cap: int, remaining_steps: int) -> bool:
     return (cap - new_cap) * remaining_steps > SHRINK_SLOT_STEPS
 
 
+def ceiling_pays(cap: int, ceiling: int, remaining_steps: int) -> bool:
+    """Whether a 3-D buffer that has to grow to ``cap`` had better grow straight to its
+    ceiling (the most slots the run can use): the extra slots cost fewer slot-steps over the
+    rest of the run than one compilation (a quarter of SHRINK_SLOT_STEPS; measured on the
+    suite's 0.1 m channels, ~2.5 us per 3-D slot-step and 10-13 s per compilation). A flow
+    that has grown its 3-D set once in a short run then compiles its step once more, not at
+    every growth. A count, like :func:`shrink_pays`."""
+    return (ceiling - cap) * remaining_steps <= SHRINK_SLOT_STEPS // 4
+
+
+def grown(cap: int, ceiling: int, remaining_steps: int) -> int:
+    """The size a 3-D buffer that needs ``cap`` slots grows to: ``cap``, or its ceiling where
+    that pays (:func:`ceiling_pays`); never past the ceiling."""
+    return ceiling if ceiling_pays(cap, ceiling, remaining_steps) else min(cap, ceiling)
+
+
 def setup_coupled(case: cases_mod.Case, params: Params | None = None, *,
                   initial_capacity3: int | None = None) -> CoupledSetup:
     """The two sets, the interface and the time step of a coupled run of ``case``.
@@ -543,7 +559,8 @@ def _program(cs_):
         short = bool(new.short) and c0.three.capacity < cs_.max_capacity3
         if (o2 or o3 or short) and not (attempt >= 1 and f_step >= 0):
             if short:  # the 3-D buffer ran out of free slots: a larger one, the chunk again
-                c0, b30 = resize(c0, bucket(max(3 * c0.three.capacity // 2, 5 * wanted(c0) // 4)))
+                need = bucket(max(3 * c0.three.capacity // 2, 5 * wanted(c0) // 4))
+                c0, b30 = resize(c0, grown(need, cs_.max_capacity3, cs_.n_steps - step))
                 counters["buffer_resizes_3d"] += 1
             if o2 and hint_of is None:
                 b20 = s2.builder.reallocate(b20, extra_capacity=int(2 ** attempt))
@@ -582,7 +599,7 @@ def _program(cs_):
         want, cap = wanted(cs), cs.three.capacity
         new_cap = cap
         if want > cap:
-            new_cap = min(cs_.max_capacity3, bucket(2 * want))
+            new_cap = grown(bucket(2 * want), cs_.max_capacity3, cs_.n_steps - (chunk + 1) * cs_.output_every)
         elif 2 * cap > 5 * want:
             small = bucket(5 * want // 4)
             if shrink_pays(cap, small, cs_.n_steps - (chunk + 1) * cs_.output_every):

@@ -195,12 +195,19 @@ def test_3d_buffer_grew_as_particles_were_handed_over(straight_runs):
     assert ds.attrs["buffer_slots_3d"] > 100 and ds.attrs["buffer_resizes_3d"] >= 1
     assert state.three.capacity == ds.attrs["buffer_slots_3d"]
     # sized by its content: what is in use plus the next interval's estimated need; grown to
-    # twice the need, rounded up to a buffer size, so at most 3x (the need only grew here)
+    # twice the need, rounded up to a buffer size, so at most 3x (the need only grew here) --
+    # or, in a run as short as this one, straight to the most it can use, which costs less
+    # than compiling the step again at each growth
     cs_ = coupled.setup_coupled(case)
     live = int(np.sum(np.asarray(state.three.active)))
+    assert coupled.ceiling_pays(128, cs_.max_capacity3, cs_.n_steps)
+    assert live < state.three.capacity == cs_.max_capacity3
+    assert coupled.grown(256, 4096, remaining_steps=20000) == 256  # a long run: twice the need
+    assert coupled.grown(256, 900, remaining_steps=1000) == 900
+    assert coupled.grown(1200, 900, remaining_steps=10**6) == 900
     want = coupled.slots_wanted(state.two, state.phase, live, cs_.iface, cs_.output_every * cs_.dt,
                                 coupled.celerity(case))
-    assert live < state.three.capacity <= 3 * want
+    assert live < want < cs_.max_capacity3
     # every link points at a slot of the grown buffer or is 'none' (= its capacity)
     links = np.asarray(state.links)
     assert links.max() <= state.three.capacity

@@ -67,6 +67,37 @@ def test_3d_water_gone_back_upstream_of_x_c_becomes_2d_particles_exactly():
     assert float(rs.returned) == pytest.approx(7 * m3, rel=1e-6)
 
 
+def test_a_nursery_whose_water_moves_on_becomes_a_lighter_2d_particle():
+    """Sparse water (one 3-D particle, a fifth of a 2-D particle) that crosses x_c upstream
+    is not held at the edge of its nursery's cell with a velocity it no longer has: the
+    nursery moves with it, and once it is more than d upstream of x_c it becomes a 2-D
+    particle of the mass it holds, where it stands, with its velocity; the layer's next
+    nursery is empty and the width-integrated mass unchanged."""
+    back = _interface(1.0, -1)
+    iface = coupling.Interface(x=1.0, width=B, rows=5, window=0.05, buffer=4, two_way=True)
+    m3 = RHO0 * D * D * back.spacing
+    three = particle_set([[0.995, 0.0, 0.05]], m3, cap=300, velocity=[-0.4, 0.0, 0.0])
+    two = particle_set(np.zeros((0, 2)), 0.0, cap=40)
+    cs = collapse.attach(coupling.init_state(two, three, iface), back)
+    before = sum(coupling.width_integrated_mass(cs, iface))
+    step = jax.jit(lambda c: collapse.exchange(c, back, h=D, dt=0.01))
+    layer = 2  # z = 0.05 m: the third layer above the bed
+    xs = []
+    for _ in range(5):  # 0.995 m, then 4 mm upstream per call: out of the cell [0.98, 1.0] at the fifth
+        nursery = int(cs.back.nursery[layer])
+        cs, _ = step(cs)
+        xs.append(float(cs.two.position[nursery, 0]))
+    np.testing.assert_allclose(xs, [0.995, 0.991, 0.987, 0.983, 0.979], atol=1e-6)
+    phase, mass = np.asarray(cs.phase), np.asarray(cs.two.mass)
+    made = np.flatnonzero((phase == coupling.PLAIN) & np.asarray(cs.two.active))
+    assert made.tolist() == [nursery]
+    np.testing.assert_allclose(mass[nursery], m3 / B, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(cs.two.position)[nursery], [0.979, 0.05], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(cs.two.velocity)[nursery], [-0.4, 0.0], atol=1e-6)
+    assert float(cs.back.transit[layer]) == 0.0 and mass[int(cs.back.nursery[layer])] == 0.0
+    assert sum(coupling.width_integrated_mass(cs, iface)) == pytest.approx(before, rel=1e-6)
+
+
 def test_2d_water_gone_back_upstream_of_x_r_becomes_3d_particles_exactly():
     """At a two-way return x_r a 2-D particle of the downstream reach more than d/2
     upstream of x_r becomes n 3-D particles where it stands, on the rows across the
