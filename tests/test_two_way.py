@@ -1,7 +1,8 @@
 """Two-way coupling (``[coupling] direction = "two-way"``): water crosses the 2-D/3-D
 interface x_c and the return x_r in both directions, particle by particle, with the
-width-integrated mass exact; a surge reflected from a closed end runs back upstream
-through x_c as in the full 3-D run; a pool across x_c stays still."""
+width-integrated mass exact; deep water draining upstream and a bore reflected from a
+closed end run back upstream through x_c as in the full 3-D run; a pool across x_c stays
+still."""
 import warnings
 
 import jax
@@ -133,15 +134,20 @@ def test_2d_water_gone_back_upstream_of_x_r_becomes_3d_particles_exactly():
 SURGE = "data/cases/surge-upstream-coupled.toml"
 
 
-@pytest.fixture(scope="module")
-def surge_runs():
-    case = jaxsph.load_case(SURGE)
+def _three_models(path):
+    """(case, coupled run, full 3-D run, width-averaged 2-D run) of a two-way case."""
+    case = jaxsph.load_case(path)
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)  # two-way: no one-way warning
         ds = coupled.run_coupled(case)
     full = jaxsph.run(case.with_overrides(dimensions=3))
     flat = jaxsph.run(case.with_overrides(dimensions=2))
     return case, ds, full, flat
+
+
+@pytest.fixture(scope="module")
+def surge_runs():
+    return _three_models(SURGE)
 
 
 def test_water_running_back_upstream_crosses_the_interface_with_the_mass_exact(surge_runs):
@@ -193,13 +199,7 @@ BORE = "data/cases/bore-reflected-coupled.toml"
 
 @pytest.fixture(scope="module")
 def bore_runs():
-    case = jaxsph.load_case(BORE)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", RuntimeWarning)  # two-way: no one-way warning
-        ds = coupled.run_coupled(case)
-    full = jaxsph.run(case.with_overrides(dimensions=3))
-    flat = jaxsph.run(case.with_overrides(dimensions=2))
-    return case, ds, full, flat
+    return _three_models(BORE)
 
 
 def test_a_bore_reflected_back_through_the_interface_is_the_full_3d_runs(bore_runs):
