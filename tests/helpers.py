@@ -114,3 +114,20 @@ def tiny_front_problem(t_end=0.3, d=0.00714, truth=None, seed=1000, tau=0.02):
     twin = obs_mod.Observations("front", t_obs, nan, nan, np.interp(t_obs, pr.t_grid, front), nan,
                                 source=f"twin: bvis = {truth}, lattice seed {seed}")
     return Problem(case, sp, twin, tau=tau)
+
+
+def three_models(path):
+    """(case, coupled run, full 3-D run, width-averaged 2-D run) of a two-way case; the
+    coupled run must not warn (two-way: no one-way warning)."""
+    import warnings
+
+    import jaxsph
+    from jaxsph import coupled
+
+    case = jaxsph.load_case(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        ds = coupled.run_coupled(case)
+    full = jaxsph.run(case.with_overrides(dimensions=3))
+    flat = jaxsph.run(case.with_overrides(dimensions=2))
+    return case, ds, full, flat

@@ -1,8 +1,8 @@
 """Two-way coupling (``[coupling] direction = "two-way"``): water crosses the 2-D/3-D
 interface x_c and the return x_r in both directions, particle by particle, with the
-width-integrated mass exact; deep water draining upstream and a bore reflected from a
-closed end run back upstream through x_c as in the full 3-D run; a pool across x_c stays
-still."""
+width-integrated mass exact; deep water draining upstream runs back upstream through x_c
+as in the full 3-D run; a pool across x_c stays still (the reflected bore:
+test_reflected_bore.py)."""
 import warnings
 
 import jax
@@ -11,7 +11,7 @@ import pytest
 
 import jaxsph
 from jaxsph import collapse, coupled, coupling
-from helpers import particle_set
+from helpers import particle_set, three_models
 
 D, B, RHO0 = 0.02, 0.1, 1000.0
 
@@ -134,20 +134,9 @@ def test_2d_water_gone_back_upstream_of_x_r_becomes_3d_particles_exactly():
 SURGE = "data/cases/surge-upstream-coupled.toml"
 
 
-def _three_models(path):
-    """(case, coupled run, full 3-D run, width-averaged 2-D run) of a two-way case."""
-    case = jaxsph.load_case(path)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", RuntimeWarning)  # two-way: no one-way warning
-        ds = coupled.run_coupled(case)
-    full = jaxsph.run(case.with_overrides(dimensions=3))
-    flat = jaxsph.run(case.with_overrides(dimensions=2))
-    return case, ds, full, flat
-
-
 @pytest.fixture(scope="module")
 def surge_runs():
-    return _three_models(SURGE)
+    return three_models(SURGE)
 
 
 def test_water_running_back_upstream_crosses_the_interface_with_the_mass_exact(surge_runs):
@@ -192,44 +181,6 @@ def test_the_surge_through_the_interface_is_the_2d_model_upstream_and_the_3d_mod
     gain = lambda dep: (np.sum(dep[-1][x < x_c]) - np.sum(dep[0][x < x_c])) * dx
     g_c, g_2, g_3 = gain(ds.depth.values), gain(flat.depth.values), gain(full.depth.values)
     assert g_2 < g_3 and g_c > 0.8 * g_2, (g_c, g_2, g_3)
-
-
-BORE = "data/cases/bore-reflected-coupled.toml"
-
-
-@pytest.fixture(scope="module")
-def bore_runs():
-    return _three_models(BORE)
-
-
-def test_a_bore_reflected_back_through_the_interface_is_the_full_3d_runs(bore_runs):
-    """A dam-break bore on a wet bed reflects from the closed end (x = 0.6 m, in the 3-D
-    reach) and runs back upstream through x_c = 0.2 m (from ~1.2 s), water crossing x_c
-    upstream behind it; width-integrated mass exact. The bore that reaches the end wall was
-    made by the 2-D reach: where its front runs through the 3-D reach and up the wall, the
-    coupled run's axis depth differs from the full run's by up to 1.2 d and 1.9 d (measured;
-    the width-averaged model's own: 0.8 d and 2.0 d), a front arriving a little earlier or
-    later. So at every output the bound is on the RMSE over the wet axis: within d/2 of the
-    full 3-D run (measured <= 0.37 d; the 2-D run's <= 0.39 d). Once the reflected bore has
-    passed x_c (t >= 1.2 s) the issue's bound holds pointwise on both sides: downstream of
-    x_c + 1.5 d within d of the full 3-D run (measured <= 0.7 d), upstream of x_c - 1.5 d
-    within d of the 2-D run (measured <= 0.7 d)."""
-    case, ds, full, flat = bore_runs
-    d, x_c = case.d, ds.attrs["interface_x_m"]
-    m0 = float(ds.total_mass[0])
-    np.testing.assert_allclose(ds.total_mass.values + ds.outflow_mass.values, m0, rtol=1e-6)
-    t, up_mass = ds.time.values, ds.interface_mass_upstream.values
-    assert up_mass[t < 1.1].max() < 0.05 * up_mass[-1] and up_mass[-1] > 0.1, up_mass  # crossed behind the bore
-    assert int(ds.backflow_particles[-1]) == 0
-    x = ds.x.values
-    up, down = x < x_c - 1.5 * d, x > x_c + 1.5 * d
-    for k in range(ds.sizes["time"]):
-        c, f, w = ds.depth.values[k], full.depth.values[k], flat.depth.values[k]
-        wet = (c > 0.5 * d) | (f > 0.5 * d)
-        assert np.sqrt(np.mean((c - f)[wet] ** 2)) < 0.5 * d, t[k]
-        if t[k] >= 1.2 - 1e-9:
-            assert np.max(np.abs(c - f)[down]) < d, t[k]
-            assert np.max(np.abs(c - w)[up]) < d, t[k]
 
 
 def test_a_pool_across_a_two_way_interface_stays_still():
