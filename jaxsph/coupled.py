@@ -439,7 +439,7 @@ def return_observables(cs: coupling.CoupledState, ret: collapse.Return, h, real2
     near = real2 & (x2 >= xr) & (x2 < xr + 3 * d) & (cs.phase == coupling.PLAIN)
     cnt = jnp.sum(near.astype(x2.dtype))
     u = jnp.sum(jnp.where(near, two.velocity[:, 0], 0.0)) / jnp.maximum(cnt, 1.0)
-    # whole: a full particle's mass (a nursery closed early makes a lighter one, collapse._start_particles)
+    # whole: a full particle's mass (a nursery closed early makes a lighter one; jaxsph.collapse)
     whole = real2 & (cs.phase == coupling.PLAIN) & (x2 >= xr) & (x2 < xr + ret.columns * d) & (
         two.mass >= (1.0 - 1e-4) * ret.rho0 * d * d)
     k = ret.band2
