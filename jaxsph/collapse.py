@@ -313,11 +313,10 @@ def _leave_three(cs, ret: Return):
     return _with(cs.replace(three=three), ret, rs)
 
 
-def _outside_cell(ret: Return, transit, sums):
-    """(L,) bool: the layer's water in transit has moved out of its cell, the d past the
-    line along x and its layer's height (with d/2 leeway) in z."""
+def _outside_cell(ret: Return, transit, mean):
+    """(L,) bool: the layer's water in transit (its mean x, z: ``mean[:, :2]``) has moved out
+    of its cell, the d past the line along x and its layer's height (with d/2 leeway) in z."""
     d = ret.d
-    mean = sums[:, :2] / jnp.where(transit > 0, transit, 1.0)[:, None]
     lo, hi = (ret.line, ret.line + d) if ret.side > 0 else (ret.line - d, ret.line)
     bottom = ret.bed(ret.line) + jnp.arange(ret.layers, dtype=mean.dtype) * d
     out = (mean[:, 0] < lo) | (mean[:, 0] > hi) | (mean[:, 1] < bottom - 0.5 * d) | (mean[:, 1] > bottom + 1.5 * d)
@@ -332,14 +331,14 @@ def _start_particles(cs, ret: Return):
     two, rs, phase = cs.two, state_of(cs, ret), cs.phase
     n2, L, d = two.capacity, ret.layers, ret.d
     transit, sums = rs.transit, rs.sums
+    mean = sums / jnp.where(transit > 0, transit, 1.0)[:, None]
     whole = transit >= ret.particle_mass * (1.0 - 1e-6)  # float32 sums of 3-D masses fall short by round-off
-    full = whole | _outside_cell(ret, transit, sums)
+    full = whole | _outside_cell(ret, transit, mean)
     free2 = ~two.active & (two.mass == 0)
     free_list = jnp.nonzero(free2, size=L, fill_value=n2)[0].astype(jnp.int32)
     rank = jnp.cumsum(full, dtype=jnp.int32) - 1
     slot = free_list[jnp.clip(rank, 0, L - 1)]
     ok = full & (slot < n2)
-    mean = sums / jnp.where(transit > 0, transit, 1.0)[:, None]
     old = rs.nursery
     done = jnp.where(ok, old, n2)
     # a whole particle's remainder below 1e-4 of a particle is round-off: the particle takes it
