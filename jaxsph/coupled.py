@@ -525,17 +525,21 @@ def _program(cs_):
         c = coupling.resize_three(c, min(cs_.max_capacity3, capacity), park, s3.model.rho0)
         return c, list3(c)
 
+    @jax.jit  # one program, not an eager dispatch (and compilation) per operation
+    def seeded(cs, h_over_d):
+        cs, _ = coupling.exchange(cs, iface)  # the initial window's images, the seeded band's ghosts
+        if back is not None:  # ... or the ghost nodes that show the 2-D set the seeded band's copies
+            cs, _ = collapse.exchange(cs, back, h_over_d * s3.model.d, 0.0)
+        return cs.replace(handed=jnp.zeros_like(cs.handed))  # the seeded water was not handed over: no flux
+
     def initial():
         nb2 = s2.builder.allocate(s2.initial.position if hint_of is None
                                   else jnp.asarray(_hint2(s2, hint_of, s2.domain), s2.dtype))
         cs = coupling.init_state(s2.initial, s3.initial, iface)
         for r in (ret, back):
-            if r is not None:
+            if r is not None:  # host side: the interface's slots
                 cs = collapse.attach(cs, r)
-        cs, _ = coupling.exchange(cs, iface)  # the initial window's images, the seeded band's ghosts
-        if back is not None:  # ... or the ghost nodes that show the 2-D set the seeded band's copies
-            cs, _ = collapse.exchange(cs, back, params.h_over_d * s3.model.d, 0.0)
-        cs = cs.replace(handed=jnp.zeros_like(cs.handed))  # the seeded water was not handed over: no flux
+        cs = seeded(cs, params.h_over_d)
         return cs, nb2, list3(cs)  # the first chunk sets the initial rates (stepping.scan_steps)
 
     start_carry = initial()
