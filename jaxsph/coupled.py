@@ -509,10 +509,10 @@ def _program(cs_):
     park = np.array([0.5 * (lo + hi) for lo, hi in zip(s3.domain.lower, s3.domain.upper)])
     park[-1] = s3.domain.upper[-1]
 
-    def list3(c, extra=0):
+    def list3(c, extra=0, replacing=None):
         hint = dense_block(c.three.capacity, iface, s3.domain, s3.model.d, case.max_fluid_height)
         return s3.builder.allocate(c.three.position, extra_capacity=extra, active=c.three.active,
-                                   sized_for=jnp.asarray(hint, s3.dtype))
+                                   sized_for=jnp.asarray(hint, s3.dtype), at_least=replacing)
 
     horizon = cs_.output_every * cs_.dt
     c_wave = celerity(case)
@@ -571,9 +571,9 @@ def _program(cs_):
             elif o2:  # where the list was built, its free slots spread as in _hint2
                 hint = np.where(np.asarray(c0.two.active)[:, None], np.asarray(b20.reference_position),
                                 _hint2(c0.two, hint_of, s2.domain))
-                b20 = s2.builder.allocate(jnp.asarray(hint, s2.dtype), extra_capacity=int(2 ** attempt))
-            if o3:
-                b30 = list3(c0, extra=int(2 ** (attempt + 1)))
+                b20 = s2.builder.allocate(jnp.asarray(hint, s2.dtype), extra_capacity=int(2 ** attempt), at_least=b20)
+            if o3:  # larger than the list that overflowed (sized by the same hint, it would be its size)
+                b30 = list3(c0, extra=int(2 ** (attempt + 1)), replacing=b30)
             return driver.Redo((c0, b20, b30))
         t_kept = step * cs_.dt
         for r, name in ((ret, "return interface"), (back, "coupling interface (3-D -> 2-D)")):

@@ -558,7 +558,7 @@ class CellListNeighbors(Builder):
     def _build_jit(self):
         return compiler.jit(self._build, static_argnums=(1, 2))
 
-    def allocate(self, position, extra_capacity: int = 0, *, active=None, sized_for=None, _at_least=None):
+    def allocate(self, position, extra_capacity: int = 0, *, active=None, sized_for=None, at_least=None):
         """Host side: size the candidate and pair buffers for ``position`` (N, D) with head-room.
 
         sized_for: (M, D) positions, M <= N, to size the buffers for instead (e.g. a dense
@@ -568,6 +568,10 @@ class CellListNeighbors(Builder):
         One build, with rows as long as the strips allow, is cut to the sized row width:
         each row's pairs are packed at its front, so this is the list a build at that width
         gives, for one compilation instead of two.
+
+        at_least: a list (of N slots) this one replaces after it overflowed: no buffer is
+        smaller than its, and its candidate buffer grows by an eighth of its size per unit of
+        ``extra_capacity`` (sized at the same positions again, it would be the same size).
         """
         position = jnp.asarray(position)
         n = position.shape[0]
@@ -584,12 +588,16 @@ class CellListNeighbors(Builder):
         # head-room, and per unit of extra_capacity an eighth more (a re-allocation sizes at the
         # list's reference positions, where the candidates fitted: it must grow by itself)
         cand = max(int(math.ceil(most * self.capacity_multiplier)) + int(extra_capacity) * max(-(-most // 8), 1), 1)
-        if _at_least is not None:  # a re-allocation: no buffer smaller than the one it replaces
-            cand = max(cand, int(_at_least.cell_list_capacity[0]) + int(extra_capacity))
+        if at_least is not None:  # a re-allocation: larger than the buffer it replaces
+            if at_least.reference_position.shape[0] != n:
+                raise ValueError(f"at_least: a list of {at_least.reference_position.shape[0]} slots for "
+                                 f"positions of {n}")
+            old = int(at_least.cell_list_capacity[0])
+            cand = max(cand, old + int(extra_capacity) * max(-(-old // 8), 1))
         cell_capacity = (cand,)
         if not self.rows:
             return self._allocate_pairs(position, act, sizing, sizing_active, cell_capacity, n * cand,
-                                        sized_for is not None, extra_capacity, _at_least)
+                                        sized_for is not None, extra_capacity, at_least)
         idx, _, over = self._build_jit(sizing, cell_capacity, (cand, 0), sizing_active)
         count = np.sum(np.asarray(idx[0, :n * cand]).reshape(n, cand) < n, 1)
         listed = int(count.sum())
@@ -597,8 +605,8 @@ class CellListNeighbors(Builder):
         width = max(int(math.ceil(ROW_WIDTH[self.dim] * mean)), 1)
         spill = (max(int(math.ceil(np.sum(np.maximum(count - width, 0)) * self.capacity_multiplier)),
                      int(math.ceil(SPILL[self.dim] * listed)), 1) << int(extra_capacity))
-        if _at_least is not None:
-            spill = max(spill, self._row_width(n, _at_least.cell_list_capacity, _at_least.max_occupancy)[1])
+        if at_least is not None:
+            spill = max(spill, self._row_width(n, at_least.cell_list_capacity, at_least.max_occupancy)[1])
         spill = min(spill, max(n * (cand - width), 1))  # never more than the candidates past the width
         if sized_for is not None:
             idx, _, over = self._build_jit(position, cell_capacity, (cand, 0), act)
@@ -647,7 +655,7 @@ class CellListNeighbors(Builder):
         than ``neighbors`` in any buffer; ``extra_capacity`` grows them (the driver doubles
         it per retry).
         """
-        return self.allocate(neighbors.reference_position, extra_capacity, _at_least=neighbors)
+        return self.allocate(neighbors.reference_position, extra_capacity, at_least=neighbors)
 
     def stackable(self, lists, active=None):
         """Host side: ``lists`` (one per member of a batch, :mod:`jaxsph.batch`) in buffers of

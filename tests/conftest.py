@@ -4,7 +4,8 @@ import tempfile
 # One persistent XLA compilation cache per test session, shared with the worker
 # processes that the parallel tests spawn (they inherit the environment): a worker
 # then loads the rollout its parent compiled instead of compiling it again.
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="jaxsph-test-xla-"))
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the parent's, in a worker
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="jaxsph-test-xla-")
 # every program, however quick to compile: jax-md alone compiles ~120 small ones on import,
 # and each worker, notebook kernel and subprocess of the suite would compile them again
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")

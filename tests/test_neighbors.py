@@ -84,6 +84,27 @@ def test_overflow_of_pair_or_cell_buffer_is_flagged_and_reallocation_fixes_it(la
     assert _pairs(again.idx, 400) == _within(crowded, 0.06, domain)
 
 
+@pytest.mark.parametrize("layout", ["rows", "pairs"])
+def test_a_list_that_replaces_an_overflowed_one_is_larger_where_sized_alike(layout):
+    """A list sized for the same positions as the one it replaces (a buffer sized on a hint,
+    whose flow then crowded it) grows its candidate buffer by an eighth of the old one per
+    unit of extra capacity and shrinks no buffer: without ``at_least`` it would come out the
+    very size that overflowed. A list of another slot count is refused."""
+    rng = np.random.default_rng(4)
+    domain = nb.Domain((0.0, 0.0), (1.0, 1.0), (False, False), "float64")
+    x = jnp.asarray(rng.uniform(0.3, 0.7, (400, 2)))
+    ours = nb.CellListNeighbors(domain, 0.05, 0.01, capacity_multiplier=1.0, layout=layout)
+    b = ours.allocate(x)
+    assert ours.allocate(x, 2).cell_list_capacity == ours.allocate(x, 2).cell_list_capacity
+    c = ours.allocate(x, 2, at_least=ours.allocate(x, 2))
+    old = int(ours.allocate(x, 2).cell_list_capacity[0])
+    assert int(c.cell_list_capacity[0]) == old + 2 * -(-old // 8)
+    assert int(c.max_occupancy) >= int(ours.allocate(x, 2).max_occupancy)
+    assert _pairs(c.idx, 400) == _pairs(b.idx, 400)
+    with pytest.raises(ValueError, match="at_least"):
+        ours.allocate(x[:300], at_least=b)
+
+
 def test_a_periodic_axis_too_short_for_three_cells_is_refused():
     domain = nb.Domain((0.0, 0.0), (0.1, 1.0), (True, False))
     with pytest.raises(ValueError, match="periodic axis 0"):
