@@ -251,3 +251,30 @@ def test_a_lake_at_rest_in_a_tapered_3d_channel_stays_at_rest_and_level():
     np.testing.assert_allclose(ds.gauge_depth.values, H, atol=0.5 * d)
     assert not bool(walls_mod.behind_wall(state.position, s.model.walls).any())
     assert float(ds.total_mass[-1]) == mass
+
+
+def test_a_dam_break_through_x_c_into_a_3d_taper_is_the_full_3d_run():
+    """The coupled model below x_c in a channel that widens by a linear taper (0.1 -> 0.3 m
+    over 0.4 m, 14 degrees each side; the oblique side walls are the 3-D set's): the
+    width-integrated mass is exact with its outflow (float32 sums of ~1e3 particles), every
+    3-D particle came through the interface, and the axis depth is the full 3-D run's within d
+    at every output, across x_c too (the issue's bound; measured to 1 s: max 0.79 d, RMSE
+    <= 0.30 d, `python benchmarks/coupled_vs_3d.py expansion-coupled --t-end 1.0 --set
+    'channel.width=[[-0.6, 0.1], [0.6, 0.1], [1.0, 0.3], [1.6, 0.3]]'`)."""
+    import warnings
+
+    from jaxsph import coupled
+    from helpers import assert_interface_matches_full_3d
+
+    raw = cases.load_case("expansion-coupled").raw
+    raw["channel"]["width"] = [[-0.6, 0.1], [0.6, 0.1], [1.0, 0.3], [1.6, 0.3]]
+    case = cases.case_from_dict(raw)  # to 0.8 s
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # supercritical at x_c: no one-way warning
+        ds = coupled.run_coupled(case)
+    full = jaxsph.run(case.with_overrides(dimensions=3))
+    m0 = float(ds.total_mass[0])
+    np.testing.assert_allclose(ds.total_mass.values + ds.outflow_mass.values, m0, rtol=1e-6)
+    np.testing.assert_allclose(ds.interface_mass.values, ds.mass_3d.values + ds.outflow_mass.values, rtol=1e-6)
+    assert float(ds.front_x[-1]) > 1.0, float(ds.front_x[-1])  # the front went through the taper
+    assert_interface_matches_full_3d(ds, full, ds.attrs["interface_x_m"], case.d, min_passed=3)
