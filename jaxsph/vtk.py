@@ -9,6 +9,10 @@ box-kernel form of Eqs. 10-11, sum m / rho0 over the active particles in its d-w
 (d x d in 3-D) divided by the column's width(s); a visual aid (the Dataset's ``depth`` is the
 cubic-kernel one).
 
+A case with obstacles also gets ``NAME_obstacles.vtp``: each obstacle's faces as quadrilaterals
+(a 2-D obstacle, a rectangle of the x-z plane, as one at y = 0), with cell data ``obstacle`` (its
+index in the case's list); the collection shows it beside the particles at every time (part 1).
+
 Binary data are inline base64 with UInt64 headers, header and data encoded separately (VTK XML
 "binary" format); every file is
 written atomically (a temporary file renamed into place).
@@ -59,9 +63,45 @@ def polydata(points: np.ndarray, point_data: dict) -> str:
             '</Piece></PolyData></VTKFile>\n')
 
 
-def collection(entries) -> str:
-    """A ParaView collection (.pvd) of (time s, file name) entries."""
-    rows = "".join(f'<DataSet timestep="{t:.9g}" group="" part="0" file="{f}"/>' for t, f in entries)
+# the faces of a box by its corners (bit 0: x, 1: y, 2: z at the upper end), each counter-clockwise seen from outside
+_BOX_FACES = ((0, 4, 6, 2), (1, 3, 7, 5), (0, 1, 5, 4), (2, 6, 7, 3), (0, 2, 3, 1), (4, 5, 7, 6))
+
+
+def obstacle_polydata(obstacles, dim: int) -> str:
+    """A VTK XML PolyData document of the case's ``obstacles`` (its [[obstacles]] tables: x, z
+    ranges (m), and y in 3-D) as quadrilateral faces: six per box in 3-D, the rectangle at
+    y = 0 in 2-D; cell data ``obstacle``, the obstacle's index."""
+    points, polys, owner = [], [], []
+    for k, ob in enumerate(obstacles):
+        (x0, x1), (z0, z1) = ob["x"], ob["z"]
+        base = len(points)
+        if dim == 3:
+            (y0, y1) = ob["y"]
+            points += [(x, y, z) for z in (z0, z1) for y in (y0, y1) for x in (x0, x1)]
+            polys += [tuple(base + c for c in face) for face in _BOX_FACES]
+            owner += [k] * len(_BOX_FACES)
+        else:
+            points += [(x0, 0.0, z0), (x1, 0.0, z0), (x1, 0.0, z1), (x0, 0.0, z1)]
+            polys.append((base, base + 1, base + 2, base + 3))
+            owner.append(k)
+    pts = np.asarray(points, np.float32).reshape(-1, 3)
+    conn = np.asarray(polys, np.int64).reshape(-1)
+    offsets = 4 * np.arange(1, len(polys) + 1, dtype=np.int64)
+    return ('<?xml version="1.0"?>\n'
+            '<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" header_type="UInt64">'
+            f'<PolyData><Piece NumberOfPoints="{len(pts)}" NumberOfVerts="0" NumberOfLines="0" '
+            f'NumberOfStrips="0" NumberOfPolys="{len(polys)}">'
+            f'<CellData>{_array("obstacle", np.asarray(owner, np.int32))}</CellData>'
+            f'<Points>{_array("Points", pts, 3)}</Points>'
+            f'<Polys>{_array("connectivity", conn)}{_array("offsets", offsets)}</Polys>'
+            '</Piece></PolyData></VTKFile>\n')
+
+
+def collection(entries, static=()) -> str:
+    """A ParaView collection (.pvd) of (time s, file name) entries; each file of ``static``
+    is shown beside them at every time (as parts 1, 2, ...)."""
+    rows = "".join(f'<DataSet timestep="{t:.9g}" group="" part="{p}" file="{f}"/>'
+                   for t, f0 in entries for p, f in enumerate((f0, *static)))
     return ('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">'
             f'<Collection>{rows}</Collection></VTKFile>\n')
 
@@ -88,7 +128,8 @@ def write_snapshots(ds: xr.Dataset, folder, *, name: str | None = None) -> Path:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     name = name or str(ds.attrs.get("case", "particles"))
-    physics = tomllib.loads(ds.attrs["case_toml"]).get("physics", {}) if "case_toml" in ds.attrs else {}
+    case_raw = tomllib.loads(ds.attrs["case_toml"]) if "case_toml" in ds.attrs else {}
+    physics = case_raw.get("physics", {})
     gamma = float(physics.get("gamma", 7.0))
     rho0, c_s, d = ds.attrs["rho0_kg_m3"], ds.attrs["sound_speed_m_s"], ds.attrs["particle_size_m"]
     dim = int(ds.sizes["component"])
@@ -127,6 +168,10 @@ def write_snapshots(ds: xr.Dataset, folder, *, name: str | None = None) -> Path:
         fname = f"{name}_{k:04d}.vtp"
         write_text(folder / fname, polydata(pts, data))
         entries.append((float(ds.time.values[k]), fname))
+    static = []
+    if case_raw.get("obstacles"):
+        static.append(f"{name}_obstacles.vtp")
+        write_text(folder / static[-1], obstacle_polydata(case_raw["obstacles"], dim))
     pvd = folder / f"{name}.pvd"
-    write_text(pvd, collection(entries))
+    write_text(pvd, collection(entries, static))
     return pvd

@@ -66,3 +66,52 @@ def test_column_depth_is_the_box_kernel_sum_in_3d():
     np.testing.assert_allclose(vtk.column_depth(pos, mass, active, d=d, rho0=rho0), [0.3, 0.3, 0.3, 0.1])
     active[1] = False
     np.testing.assert_allclose(vtk.column_depth(pos, mass, active, d=d, rho0=rho0), [0.2, 0, 0.2, 0.1])
+
+
+def test_obstacles_are_written_as_outward_faces_beside_the_particles(tmp_path):
+    """A result of a case with obstacles: NAME_obstacles.vtp holds each box's six faces
+    (quadrilaterals of its corners, normals outward, the obstacle's index as cell data) and
+    the collection shows it at every time beside the particles; in 2-D one rectangle at y = 0."""
+    boxes = [{"name": "a", "x": [1.0, 2.0], "y": [-0.5, 0.5], "z": [0.0, 0.25]},
+             {"name": "b", "x": [3.0, 3.5], "y": [0.0, 0.2], "z": [0.1, 0.3]}]
+    n, arrays = _read_vtp_text(vtk.obstacle_polydata(boxes, 3), tmp_path)
+    assert n == 16
+    pts, quads = arrays["Points"], arrays["connectivity"].reshape(-1, 4)
+    assert arrays["offsets"].tolist() == list(range(4, 4 * 12 + 1, 4))
+    assert arrays["obstacle"].tolist() == [0] * 6 + [1] * 6
+    for k, ob in enumerate(boxes):
+        lo, hi = np.array([ob[a][0] for a in "xyz"]), np.array([ob[a][1] for a in "xyz"])
+        faces = pts[quads[6 * k:6 * k + 6]]  # (6, 4, 3)
+        np.testing.assert_allclose(pts[8 * k:8 * k + 8].min(0), lo, rtol=1e-6)
+        np.testing.assert_allclose(pts[8 * k:8 * k + 8].max(0), hi, rtol=1e-6)
+        centre = 0.5 * (lo + hi)
+        normal = np.cross(faces[:, 1] - faces[:, 0], faces[:, 2] - faces[:, 1])
+        outward = np.einsum("fi,fi->f", normal, faces.mean(1) - centre)
+        assert np.all(outward > 0)
+        assert sorted(np.argmax(np.abs(normal), 1).tolist()) == [0, 0, 1, 1, 2, 2]  # one face per side
+    n2, a2 = _read_vtp_text(vtk.obstacle_polydata([{"x": [1.0, 2.0], "z": [0.0, 0.25]}], 2), tmp_path)
+    assert n2 == 4 and np.all(a2["Points"][:, 1] == 0)
+    assert sorted(map(tuple, a2["Points"][:, [0, 2]].tolist())) == [(1, 0), (1, 0.25), (2, 0), (2, 0.25)]
+    # through write_snapshots: a result whose case has them
+    import xarray as xr
+    case_toml = ('name = "c"\n[physics]\ngamma = 7.0\n[[obstacles]]\nname = "a"\nx = [1.0, 2.0]\n'
+                 'z = [0.0, 0.25]\n')
+    ds = xr.Dataset({"particle_position": (("time", "particle", "component"), np.zeros((2, 3, 2))),
+                     "particle_velocity": (("time", "particle", "component"), np.zeros((2, 3, 2))),
+                     "particle_density": (("time", "particle"), np.full((2, 3), 1000.0)),
+                     "particle_active": (("time", "particle"), np.ones((2, 3), np.int8))},
+                    coords={"time": [0.0, 0.5]},
+                    attrs={"case": "c", "case_toml": case_toml, "rho0_kg_m3": 1000.0, "sound_speed_m_s": 10.0,
+                           "particle_size_m": 0.1})
+    pvd = vtk.write_snapshots(ds, tmp_path / "v")
+    rows = ET.parse(pvd).getroot().findall("Collection/DataSet")
+    assert [(float(r.get("timestep")), r.get("part"), r.get("file")) for r in rows] == [
+        (0.0, "0", "c_0000.vtp"), (0.0, "1", "c_obstacles.vtp"), (0.5, "0", "c_0001.vtp"),
+        (0.5, "1", "c_obstacles.vtp")]
+    assert _read_vtp(tmp_path / "v" / "c_obstacles.vtp")[0] == 4
+
+
+def _read_vtp_text(text, tmp_path):
+    path = tmp_path / "doc.vtp"
+    path.write_text(text)
+    return _read_vtp(path)
