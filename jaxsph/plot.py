@@ -76,10 +76,28 @@ def reference_of(results) -> references.Reference | None:
     return None
 
 
+def datum_spans(ds: xr.Dataset) -> list:
+    """(x0, x1, what) of each stretch of the axis where the first result's depth is measured
+    from something else than the bed (its ``datum``: the top of an obstacle), x in m."""
+    if "datum" not in ds.coords:
+        return []
+    x, what = ds.x.values, [str(w) for w in ds.datum.values]
+    spans, k = [], 0
+    while k < len(x):
+        j = k
+        while j + 1 < len(x) and what[j + 1] == what[k]:
+            j += 1
+        if what[k] != "bed":
+            spans.append((float(x[k]), float(x[j]), what[k]))
+        k = j + 1
+    return spans
+
+
 def profiles(results, observations=(), times=None, reference=None):
     """Axis depth against x, one panel per time; observations within half an output
     interval of the time as markers; an analytic ``reference`` (:class:`references.Reference`)
-    at the first result's output time, its RMSE against that result in the title."""
+    at the first result's output time, its RMSE against that result in the title; where the
+    depth is measured from an obstacle's top, the stretch shaded and named."""
     times = default_times(results, observations) if times is None else list(times)
     if not times:
         raise PlotError("no output time after t = 0 to plot a profile at")
@@ -103,6 +121,8 @@ def profiles(results, observations=(), times=None, reference=None):
             if m.any():
                 ax.errorbar(obs.x[m], obs.value[m], yerr=_sigma(obs, m), fmt="o", ms=3, color="k",
                             label=f"observed ({_name(obs)})")
+        for x0, x1, what in datum_spans(results[0]):
+            ax.axvspan(x0, x1, color="0.85", zorder=0, label=f"depth from the {what}")
         ax.set_title(title, fontsize="medium")
         ax.set_xlabel("x along the channel axis (m)")
         ax.set_ylabel("depth (m)")

@@ -153,3 +153,23 @@ def test_a_fit_is_drawn_as_observed_against_fitted(tmp_path):
     path = io.write_netcdf(fit, tmp_path / "fit.nc")
     assert cli.main(["plot", str(path), "--out", str(tmp_path / "f")]) == 0
     assert sorted(p.name for p in (tmp_path / "f").iterdir()) == ["fit_history.png", "fit_series.png"]
+
+
+def test_a_profile_over_an_obstacle_shades_where_depth_is_measured_from_its_top():
+    """The profile's x where the result's ``datum`` is an obstacle's top (depth from there,
+    not from the bed) is one shaded, named stretch per obstacle; a result without obstacles
+    has none."""
+    import xarray as xr
+
+    x = np.linspace(0.0, 1.0, 11)
+    datum = ["bed"] * 11
+    datum[4:7] = ["top of obstacle box"] * 3
+    ds = xr.Dataset({"depth": (("time", "x"), np.full((2, 11), 0.1))},
+                    coords={"time": [0.0, 0.5], "x": x, "datum": ("x", np.asarray(datum, dtype=object))},
+                    attrs={"model": "sph", "dimensions": 3, "case": "c"})
+    ((x0, x1, what),) = plot.datum_spans(ds)
+    assert (x0, x1, what) == (x[4], x[6], "top of obstacle box")
+    fig = plot.profiles([ds], times=[0.5])
+    labels = [h.get_label() for h in fig.axes[0].patches]
+    assert labels == ["depth from the top of obstacle box"]
+    assert plot.datum_spans(ds.drop_vars("datum")) == []
