@@ -27,12 +27,37 @@ import functools
 import itertools
 import math
 
+import importlib
+import importlib.util
+import sys
+import types
+
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax_md import partition, space
 
 from . import collective, compiler
+
+
+def _jax_md(*names):
+    """jax-md's modules ``names`` (e.g. partition, space). Where the process has not imported
+    jax-md yet, they are imported without the package's ``__init__``, which imports all of
+    jax-md (rigid bodies, energies, neural networks: ~6 s and ~120 small compilations) for
+    the two modules used here; a later ``import jax_md`` runs the package as usual and finds
+    these modules already loaded."""
+    if "jax_md" in sys.modules:
+        return [importlib.import_module(f"jax_md.{n}") for n in names]
+    spec = importlib.util.find_spec("jax_md")
+    stub = types.ModuleType("jax_md")
+    stub.__path__, stub.__spec__ = list(spec.submodule_search_locations), spec
+    sys.modules["jax_md"] = stub
+    try:
+        return [importlib.import_module(f"jax_md.{n}") for n in names]
+    finally:
+        del sys.modules["jax_md"]
+
+
+partition, space = _jax_md("partition", "space")
 
 
 @dataclasses.dataclass(frozen=True)
