@@ -24,11 +24,10 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import itertools
-import math
-
 import importlib
 import importlib.util
+import itertools
+import math
 import sys
 import types
 
