@@ -20,7 +20,7 @@ from pathlib import Path
 
 ENV = "JAXSPH_CACHE_DIR"
 MAX_BYTES = 2 * 1024**3
-MIN_COMPILE_S = 0.0  # every program: jax-md alone compiles ~120 small ones on import (~3 s together)
+MIN_COMPILE_S = 0.0  # every program: a run's set-up compiles hundreds of small ones, quick each, seconds together
 
 
 def default_dir() -> Path:

@@ -6,7 +6,7 @@ import tempfile
 # then loads the rollout its parent compiled instead of compiling it again.
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the parent's, in a worker
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="jaxsph-test-xla-")
-# every program, however quick to compile: jax-md alone compiles ~120 small ones on import,
+# every program, however quick to compile: a run's set-up compiles hundreds of small ones,
 # and each worker, notebook kernel and subprocess of the suite would compile them again
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
