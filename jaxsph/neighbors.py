@@ -611,13 +611,14 @@ class CellListNeighbors(Builder):
         most = int(self._most_candidates_jit(sizing, sizing_active))
         # head-room, and per unit of extra_capacity an eighth more (a re-allocation sizes at the
         # list's reference positions, where the candidates fitted: it must grow by itself)
-        cand = max(int(math.ceil(most * self.capacity_multiplier)) + int(extra_capacity) * max(-(-most // 8), 1), 1)
+        grow = lambda n: int(extra_capacity) * max(-(-n // 8), 1)  # an eighth of n per unit of extra capacity
+        cand = max(int(math.ceil(most * self.capacity_multiplier)) + grow(most), 1)
         if at_least is not None:  # a re-allocation: larger than the buffer it replaces
             if at_least.reference_position.shape[0] != n:
                 raise ValueError(f"at_least: a list of {at_least.reference_position.shape[0]} slots for "
                                  f"positions of {n}")
             old = int(at_least.cell_list_capacity[0])
-            cand = max(cand, old + int(extra_capacity) * max(-(-old // 8), 1))
+            cand = max(cand, old + grow(old))
         cell_capacity = (cand,)
         if not self.rows:
             return self._allocate_pairs(position, act, sizing, sizing_active, cell_capacity, n * cand,

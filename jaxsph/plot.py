@@ -12,6 +12,8 @@ carries its quantity and unit.
 """
 from __future__ import annotations
 
+import itertools
+
 import os
 from pathlib import Path
 
@@ -81,15 +83,11 @@ def datum_spans(ds: xr.Dataset) -> list:
     from something else than the bed (its ``datum``: the top of an obstacle), x in m."""
     if "datum" not in ds.coords:
         return []
-    x, what = ds.x.values, [str(w) for w in ds.datum.values]
-    spans, k = [], 0
-    while k < len(x):
-        j = k
-        while j + 1 < len(x) and what[j + 1] == what[k]:
-            j += 1
-        if what[k] != "bed":
-            spans.append((float(x[k]), float(x[j]), what[k]))
-        k = j + 1
+    x, spans = ds.x.values, []
+    for what, run in itertools.groupby(range(len(x)), key=lambda k: str(ds.datum.values[k])):
+        run = list(run)
+        if what != "bed":
+            spans.append((float(x[run[0]]), float(x[run[-1]]), what))
     return spans
 
 

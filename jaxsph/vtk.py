@@ -53,13 +53,20 @@ def polydata(points: np.ndarray, point_data: dict) -> str:
     n = points.shape[0]
     arrays = "".join(_array(k, v, v.shape[1] if v.ndim == 2 else 1) for k, v in point_data.items())
     conn = np.arange(n, dtype=np.int64)
+    return _document(points, f"<PointData>{arrays}</PointData>", "Verts", conn, conn + 1)
+
+
+def _document(points, data: str, cells: str, connectivity, offsets) -> str:
+    """A VTK XML PolyData document: ``points`` (N, 3), its ``data`` element (point or cell
+    data), and cells of one kind (``cells``: "Verts" or "Polys") by connectivity and offsets."""
+    count = {"Verts": 0, "Polys": 0}
+    count[cells] = len(offsets)
     return ('<?xml version="1.0"?>\n'
             '<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" header_type="UInt64">'
-            f'<PolyData><Piece NumberOfPoints="{n}" NumberOfVerts="{n}" NumberOfLines="0" '
-            'NumberOfStrips="0" NumberOfPolys="0">'
-            f'<PointData>{arrays}</PointData>'
-            f'<Points>{_array("Points", np.asarray(points, np.float32), 3)}</Points>'
-            f'<Verts>{_array("connectivity", conn)}{_array("offsets", conn + 1)}</Verts>'
+            f'<PolyData><Piece NumberOfPoints="{len(points)}" NumberOfVerts="{count["Verts"]}" NumberOfLines="0" '
+            f'NumberOfStrips="0" NumberOfPolys="{count["Polys"]}">'
+            f'{data}<Points>{_array("Points", np.asarray(points, np.float32).reshape(-1, 3), 3)}</Points>'
+            f'<{cells}>{_array("connectivity", connectivity)}{_array("offsets", offsets)}</{cells}>'
             '</Piece></PolyData></VTKFile>\n')
 
 
@@ -84,17 +91,8 @@ def obstacle_polydata(obstacles, dim: int) -> str:
             points += [(x0, 0.0, z0), (x1, 0.0, z0), (x1, 0.0, z1), (x0, 0.0, z1)]
             polys.append((base, base + 1, base + 2, base + 3))
             owner.append(k)
-    pts = np.asarray(points, np.float32).reshape(-1, 3)
-    conn = np.asarray(polys, np.int64).reshape(-1)
-    offsets = 4 * np.arange(1, len(polys) + 1, dtype=np.int64)
-    return ('<?xml version="1.0"?>\n'
-            '<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" header_type="UInt64">'
-            f'<PolyData><Piece NumberOfPoints="{len(pts)}" NumberOfVerts="0" NumberOfLines="0" '
-            f'NumberOfStrips="0" NumberOfPolys="{len(polys)}">'
-            f'<CellData>{_array("obstacle", np.asarray(owner, np.int32))}</CellData>'
-            f'<Points>{_array("Points", pts, 3)}</Points>'
-            f'<Polys>{_array("connectivity", conn)}{_array("offsets", offsets)}</Polys>'
-            '</Piece></PolyData></VTKFile>\n')
+    return _document(points, f'<CellData>{_array("obstacle", np.asarray(owner, np.int32))}</CellData>', "Polys",
+                     np.asarray(polys, np.int64).reshape(-1), 4 * np.arange(1, len(polys) + 1, dtype=np.int64))
 
 
 def collection(entries, static=()) -> str:
