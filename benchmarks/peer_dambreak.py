@@ -42,7 +42,7 @@ class _Ours:
     compilations or the overflowed attempts)."""
 
     def __init__(self, precision, column=(2.0, 1.0), case_file=HERE / "peer" / "colagrossi_db2d.toml", dt=3e-4,
-                 d=None, skin=None, chunk=100, layout=None):
+                 d=None, skin=None, chunk=100, layout=None, trigger=None):
         import jax
 
         from jaxsph import cases, driver, simulate
@@ -56,6 +56,8 @@ class _Ours:
             raw.setdefault("neighbors", {})["skin"] = skin
         if layout is not None:
             raw.setdefault("neighbors", {})["layout"] = layout
+        if trigger is not None:
+            raw.setdefault("neighbors", {})["trigger"] = trigger
         if case.dimensions == 2 and column is not None:
             raw["fluid"][0]["x"] = [0.0, column[0]]
             raw["fluid"][0]["z"] = [0.0, column[1]]

@@ -217,6 +217,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "capacity_multiplier": (_number(1.0, 10.0), 1.25),
         "builder": (_choice("cells", "jax-md"), "cells"),
         "layout": (_choice("auto", "rows", "pairs"), "auto"),  # the cell builder's (neighbors.choose_layout)
+        "trigger": (_choice("local", "global"), "local"),  # the cell builder's rebuild trigger
     },
 }
 # Verlet skin in units of h, by dimension: the fastest measured (benchmarks/RESULTS.md, "Skin"):

@@ -182,6 +182,8 @@ class JaxMDNeighbors(Builder):
 ROW_WIDTH = {2: 1.25, 3: 1.3}
 SPILL = {2: 0.03, 3: 0.1}
 LAYOUTS = ("rows", "pairs")
+TRIGGERS = ("local", "global")
+"""The rebuild triggers of :class:`CellListNeighbors` (its ``trigger``)."""
 # pairs per row of a lattice from which rows are faster (measured: 5.8 none; 13.6, and 14.7 in 3-D: 1.1-1.2x)
 ROWS_FROM = 8.0
 
@@ -316,6 +318,88 @@ def _cell_order(cid, n_cells: int):
     return jnp.argsort(cid, stable=True).astype(jnp.int32)
 
 
+def check_grid(domain: Domain, cutoff: float, n: int):
+    """The cells of :func:`local_displacement_bound` for ``n`` slots: (cells per axis, cell size
+    per axis (m)), each cell a little wider than ``cutoff`` (by more than the round-off of a
+    position's cell), so that two particles closer than cutoff are in the same or adjacent
+    cells; wider where a cutoff-sized grid would have more than 4 cells per slot (a long
+    channel), which keeps the bound valid and its grid small."""
+    size = np.asarray(domain.size, float)
+    width = max(1.001 * float(cutoff), float(np.prod(size) / (4.0 * max(n, 1))) ** (1.0 / size.size))
+    grid = np.maximum(np.floor(size / width).astype(int), 1)
+    return tuple(int(g) for g in grid), tuple(float(c) for c in size / grid)
+
+
+def local_displacement_bound(position, u, active, domain: Domain, cutoff: float):
+    """A bound (m) on |u_i - u_j| over every pair of active particles now closer than ``cutoff``:
+    position (N, D) now, u (N, D) displacements since the list's build (minimum image),
+    active (N,) bool or None (all).
+
+    The particles are binned by their position now into cells at least ``cutoff`` wide
+    (:func:`check_grid`), so such a pair is in one cell or in two adjacent ones. With a
+    cell's mean displacement as the common shift (any shift changes no distance),
+    |u_i - u_j| <= |u_i - U_c| + |U_c - U_c'| + |u_j - U_c'| for i in cell c and j in c'
+    (c' = c or a neighbour): the bound is the largest over occupied cells of the two largest
+    deviations in a cell, and over adjacent occupied cells of their largest deviations plus
+    the difference of their means. Where the flow moves as a whole *locally* (a front, a jet,
+    a sloshing tank) the deviations stay small although the displacements are large, so the
+    bound is far below the global one of :meth:`CellListNeighbors.needs_rebuild`.
+    """
+    n, dim = position.shape
+    grid, cell = check_grid(domain, cutoff, n)
+    n_cells = math.prod(grid)
+    lo = jnp.asarray(domain.lower, position.dtype)
+    c = jnp.floor((position - lo) / jnp.asarray(cell, position.dtype)).astype(jnp.int32)
+    gmax = jnp.asarray(grid, jnp.int32)
+    per = jnp.asarray(domain.periodic)
+    c = jnp.where(per, jnp.mod(c, gmax), jnp.clip(c, 0, gmax - 1))  # clipping keeps neighbours adjacent
+    cid = c[:, 0]
+    for a in range(1, dim):
+        cid = cid * grid[a] + c[:, a]
+    act = jnp.ones((n,), bool) if active is None else active
+    cid = jnp.where(act, cid, n_cells)  # inactive slots: one sentinel cell, left out
+    sums = jax.ops.segment_sum(jnp.concatenate([jnp.ones((n, 1), u.dtype), u], 1), cid, n_cells + 1)[:n_cells]
+    count, mean = sums[:, 0], sums[:, 1:] / jnp.maximum(sums[:, :1], 1)
+    own = jnp.minimum(cid, n_cells - 1)
+    dev = jnp.where(act, jnp.sqrt(jnp.sum((u - mean[own]) ** 2, -1)), -jnp.inf)
+    top = jax.ops.segment_max(dev, cid, n_cells + 1)[:n_cells]
+    at_top = act & (dev >= top[own])
+    # the second largest and, in the same scatter, whether the largest is tied (two slots at it:
+    # the largest and the smallest index at it differ): one scatter, not two
+    slot = jnp.arange(n, dtype=u.dtype)
+    rest = jax.ops.segment_max(jnp.stack([jnp.where(at_top, -jnp.inf, dev), jnp.where(at_top, slot, -1.0),
+                                          jnp.where(at_top, -slot, -float(n))], 1), cid, n_cells + 1)[:n_cells]
+    second = jnp.where(rest[:, 1] > -rest[:, 2], top, rest[:, 0])
+    if n > 2 ** jnp.finfo(u.dtype).nmant:  # slot numbers not exact in this dtype: the largest twice
+        second = top
+    occupied = count > 0
+    top = jnp.where(occupied, top, -jnp.inf)
+    bound = jnp.max(jnp.where(occupied, top + jnp.maximum(second, 0.0), -jnp.inf))
+    top_g, mean_g = top.reshape(grid), mean.reshape(grid + (dim,))
+
+    def shifted(a, offset, fill):
+        """``a`` on the grid, entry c holding a[c + offset] (``fill`` past a bounded face)."""
+        for ax, o in enumerate(offset):
+            if o == 0:
+                continue
+            if domain.periodic[ax]:
+                a = jnp.roll(a, -o, ax)
+            else:
+                pad = [(0, 0)] * a.ndim
+                pad[ax] = (0, 1) if o > 0 else (1, 0)
+                a = jax.lax.slice_in_dim(jnp.pad(a, pad, constant_values=fill), 1 if o > 0 else 0,
+                                         (1 if o > 0 else 0) + grid[ax], axis=ax)
+        return a
+
+    # each unordered pair of adjacent cells once: offsets whose first non-zero component is +1
+    for offset in itertools.product((-1, 0, 1), repeat=dim):
+        if next((o for o in offset if o != 0), 0) <= 0:
+            continue
+        gap = jnp.sqrt(jnp.sum((mean_g - shifted(mean_g, offset, 0.0)) ** 2, -1))
+        bound = jnp.maximum(bound, jnp.max(top_g + shifted(top_g, offset, -jnp.inf) + gap))
+    return bound
+
+
 @dataclasses.dataclass(frozen=True)
 class CellListNeighbors(Builder):
     """Cell-list builder of our own, pure JAX (jit, GPU), returning jax-md's
@@ -351,9 +435,16 @@ class CellListNeighbors(Builder):
     no pair distance changed by more than skin. A pair distance changes by at most
     |u_i - c| + |u_j - c| for displacements u since the build and *any* common
     shift c (a uniform translation changes no distance), so the list is rebuilt when
-    the two largest |u_k - c| sum above the skin, c the mean displacement. That is
-    safe and, in a flow that moves as a whole, rebuilds far less often than jax-md's
-    "any particle moved more than skin / 2".
+    the two largest |u_k - c| sum above the skin, c the mean displacement -- and only
+    where also the local bound (:func:`local_displacement_bound`: the same argument per
+    cell of the particles' positions now, each cell's mean displacement as its shift)
+    exceeds it. Both are safe; the first rebuilds far less often than jax-md's "any
+    particle moved more than skin / 2" in a flow that moves as a whole, the second in a
+    developed flow whose parts move as wholes (a front, a jet, a sloshing tank), where
+    it is evaluated only on the steps the first fires.
+
+    trigger: "local" (the two bounds above) or "global" (the first alone: fewer operations per
+    step, more rebuilds; the lists, and so the runs, of the trigger before the local bound).
 
     cutoff: interaction radius (m). skin: Verlet skin (m). capacity_multiplier:
     head-room of the rows and candidate buffers at allocation. z_slices, x_slices: cells
@@ -370,10 +461,13 @@ class CellListNeighbors(Builder):
     x_slices: int | None = None
     layout: str = "rows"
     batch_axis: str | None = None
+    trigger: str = "local"
 
     def __post_init__(self):
         if self.layout not in LAYOUTS:
             raise ValueError(f"neighbour layout {self.layout!r}: accepted {', '.join(LAYOUTS)}")
+        if self.trigger not in TRIGGERS:
+            raise ValueError(f"neighbour trigger {self.trigger!r}: accepted {', '.join(TRIGGERS)}")
         if self.x_slices is None:
             object.__setattr__(self, "x_slices", 4 if self.rows else 1)
         size = self.domain.size
@@ -710,15 +804,26 @@ class CellListNeighbors(Builder):
     def _rebuild_jit(self):
         return compiler.jit(self.rebuild)
 
-    def needs_rebuild(self, position, neighbors):
+    def needs_rebuild(self, position, neighbors, active=None):
+        """Jittable: whether a pair outside the list may have come within cutoff (class
+        docstring, "Rebuild trigger"); the same for every member of a batch. ``active``
+        (N,) bool: the slots the list lists (None: all)."""
         u = self._min_image(position - neighbors.reference_position)
-        u = u - jnp.mean(u, 0)
-        moved = jnp.sqrt(jnp.sum(u * u, -1))
+        w = u - jnp.mean(u, 0)
+        moved = jnp.sqrt(jnp.sum(w * w, -1))
         # the two largest by two reductions: lax.top_k is a sort on XLA:CPU, ~50x slower here
         k = jnp.argmax(moved)
         second = jnp.max(jnp.where(jnp.arange(moved.shape[0]) == k, -jnp.inf, moved)) if moved.shape[0] > 1 \
             else moved[k]
-        return moved[k] + second > self.skin
+        globally = moved[k] + second > self.skin
+        if self.trigger == "global":
+            return collective.any_member(globally, self.batch_axis)
+        # only where the global bound fires, the local one (a few scatters): valid too, and
+        # much tighter in a developed flow, it saves most of those rebuilds
+        locally = lambda: collective.any_member(
+            globally & (local_displacement_bound(position, u, active, self.domain, self.cutoff) > self.skin),
+            self.batch_axis)
+        return jax.lax.cond(collective.any_member(globally, self.batch_axis), locally, lambda: jnp.asarray(False))
 
     def rebuild(self, position, neighbors, active=None):
         cap = neighbors.cell_list_capacity
@@ -758,7 +863,7 @@ class CellListNeighbors(Builder):
         ``active`` (N,) bool: list only pairs of active slots (None: all)."""
         if active is None:
             active = jnp.ones(position.shape[:1], bool)
-        rebuild = collective.any_member(self.needs_rebuild(position, neighbors), self.batch_axis)
+        rebuild = self.needs_rebuild(position, neighbors, active)
         return jax.lax.cond(rebuild, self.rebuild,
                             lambda x, nb, act: nb, position, neighbors, active)
 

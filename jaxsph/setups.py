@@ -187,8 +187,9 @@ def _setup(case, params, *, h_over_d_max, builder_factory, dt, channel, capacity
         layout = case.neighbors.get("layout", "auto")
         if layout == "auto":
             layout = nb_mod.choose_layout(dim, d, model.cutoff, case.neighbors["skin"] * hd_max * d)
+        trigger = case.neighbors.get("trigger", "local")
         factory = builder_factory or (lambda dom, cutoff, skin: nb_mod.CellListNeighbors(
-            dom, cutoff, skin, mult, layout=layout))
+            dom, cutoff, skin, mult, layout=layout, trigger=trigger))
     builder = factory(domain, model.cutoff, case.neighbors["skin"] * hd_max * d)
     state = ParticleState(
         position=jnp.asarray(pos, dtype), velocity=jnp.asarray(vel, dtype), density=jnp.asarray(rho, dtype),

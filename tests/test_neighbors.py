@@ -1,4 +1,6 @@
 """Our cell-list builder against jax-md's: the same pairs, a safe trigger, overflow flagged."""
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -56,17 +58,98 @@ def test_trigger_ignores_a_uniform_shift_and_keeps_every_pair_within_the_cutoff(
     x = jnp.asarray(rng.uniform(0.2, 0.8, (n, 2)))
     ours = nb.CellListNeighbors(domain, cutoff, skin)
     b = ours.allocate(x)
+    needs_rebuild = jax.jit(ours.needs_rebuild)
     shifted = x + jnp.array([0.1, -0.05])  # 10 skins: jax-md would rebuild
-    assert not bool(ours.needs_rebuild(shifted, b))
+    assert not bool(needs_rebuild(shifted, b))
     # random moves below the trigger: the old list must still hold every pair within the cutoff
     for k in range(20):
         u = jnp.asarray(rng.normal(0.0, 1.0, x.shape))
         u = u / jnp.max(jnp.linalg.norm(u, axis=-1)) * (0.49 * skin)  # |u_k| < skin / 2: top-2 sum < skin
         moved = shifted + u
-        assert not bool(ours.needs_rebuild(moved, b))
+        assert not bool(needs_rebuild(moved, b))
         assert _within(moved, cutoff, domain) <= _pairs(b.idx, n)
     # one particle moving a whole skin relative to the rest does trigger
-    assert bool(ours.needs_rebuild(shifted.at[0, 0].add(1.01 * skin), b))
+    assert bool(needs_rebuild(shifted.at[0, 0].add(1.01 * skin), b))
+
+
+def _largest_relative_move(x, u, active, r, domain):
+    """Brute force: the largest |u_i - u_j| over active pairs now closer than r."""
+    pairs = [(i, j) for i, j in _within(x, r, domain) if active[i] and active[j]]
+    u = np.asarray(u, float)
+    return max((np.linalg.norm(u[i] - u[j]) for i, j in pairs), default=-np.inf)
+
+
+@pytest.mark.parametrize("dim,periodic", [(2, False), (2, True), (3, False), (3, True)])
+def test_the_local_bound_holds_for_every_pair_within_the_cutoff(dim, periodic):
+    rng = np.random.default_rng(7 + dim + 10 * periodic)
+    upper = (0.5, 0.3, 0.2)[:dim]
+    domain = nb.Domain((0.0,) * dim, upper, (periodic,) + (False,) * (dim - 1), "float64")
+    n, cutoff = (500, 0.04) if dim == 2 else (700, 0.05)
+    for trial in range(6):
+        x = rng.uniform(0.0, upper, (n, dim))
+        if trial % 2:  # some beyond a bounded face (a fault the driver reports): clipped into the edge cells
+            x[:5, -1] = upper[-1] + rng.uniform(0.0, 0.03, 5)
+        # a sheared, rotating flow's displacements plus noise and a few fast particles
+        grad = rng.normal(0.0, 0.05, (dim, dim))
+        u = x @ grad.T + rng.normal(0.0, 1e-3, (n, dim))
+        u[rng.integers(0, n, 4)] += rng.normal(0.0, 0.02, (4, dim))
+        active = rng.uniform(size=n) > 0.1
+        u[~active] = 10.0  # an inactive slot is listed in no pair: it does not count
+        bound = float(jax.jit(nb.local_displacement_bound, static_argnums=(3, 4))(
+            jnp.asarray(x), jnp.asarray(u), jnp.asarray(active), domain, cutoff))
+        brute = _largest_relative_move(x, u, active, cutoff, domain)
+        assert brute > 0 and brute <= bound + 1e-12, (trial, brute, bound)
+        assert bound < 10.0  # the inactive slots were left out
+
+
+def test_parts_that_move_as_wholes_keep_their_list_until_they_meet():
+    """Two blocks approaching each other by many skins: the global bound fires from the first
+    skin, the local one only once they are in adjacent cells -- before any pair of the two
+    blocks is within the cutoff, and the kept list holds every pair within it meanwhile."""
+    domain = nb.Domain((0.0, 0.0), (2.0, 1.0), (False, False), "float64")
+    cutoff, skin, d = 0.05, 0.005, 0.02
+    g = np.stack(np.meshgrid(np.arange(10) * d, np.arange(10) * d, indexing="ij"), -1).reshape(-1, 2)
+    x = jnp.asarray(np.concatenate([g + [0.3, 0.3], g + [1.3, 0.3]]))  # 0.82 m apart
+    n = x.shape[0]
+    ours = nb.CellListNeighbors(domain, cutoff, skin)
+    b = ours.allocate(x)
+    left = jnp.arange(n)[:, None] < n // 2
+    needs_rebuild = jax.jit(ours.needs_rebuild)
+    fired = None
+    for k in range(1, 100):
+        s_ = 0.005 * k  # each block 0.005 m per move: a skin between the blocks every move
+        moved = x + jnp.where(left, jnp.array([s_, 0.0]), jnp.array([-s_, 0.0]))
+        cross = {p for p in _within(moved, cutoff, domain) if (p[0] < n // 2) != (p[1] < n // 2)}
+        if bool(needs_rebuild(moved, b)):
+            fired = k
+            break
+        assert not cross and _within(moved, cutoff, domain) <= _pairs(b.idx, n), k
+    # the blocks' facing edges close 0.01 m per move from 0.82 m: the global bound (the two
+    # largest moves about the mean, 0.01 m) fires from the first move; the local one's cells
+    # (a little over the cutoff wide) are adjacent at the earliest at a gap of two cells, at the
+    # latest at the cutoff
+    cell = nb.check_grid(domain, cutoff, n)[1][0]
+    assert cutoff < cell < 1.1 * cutoff
+    assert fired is not None and (0.82 - 2 * cell) / 0.01 <= fired <= (0.82 - cutoff) / 0.01, fired
+    # the global trigger alone (neighbors.trigger = "global") fires at the first move
+    first = x + jnp.where(left, jnp.array([0.005, 0.0]), jnp.array([-0.005, 0.0]))
+    assert bool(jax.jit(dataclasses.replace(ours, trigger="global").needs_rebuild)(first, b))
+
+
+def test_the_trigger_is_chosen_in_the_case_and_refused_when_unknown():
+    import jaxsph
+    from jaxsph import simulate
+
+    case = jaxsph.load_case("hydrostatic")
+    assert simulate.setup(case).builder.trigger == "local"
+    raw = case.raw
+    raw.setdefault("neighbors", {})["trigger"] = "global"
+    assert simulate.setup(jaxsph.cases.case_from_dict(raw, path=case.path)).builder.trigger == "global"
+    raw["neighbors"]["trigger"] = "never"
+    with pytest.raises(ValueError, match="neighbors.trigger"):
+        jaxsph.cases.case_from_dict(raw, path=case.path)
+    with pytest.raises(ValueError, match="trigger 'never'"):
+        nb.CellListNeighbors(nb.Domain((0.0, 0.0), (1.0, 1.0), (False, False)), 0.04, 0.01, trigger="never")
 
 
 @pytest.mark.parametrize("layout", ["rows", "pairs"])
