@@ -136,6 +136,36 @@ def test_parts_that_move_as_wholes_keep_their_list_until_they_meet():
     assert bool(jax.jit(dataclasses.replace(ours, trigger="global").needs_rebuild)(first, b))
 
 
+def test_the_local_trigger_rebuilds_less_and_gives_the_same_run_to_round_off():
+    """Lobovsky's dam break (d = 0.03 m, float64) for 1,000 steps (0.42 s: the collapse and the
+    run-up on the far wall) with either trigger. A pair missed by a rebuild skipped wrongly would
+    be a force of order g on a particle, a displacement of order g dt^2 ~ 2e-6 m within a step;
+    the runs differ only by the summation order of other rebuild steps: round-off (measured
+    9e-14 m). Rebuilds measured: 132 local, 407 global."""
+    import jaxsph
+    from jaxsph import compiler, simulate, stepping
+
+    case = jaxsph.load_case("lobovsky2014").with_overrides(d=0.03)
+    raw = case.raw
+    raw["time"]["precision"] = "float64"
+    end = {}
+    for trigger in ("local", "global"):
+        raw.setdefault("neighbors", {})["trigger"] = trigger
+        s = simulate.setup(jaxsph.cases.case_from_dict(raw, path=case.path))
+        init, step_fn = stepping.make_step(s.model, s.domain, s.builder, s.dt)
+        step = compiler.jit(lambda st, nb: step_fn(st, nb, s.params))
+        nbl = s.builder.allocate(s.initial.position, active=s.initial.active)
+        st, rebuilds = init(s.initial, nbl, s.params), 0
+        for _ in range(1000):
+            st, new = step(st, nbl)
+            rebuilds += int(not np.array_equal(np.asarray(new.reference_position), np.asarray(nbl.reference_position)))
+            nbl = new
+        assert not nbl.did_buffer_overflow
+        end[trigger] = np.asarray(st.position), rebuilds
+    assert end["local"][1] < 0.5 * end["global"][1], (end["local"][1], end["global"][1])
+    np.testing.assert_allclose(end["local"][0], end["global"][0], rtol=0, atol=1e-9)
+
+
 def test_the_trigger_is_chosen_in_the_case_and_refused_when_unknown():
     import jaxsph
     from jaxsph import simulate
