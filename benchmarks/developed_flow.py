@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -42,7 +41,7 @@ def parts(run, window, repeat):
     """The step's parts at the run's current state (see the module docstring)."""
     import jax
 
-    from jaxsph import compiler, forces, neighbors, stepping, walls
+    from jaxsph import compiler, forces, neighbors, walls
 
     s, st, nbrs = run.s, run.st, run.nbrs
     b = s.builder
@@ -65,15 +64,7 @@ def parts(run, window, repeat):
     sorted_list = rebuild(st_sorted.position, nbrs, st_sorted.active)
     out["force_sorted_ms"] = _median_ms(lambda: rates(st_sorted, sorted_list), repeat)
     out["rebuild_sorted_ms"] = _median_ms(lambda: rebuild(st_sorted.position, nbrs, st_sorted.active), repeat)
-    # steps per rebuild: one step at a time from a copy of the state (the run itself goes on untouched)
-    _, step_fn = stepping.make_step(s.model, s.domain, b, s.dt)
-    step = compiler.jit(lambda state, nb: step_fn(state, nb, s.params))
-    x, nb, rebuilds = st, nbrs, 0
-    for _ in range(window):
-        x2, nb2 = step(x, nb)
-        rebuilds += int(not np.array_equal(np.asarray(nb2.reference_position), np.asarray(nb.reference_position)))
-        x, nb = x2, nb2
-    out["steps_per_rebuild"] = window / max(rebuilds, 1)
+    out["steps_per_rebuild"] = run.steps_per_rebuild(window)
     out["step_ms"] = run.time(window)
     return out
 
@@ -88,16 +79,10 @@ def main(argv=None):
     import warnings
 
     warnings.simplefilter("ignore")
-    from peer_dambreak import _Ours
+    from peer_dambreak import _Ours, dam_break, machine_line
 
-    print(f"# {platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
-          f"python {platform.python_version()}, {time.strftime('%Y-%m-%d %H:%M')}", flush=True)
-    print("# python benchmarks/developed_flow.py " + " ".join(sys.argv[1:] if argv is None else argv), flush=True)
-    if a.three_d:
-        run = _Ours("float32", case_file=HERE.parent / "data" / "cases" / "dambreak-3d.toml", dt=None, d=0.005,
-                    column=None)
-    else:
-        run = _Ours("float32", column=(2.42, 1.2))
+    print(machine_line("benchmarks/developed_flow.py", argv), flush=True)
+    run = _Ours("float32", **dam_break(a.three_d))
     keys = ["step_ms", "steps_per_rebuild", "force_ms", "rebuild_ms", "pairs_per_particle", "near_wall",
             "wall_capacity", "force_sorted_ms", "rebuild_sorted_ms"]
     print(f"| step | t (s) | load | {' | '.join(keys)} |")

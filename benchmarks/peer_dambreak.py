@@ -32,6 +32,21 @@ HERE = Path(__file__).resolve().parent
 PEERS = {"release": HERE / ".venv-jax-sph" / "bin" / "python", "jax06": HERE / ".venv-jax-sph-06" / "bin" / "python"}
 
 
+def dam_break(three_d=False) -> dict:
+    """``_Ours``'s arguments for the dam breaks the speed benchmarks share: JAX-SPH's tank at an equal
+    count of 7,260 particles (2-D), or dambreak-3d at d = 5 mm (19,200 particles) at its own step."""
+    if three_d:
+        return dict(case_file=HERE.parent / "data" / "cases" / "dambreak-3d.toml", dt=None, d=0.005, column=None)
+    return dict(column=(2.42, 1.2))
+
+
+def machine_line(script: str, argv=None) -> str:
+    """The header a benchmark prints: the machine and the command that ran it."""
+    args = " ".join(sys.argv[1:] if argv is None else argv)
+    return (f"# {platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
+            f"python {platform.python_version()}, {time.strftime('%Y-%m-%d %H:%M')}\n# python {script} {args}")
+
+
 class _Ours:
     """Our run of the dam break, compiled once; ``time(steps)`` continues it and returns ms/step.
 
@@ -87,6 +102,22 @@ class _Ours:
     @property
     def nbrs(self):
         return self.carry[1]
+
+    def steps_per_rebuild(self, window):
+        """Steps per neighbour rebuild over ``window`` single steps from the run's state, on a copy
+        (the run itself goes on untouched)."""
+        from jaxsph import compiler, stepping
+
+        s = self.s
+        _, step_fn = stepping.make_step(s.model, s.domain, s.builder, s.dt)
+        step = compiler.jit(lambda state, nb: step_fn(state, nb, s.params))
+        x, nb, rebuilds = self.st, self.nbrs, 0
+        for _ in range(window):
+            x2, nb2 = step(x, nb)
+            rebuilds += int(not np.array_equal(np.asarray(nb2.reference_position),
+                                               np.asarray(nb.reference_position)))
+            x, nb = x2, nb2
+        return window / max(rebuilds, 1)
 
     def time(self, steps):
         p, jax = self.program, self.jax

@@ -19,30 +19,13 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-
-
-def steps_per_rebuild(run, window):
-    """Steps per rebuild over ``window`` single steps from the run's state (the run goes on untouched)."""
-    from jaxsph import compiler, stepping
-
-    s = run.s
-    _, step_fn = stepping.make_step(s.model, s.domain, s.builder, s.dt)
-    step = compiler.jit(lambda state, nb: step_fn(state, nb, s.params))
-    x, nb, rebuilds = run.st, run.nbrs, 0
-    for _ in range(window):
-        x2, nb2 = step(x, nb)
-        rebuilds += int(not np.array_equal(np.asarray(nb2.reference_position), np.asarray(nb.reference_position)))
-        x, nb = x2, nb2
-    return window / max(rebuilds, 1)
 
 
 def snapshot(run):
@@ -64,13 +47,10 @@ def main(argv=None):
     import warnings
 
     warnings.simplefilter("ignore")
-    from peer_dambreak import _Ours
+    from peer_dambreak import _Ours, dam_break, machine_line
 
-    print(f"# {platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
-          f"python {platform.python_version()}, {time.strftime('%Y-%m-%d %H:%M')}", flush=True)
-    print("# python benchmarks/rebuild_trigger.py " + " ".join(sys.argv[1:] if argv is None else argv), flush=True)
-    kw = (dict(case_file=HERE.parent / "data" / "cases" / "dambreak-3d.toml", dt=None, d=0.005, column=None)
-          if a.three_d else dict(column=(2.42, 1.2)))
+    print(machine_line("benchmarks/rebuild_trigger.py", argv), flush=True)
+    kw = dam_break(a.three_d)
     if a.three_d:
         kw["chunk"] = 50
     runs = {k: _Ours("float32", trigger=k, **kw) for k in ("local", "global")}
@@ -81,7 +61,7 @@ def main(argv=None):
             if at > r.done:
                 r.time((at - r.done) // r.chunk * r.chunk)
             kept[k, at] = snapshot(r)
-            spr[k, at] = steps_per_rebuild(r, a.window)
+            spr[k, at] = r.steps_per_rebuild(a.window)
     times = {key: [] for key in kept}
     order = [(at, k) for at in a.at for k in runs]
     for rnd in range(a.rounds):
