@@ -443,8 +443,8 @@ class CellListNeighbors(Builder):
     developed flow whose parts move as wholes (a front, a jet, a sloshing tank), where
     it is evaluated only on the steps the first fires.
 
-    trigger: "local" (the two bounds above) or "global" (the first alone: fewer operations per
-    step, more rebuilds; the lists, and so the runs, of the trigger before the local bound).
+    trigger: "local" (the two bounds above) or "global" (the first alone: more rebuilds, no
+    per-cell check; the same run to round-off, tests/test_neighbors.py).
 
     cutoff: interaction radius (m). skin: Verlet skin (m). capacity_multiplier:
     head-room of the rows and candidate buffers at allocation. z_slices, x_slices: cells
