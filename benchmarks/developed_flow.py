@@ -90,8 +90,9 @@ def main(argv=None):
     for at in a.at:
         if at > run.done:
             run.time((at - run.done) // run.chunk * run.chunk)
+        start = run.done  # the state the parts are measured at (the step's window then runs on from it)
         p = parts(run, a.window, a.repeat)
-        print(f"| {run.done - a.window} | {(run.done - a.window) * run.s.dt:.2f} | {os.getloadavg()[0]:.2f} | "
+        print(f"| {start} | {start * run.s.dt:.2f} | {os.getloadavg()[0]:.2f} | "
               + " | ".join(f"{p[k]:.3g}" for k in keys) + " |", flush=True)
     return 0
 
