@@ -318,6 +318,26 @@ def _cell_order(cid, n_cells: int):
     return jnp.argsort(cid, stable=True).astype(jnp.int32)
 
 
+def _cells_of(position, domain: Domain, cell, grid, xp=jnp):
+    """Cell of each position (N, D) int32 on a grid of ``grid`` cells of ``cell`` (m) per axis
+    from the domain's lower corner; ``xp=np`` on the host (eager jnp ops would compile a
+    program per shape). Clamping is monotone and moves no pair of particles more than one
+    cell apart, so particles beyond a non-periodic face (a fault the driver reports) are
+    still paired right."""
+    lo = xp.asarray(domain.lower, position.dtype)
+    c = xp.floor((position - lo) / xp.asarray(cell, position.dtype)).astype(xp.int32)
+    g = xp.asarray(grid, xp.int32)
+    return xp.where(xp.asarray(domain.periodic), xp.mod(c, g), xp.clip(c, 0, g - 1))
+
+
+def _flat_cell(c, grid):
+    """Flat index of cell coordinates ``c`` (..., D), the last axis fastest."""
+    flat = c[..., 0]
+    for a in range(1, len(grid)):
+        flat = flat * grid[a] + c[..., a]
+    return flat
+
+
 def check_grid(domain: Domain, cutoff: float, n: int):
     """The cells of :func:`local_displacement_bound` for ``n`` slots: (cells per axis, cell size
     per axis (m)), each cell a little wider than ``cutoff`` (by more than the round-off of a
@@ -348,14 +368,7 @@ def local_displacement_bound(position, u, active, domain: Domain, cutoff: float)
     n, dim = position.shape
     grid, cell = check_grid(domain, cutoff, n)
     n_cells = math.prod(grid)
-    lo = jnp.asarray(domain.lower, position.dtype)
-    c = jnp.floor((position - lo) / jnp.asarray(cell, position.dtype)).astype(jnp.int32)
-    gmax = jnp.asarray(grid, jnp.int32)
-    per = jnp.asarray(domain.periodic)
-    c = jnp.where(per, jnp.mod(c, gmax), jnp.clip(c, 0, gmax - 1))  # clipping keeps neighbours adjacent
-    cid = c[:, 0]
-    for a in range(1, dim):
-        cid = cid * grid[a] + c[:, a]
+    cid = _flat_cell(_cells_of(position, domain, cell, grid), grid)
     act = jnp.ones((n,), bool) if active is None else active
     cid = jnp.where(act, cid, n_cells)  # inactive slots: one sentinel cell, left out
     sums = jax.ops.segment_sum(jnp.concatenate([jnp.ones((n, 1), u.dtype), u], 1), cid, n_cells + 1)[:n_cells]
@@ -501,16 +514,8 @@ class CellListNeighbors(Builder):
 
     # --- pieces of the build (pure functions of positions) ------------------------
     def _cell_coords(self, position, xp=jnp):
-        """Cell of each position (N, D) int32; ``xp=np`` on the host (eager jnp ops would
-        compile a program per shape)."""
-        lo = xp.asarray(self.domain.lower, position.dtype)
-        cell = xp.asarray(self._cell, position.dtype)
-        c = xp.floor((position - lo) / cell).astype(xp.int32)
-        grid = xp.asarray(self._grid, xp.int32)
-        per = xp.asarray(self.domain.periodic)
-        # clamping is monotone and moves no pair of particles more than one cell apart,
-        # so particles beyond a non-periodic face (a fault the driver reports) are still paired right
-        return xp.where(per, xp.mod(c, grid), xp.clip(c, 0, grid - 1))
+        """Cell of each position (N, D) int32 (:func:`_cells_of` on the list's grid)."""
+        return _cells_of(position, self.domain, self._cell, self._grid, xp)
 
     def _min_image(self, dr):
         if not self.domain.any_periodic:
@@ -519,10 +524,7 @@ class CellListNeighbors(Builder):
         return jnp.where(jnp.asarray(self.domain.periodic), dr - size * jnp.round(dr / size), dr)
 
     def _flat(self, c):
-        flat = c[..., 0]
-        for a in range(1, self.dim):
-            flat = flat * self._grid[a] + c[..., a]
-        return flat
+        return _flat_cell(c, self._grid)
 
     def _strip_offsets(self):
         """Column offsets (over all axes but the last) of the half shell's strips of
