@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import kernels, smallmat
-from .plane_integrals import approach_limit, corner_volume, corner_volume_gradient, wall_integrals
+from .plane_integrals import approach_limit, corner_volume_and_gradient, wall_integrals
 from .wall_blocks import signed_quadrant
 
 N_OCTANT = 65  # (A, B, C) grid on [0, 2]^3, h = 1 (step h/32)
@@ -172,8 +172,7 @@ def box_volumes(position, obstacles, h):
     quad = {}
     for j, k in itertools.combinations(range(3), 2):  # the three edges' corner tables on (N, K, 2, 2)
         aj, ak = jnp.broadcast_arrays(A[:, :, j, :, None], A[:, :, k, None, :])
-        q = corner_volume(aj, ak, h, 3)
-        qj, qk = corner_volume_gradient(aj, ak, h, 3)
+        q, qj, qk = corner_volume_and_gradient(aj, ak, h, 3)
         (m,) = [q_ for q_ in range(3) if q_ not in (j, k)]
         lift = lambda x: jnp.expand_dims(x, 2 + m)  # to the (N, K, 2, 2, 2) corners
         quad[j, k] = (lift(q), lift(qj), lift(qk))
@@ -292,8 +291,9 @@ def datum(points, obstacles, bed_z):
     a label per point). Over an obstacle's plan the kernel sum counts the water above its
     top, so the depth there is measured from the top (the highest obstacle's, where
     several stand under a point); elsewhere from the bed at ``bed_z`` (M,)."""
-    pts = np.asarray(points, float).reshape(len(bed_z), -1)
-    z = np.asarray(bed_z, float).copy()
+    z = np.asarray(bed_z, float).reshape(-1).copy()
+    dims = len(obstacles[0].lower) - 1 if obstacles else 1
+    pts = np.asarray(points, float).reshape(len(z), dims)  # (0, D-1) where there are no gauges
     labels = ["bed"] * len(z)
     for k, ob in enumerate(obstacles):
         over = np.all((pts > np.asarray(ob.lower[:-1])) & (pts < np.asarray(ob.upper[:-1])), -1)

@@ -232,11 +232,13 @@ def wedge_table(cos_phi: float, dim: int):
     return tuple(a[::2, ::2].copy() for a in out)
 
 
-def corner_volume_gradient(l1, l2, h, dim: int, cos_phi: float = 0.0):
-    """(dQ/dl1, dQ/dl2) of :func:`corner_volume` (1/m), the exact derivatives of its
-    bicubic interpolant in one pass (what the walls need; two jvps of Q cost 4x).
-    Zero where a distance is outside (0, 2h), as the clamped Q is flat there.
+def corner_volume_and_gradient(l1, l2, h, dim: int, cos_phi: float = 0.0):
+    """(Q, dQ/dl1, dQ/dl2) of a corner (see :func:`corner_volume`; the derivatives in 1/m),
+    the bicubic interpolant and its exact derivatives from one set of table lookups (what
+    the walls need; two jvps of Q cost 4x). The derivatives are zero where a distance is
+    outside (0, 2h), as the clamped Q is flat there.
     cos_phi: the planes' normals' n1 . n2 (static; 0: a right angle, :func:`wedge_table`)."""
+    # flat tables and 1-D gathers (see wall_integrals)
     q, d1, d2, c = (jnp.asarray(a, jnp.result_type(l1)).reshape(-1) for a in wedge_table(cos_phi, dim))
     step = 2.0 / (N_CORNER - 1)
     raw = [l / h for l in (l1, l2)]
@@ -246,17 +248,24 @@ def corner_volume_gradient(l1, l2, h, dim: int, cos_phi: float = 0.0):
     b1, b2 = _hermite_basis(t[0]), _hermite_basis(t[1])
     e1, e2 = _hermite_basis_dt(t[0]), _hermite_basis_dt(t[1])
     i, j = idx
-    g1 = g2 = 0.0
+    total = g1 = g2 = 0.0
+    # Hermite weights: basis 0, 2 multiply node values, 1, 3 node derivatives (times step).
     for oi, (v1, s1, dv1, ds1) in ((0, (b1[0], b1[1], e1[0], e1[1])), (1, (b1[2], b1[3], e1[2], e1[3]))):
         for oj, (v2, s2, dv2, ds2) in ((0, (b2[0], b2[1], e2[0], e2[1])), (1, (b2[2], b2[3], e2[2], e2[3]))):
             k = (i + oi) * N_CORNER + (j + oj)
             qk, ak, bk, ck = q[k], d1[k], d2[k], c[k]
+            total = total + (v1 * v2 * qk + step * s1 * v2 * ak + step * v1 * s2 * bk + step * step * s1 * s2 * ck)
             g1 = g1 + (dv1 * v2 * qk + step * ds1 * v2 * ak + step * dv1 * s2 * bk + step * step * ds1 * s2 * ck)
             g2 = g2 + (v1 * dv2 * qk + step * s1 * dv2 * ak + step * v1 * ds2 * bk + step * step * s1 * ds2 * ck)
     # d/dl = (1 / (h step)) d/dt inside the table range
     in1 = ((raw[0] > 0.0) & (raw[0] < 2.0)).astype(g1.dtype)
     in2 = ((raw[1] > 0.0) & (raw[1] < 2.0)).astype(g2.dtype)
-    return g1 * in1 / (h * step), g2 * in2 / (h * step)
+    return total, g1 * in1 / (h * step), g2 * in2 / (h * step)
+
+
+def corner_volume_gradient(l1, l2, h, dim: int, cos_phi: float = 0.0):
+    """(dQ/dl1, dQ/dl2) of :func:`corner_volume` (1/m): :func:`corner_volume_and_gradient`'s."""
+    return corner_volume_and_gradient(l1, l2, h, dim, cos_phi)[1:]
 
 
 def corner_volume(l1, l2, h, dim: int, cos_phi: float = 0.0):
@@ -264,24 +273,7 @@ def corner_volume(l1, l2, h, dim: int, cos_phi: float = 0.0):
     bicubic Hermite interpolation of :func:`corner_table`; zero beyond 2h. cos_phi: the
     planes' normals' n1 . n2 (static) for a corner at another angle (:func:`wedge_table`;
     in 3-D two vertical planes)."""
-    # flat tables and 1-D gathers (see wall_integrals)
-    q, d1, d2, c = (jnp.asarray(a, jnp.result_type(l1)).reshape(-1) for a in wedge_table(cos_phi, dim))
-    step = 2.0 / (N_CORNER - 1)
-    lam = [jnp.clip(l / h, 0.0, 2.0) for l in (l1, l2)]
-    idx = [jnp.clip(jnp.floor(x / step).astype(jnp.int32), 0, N_CORNER - 2) for x in lam]
-    t = [x / step - i for x, i in zip(lam, idx)]
-    b1, b2 = _hermite_basis(t[0]), _hermite_basis(t[1])
-    i, j = idx
-    total = 0.0
-    # Hermite weights: basis 0, 2 multiply node values, 1, 3 node derivatives (times step).
-    nodes = ((0, b1[0], b1[1]), (1, b1[2], b1[3]))
-    nodes2 = ((0, b2[0], b2[1]), (1, b2[2], b2[3]))
-    for oi, v1, s1 in nodes:
-        for oj, v2, s2 in nodes2:
-            k = (i + oi) * N_CORNER + (j + oj)
-            total = total + (v1 * v2 * q[k] + step * s1 * v2 * d1[k]
-                             + step * v1 * s2 * d2[k] + step * step * s1 * s2 * c[k])
-    return total
+    return corner_volume_and_gradient(l1, l2, h, dim, cos_phi)[0]
 
 
 def approach_limit(v_n, l, l_contact, dt):

@@ -29,7 +29,9 @@ is in front of): 1 along a face far from its ends, falling to 0 past them; near 
 edge, where a particle faces two faces of one block, the volume is shared between them
 in proportion to their Gamma, so it is counted once. The bed's corner with a face is the
 bed-plane corner table weighted by the same omega (exact away from the face's ends; an
-approximation within 2h of an edge, where three planes meet).
+approximation within 2h of an edge, where three planes meet), and its gradient is the
+product's, grad omega included (:class:`BlockGeometry`): omega changes past a block's end,
+and without that term the wall force would be no gradient there (water at rest circulates).
 Faces are vertical, so the hydrostatic pressure continuation (g.n = 0) adds nothing.
 """
 from __future__ import annotations
@@ -40,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import smallmat
-from .plane_integrals import approach_limit, corner_volume, corner_volume_gradient, wall_integrals
+from .plane_integrals import approach_limit, corner_volume_and_gradient, wall_integrals
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,13 +93,11 @@ def signed_quadrant(a, c, h, dim, cos_phi: float = 0.0):
     A, C = jnp.abs(a), jnp.abs(c)
     wa, wc = wall_integrals(A, h, dim), wall_integrals(C, h, dim)
     pa, pc = a >= 0, c >= 0
-    q = corner_volume(A, C, h, dim, cos_phi)
-    qa, qc = corner_volume_gradient(A, C, h, dim, cos_phi)
+    q, qa, qc = corner_volume_and_gradient(A, C, h, dim, cos_phi)
     if cos_phi == 0.0:  # both pairs meet at a right angle: one table
         qm, qam, qcm = q, qa, qc
     else:
-        qm = corner_volume(A, C, h, dim, -cos_phi)
-        qam, qcm = corner_volume_gradient(A, C, h, dim, -cos_phi)
+        qm, qam, qcm = corner_volume_and_gradient(A, C, h, dim, -cos_phi)
     val = jnp.where(pa & pc, q, jnp.where(pc, wc.volume - qm, jnp.where(pa, wa.volume - qm,
                                                                           1.0 - wa.volume - wc.volume + q)))
     same = pa == pc
@@ -114,9 +114,13 @@ class BlockGeometry:
     corner gradient).  face_normals (F, D) numpy, into the fluid.  face_distance (N, F) m.
     face_weight (N, F): omega, 0 where the particle is behind the face plane.
     face_integrals: the wall integrals (N, F) at max(face distance, 0) (weight 0 behind a face).
+    face_weight_gradient (N, F, D): grad of omega (1/m), where omega is neither clipped nor 0,
+    so that a term weighted by omega (the bed's corner) has its exact gradient.
     """
 
-    def __init__(self, volume, extra_gradient, face_normals, face_distance, face_weight, face_integrals):
+    def __init__(self, volume, extra_gradient, face_normals, face_distance, face_weight, face_integrals,
+                 face_weight_gradient):
+        self.face_weight_gradient = face_weight_gradient
         self.face_integrals = face_integrals
         self.volume = volume
         self.extra_gradient = extra_gradient
@@ -162,6 +166,7 @@ def block_geometry(position, blocks, h, dim: int) -> BlockGeometry:
     quad, half, faces = _plan(blocks)
     grad = jnp.zeros_like(position)
     vol = jnp.zeros(position.shape[:1] + (n_blocks,), dtype)
+    dvol = jnp.zeros(position.shape[:1] + (n_blocks, dim), dtype)  # grad of each block's volume
     # the quadrants, one evaluation per corner angle (a right angle, and the angles of a
     # tapered face with the end planes)
     for cos_phi in sorted({_cos(q) for q in quad}):
@@ -174,16 +179,21 @@ def block_geometry(position, blocks, h, dim: int) -> BlockGeometry:
         v, da, dc = signed_quadrant(smallmat.matmul(position, na.T) - ca, smallmat.matmul(position, nc.T) - cc,
                                     h, dim, cos_phi)  # (N, Q)
         sgn = jnp.asarray(sign, dtype)
-        vol = vol + jnp.dot(v, jnp.asarray(member, dtype))
+        mem = jnp.asarray(member, dtype)
+        vol = vol + jnp.dot(v, mem)
         grad = grad - smallmat.matmul(da * sgn, na) - smallmat.matmul(dc * sgn, nc)
+        dvol = dvol + jnp.einsum("nq,qb,qd->nbd", da, mem, na) + jnp.einsum("nq,qb,qd->nbd", dc, mem, nc)
     if half:
         nh, ch = _planes([r[0] for r in half], dtype)
         sign = np.array([r[1] for r in half])
         member = np.zeros((len(half), n_blocks))
         member[np.arange(len(half)), [r[2] for r in half]] = sign
         v, dv = signed_half(smallmat.matmul(position, nh.T) - ch, h, dim)
-        vol = vol + smallmat.matmul(v, jnp.asarray(member, dtype))
+        mem = jnp.asarray(member, dtype)
+        vol = vol + smallmat.matmul(v, mem)
         grad = grad - smallmat.matmul(dv * jnp.asarray(sign, dtype), nh)
+        dvol = dvol + jnp.einsum("nq,qb,qd->nbd", dv, mem, nh)
+    dvol = jnp.where((vol > 0.0)[..., None], dvol, 0.0)
     vol = jnp.maximum(vol, 0.0)  # (N, B)
     normals = np.stack([f[0] for f in faces])
     fn = jnp.asarray(normals, dtype)
@@ -197,9 +207,18 @@ def block_geometry(position, blocks, h, dim: int) -> BlockGeometry:
     face_member = np.zeros((len(faces), n_blocks))
     face_member[np.arange(len(faces)), of_block] = 1.0
     total_g = smallmat.matmul(gam, jnp.asarray(face_member, dtype))  # (N, B)
-    w = jnp.where(total_g > 1e-12, jnp.clip(vol / jnp.maximum(total_g, 1e-12), 0.0, 1.0), 0.0)
+    g_safe = jnp.maximum(total_g, 1e-12)
+    ratio = vol / g_safe
+    w = jnp.where(total_g > 1e-12, jnp.clip(ratio, 0.0, 1.0), 0.0)
     weights = jnp.where(gam > 0, w[:, of_block], 0.0)
-    return BlockGeometry(jnp.sum(vol, -1), grad, normals, lf, weights, fi)
+    # grad omega = grad V / G - V grad G / G^2 where 0 < V/G < 1, with grad G the sum over the
+    # faces in front of dGamma/dl n = -(the kernel's integral over the plane) n
+    dgam = jnp.where(lf > 0, -fi.plane, 0.0)  # (N, F)
+    dtotal_g = jnp.einsum("nf,fb,fd->nbd", dgam, jnp.asarray(face_member, dtype), fn)
+    dw = dvol / g_safe[..., None] - (ratio / g_safe)[..., None] * dtotal_g
+    dw = jnp.where(((total_g > 1e-12) & (ratio > 0.0) & (ratio < 1.0))[..., None], dw, 0.0)
+    dweights = jnp.where((gam > 0)[..., None], dw[:, of_block], 0.0)
+    return BlockGeometry(jnp.sum(vol, -1), grad, normals, lf, weights, fi, dweights)
 
 
 def inside_any(position, blocks):

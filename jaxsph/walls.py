@@ -45,7 +45,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import collective, obstacles as obstacles_mod, smallmat, wall_blocks
-from .plane_integrals import WallIntegrals, approach_limit, corner_volume_gradient, wall_integrals
+from .plane_integrals import (WallIntegrals, approach_limit, corner_volume_and_gradient, corner_volume_gradient,
+                              wall_integrals)
 
 L_MIN_FRACTION = 0.1  # nu_b uses l_b >= 0.1 d: Eq. (9) is singular at l_b -> 0
 
@@ -182,10 +183,14 @@ def _block_terms(position, l, walls: Walls, h, dim: int):
     pairs = [(a, f) for a in range(len(wn)) for f in range(len(fn)) if abs(float(wn[a] @ fn[f])) < ORTHOGONAL_TOL]
     if pairs:  # all in one evaluation (N, P), as in _tabulated
         ia, jf = (np.array(v) for v in zip(*pairs))
-        dq_a, dq_f = corner_volume_gradient(l[:, ia], jnp.maximum(bg.face_distance[:, jf], 0.0), h, dim)
+        lf = jnp.maximum(bg.face_distance[:, jf], 0.0)
+        q, dq_a, dq_f = corner_volume_and_gradient(l[:, ia], lf, h, dim)
         w = bg.face_weight[:, jf]
         fnj = jnp.asarray(np.stack([fn[f] for f in jf]), position.dtype)
-        grad = grad + smallmat.matmul(w * dq_a, walls.normals[ia]) + smallmat.matmul(w * dq_f, fnj)
+        # grad (omega Q) = omega grad Q + Q grad omega: without the second term the force is
+        # no gradient where omega changes (past a block's end) and water at rest circulates
+        grad = (grad + smallmat.matmul(w * dq_a, walls.normals[ia]) + smallmat.matmul(w * dq_f, fnj)
+                + jnp.einsum("np,npd->nd", q, bg.face_weight_gradient[:, jf]))
     return grad, (bg.face_distance, bg.face_weight, bg.face_integrals)
 
 

@@ -227,10 +227,12 @@ def test_a_lake_at_rest_in_a_tapered_3d_channel_stays_at_rest_and_level():
     reaches (side walls at 21 degrees to x there), water 0.06 m deep and level: the
     hydrostatic test's bounds (tests/test_hydrostatic.py: rms speed < 5 % of sqrt(gH), the
     scheme's acoustic noise being ~2 %; median drift < d/2; layer-mean pressure within 3 % of
-    hydrostatic over the last outputs), the depth level within the
+    hydrostatic over the last outputs; largest drift < 2 d), the depth level within the
     paper's +-d/2 in the wide, tapered and narrow reaches, no particle behind a wall or in
-    a block, the mass exact. (The largest drifts, a few d, are bed-layer particles sliding
-    along the oblique wall's corner with the bed: docs/physics.md, "Channels".)"""
+    a block, the mass exact. (Measured: largest drift 0.90 d, against 0.73 d in a straight
+    channel of the wide reach's width; before the bed corner's weight had its gradient,
+    2.78 d: bed-layer particles sliding along the oblique wall out of the taper, docs/physics.md,
+    "Channels".)"""
     import math
 
     from jaxsph import walls as walls_mod
@@ -249,7 +251,7 @@ def test_a_lake_at_rest_in_a_tapered_3d_channel_stays_at_rest_and_level():
     mass = float(ds.total_mass[0])
     assert np.sqrt(2.0 * float(ds.kinetic_energy.max()) / mass) < 0.05 * math.sqrt(9.81 * H)
     disp = np.linalg.norm(ds.particle_position.values[-1] - ds.particle_position.values[0], axis=-1)
-    assert np.median(disp) < 0.5 * d
+    assert np.median(disp) < 0.5 * d and disp.max() < 2.0 * d
     np.testing.assert_allclose(ds.gauge_depth.values, H, atol=0.5 * d)
     assert layer_mean_pressure_error(ds, case, n_last=3, H=H) < 0.03
     assert not bool(walls_mod.behind_wall(state.position, s.model.walls).any())

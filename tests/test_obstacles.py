@@ -280,3 +280,13 @@ def test_an_obstacle_in_a_channel_starts_dry_and_is_refused_outside_its_width(di
             jaxsph.case_from_dict(wide)
     with pytest.raises(jaxsph.CaseError, match="obstacles: the coupled model does not take obstacles"):
         jaxsph.setup_coupled(case)
+
+
+def test_the_datum_of_no_points_is_empty():
+    """A 3-D obstacle case without gauges: the gauges' datum is an empty array, not an
+    error (the result's gauge_datum coordinate has length 0)."""
+    ob = obstacles.Obstacle(lower=(0.5, -0.02, 0.0), upper=(0.56, 0.02, 0.06))
+    z, labels = obstacles.datum(np.zeros((0, 2)), (ob,), np.zeros(0))
+    assert z.shape == (0,) and labels == []
+    z, labels = obstacles.datum(np.array([[0.53, 0.0], [0.4, 0.0]]), (ob,), np.zeros(2))
+    assert z.tolist() == [0.06, 0.0] and labels[1] == "bed"

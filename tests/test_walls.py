@@ -209,6 +209,46 @@ def test_block_volume_matches_quadrature_at_a_step_and_gradient_is_its_derivativ
     assert not bool(wall_blocks.inside_any(jnp.asarray(pts), blocks).any())
 
 
+def test_a_tapered_channels_wall_gradient_is_the_gradient_of_the_volume_it_counts():
+    """Beside a taper's vertex with the widest reach (and along the taper, and at its
+    vertex with the narrow reach) the walls' corner gradient is the autodiff gradient of
+    the cut-off volume the walls count: the right-angle corners, less the blocks, plus the
+    bed's corner with each face weighted by omega. Without grad omega in the last term
+    (omega falls from 1 to 0 past the vertex) the wall force is no gradient there and a
+    lake at rest circulates along the bed corner (docs/physics.md, "Channels")."""
+    from jaxsph import wall_blocks
+    from jaxsph.channels import Channel
+
+    chan = Channel(width=((0.0, 0.16), (0.06, 0.16), (0.14, 0.10), (0.2, 0.10)))
+    ws = walls.make_walls([walls.plane_wall(p, n) for _, p, n in chan.walls(3)], 3, jnp.float64, chan.blocks())
+    h = 0.013
+    x = np.concatenate([np.linspace(0.035, 0.09, 12), [0.12, 0.135, 0.145, 0.16]])
+    y = np.asarray(chan.width_at(x)) / 2 - 0.006  # 0.006 m from the side wall (in y)
+    pts = np.concatenate([np.stack([x, y, np.full_like(x, z)], -1) for z in (0.005, 0.012)])
+    pts = jnp.asarray(np.concatenate([pts, pts * np.array([1.0, -1.0, 1.0])]))  # both sides
+    wn = np.asarray(ws.normals)
+    corners = walls.corner_pairs(ws)
+
+    def counted(r):
+        l = walls.wall_distances(r, ws)
+        bg = wall_blocks.block_geometry(r, ws.blocks, h, 3)
+        total = sum(plane_integrals.corner_volume(l[:, a], l[:, b], h, 3) for a, b in corners)
+        total = total - bg.volume
+        for a in range(len(wn)):
+            for f, n_f in enumerate(bg.face_normals):
+                if abs(float(wn[a] @ n_f)) < walls.ORTHOGONAL_TOL:
+                    q = plane_integrals.corner_volume(l[:, a], jnp.maximum(bg.face_distance[:, f], 0.0), h, 3)
+                    total = total + bg.face_weight[:, f] * q
+        return jnp.sum(total)
+
+    want = np.asarray(jax.grad(counted)(pts))
+    got = np.asarray(walls.wall_geometry(pts, ws, h, 3).corner_gradient)
+    w = np.asarray(wall_blocks.block_geometry(pts, ws.blocks, h, 3).face_weight)
+    assert ((w > 0.05) & (w < 0.95)).any()  # omega changes among these points
+    # the tables' Hermite interpolation is differentiated exactly either way: round-off
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 / h)
+
+
 def test_near_wall_compaction_with_blocks_equals_full_evaluation():
     """The near-wall buffer with a stepped channel's blocks: the same values as the full
     evaluation (a buffer too small falls back to that evaluation itself, as without
