@@ -681,9 +681,10 @@ class CellListNeighbors(Builder):
     def allocate(self, position, extra_capacity: int = 0, *, active=None, sized_for=None, at_least=None):
         """Host side: size the candidate and pair buffers for ``position`` (N, D) with head-room.
 
-        sized_for: (M, D) positions, M <= N, to size the buffers for instead (e.g. a dense
+        sized_for: (M, D) positions, M <= N, to size the buffers for as well (e.g. a dense
         lattice of as many particles as slots, for a buffer that fills during the run); the
-        list then holds the pairs of ``position``, of its ``active`` (N,) slots (None: all).
+        list then holds the pairs of ``position``, of its ``active`` (N,) slots (None: all),
+        with no buffer smaller than those pairs need (where they are denser than the hint).
 
         One build, with rows as long as the strips allow, is cut to the sized row width:
         each row's pairs are packed at its front, so this is the list a build at that width
@@ -705,6 +706,8 @@ class CellListNeighbors(Builder):
             sizing = jnp.asarray(np.concatenate([hint, np.repeat(hint[:1], n - hint.shape[0], 0)]), position.dtype)
             sizing_active = jnp.arange(n) < hint.shape[0]
         most = int(self._most_candidates_jit(sizing, sizing_active))
+        if sized_for is not None:  # and for the particles listed now, which may be denser than the hint
+            most = max(most, int(self._most_candidates_jit(position, act)))
         # head-room, and per unit of extra_capacity an eighth more (a re-allocation sizes at the
         # list's reference positions, where the candidates fitted: it must grow by itself)
         grow = lambda n: int(extra_capacity) * max(-(-n // 8), 1)  # an eighth of n per unit of extra capacity
@@ -728,11 +731,13 @@ class CellListNeighbors(Builder):
                      int(math.ceil(SPILL[self.dim] * listed)), 1) << int(extra_capacity))
         if at_least is not None:
             spill = max(spill, self._row_width(n, at_least.cell_list_capacity, at_least.max_occupancy)[1])
-        spill = min(spill, max(n * (cand - width), 1))  # never more than the candidates past the width
         if sized_for is not None:
             idx, _, over = self._build_jit(position, cell_capacity, (cand, 0), act)
         full = np.asarray(idx)[:, :n * cand].reshape(2, n, cand)
         excess = np.sum(np.maximum(np.sum(full[0] < n, 1) - width, 0))
+        if sized_for is not None:  # the list must hold its own pairs, with the same head-room
+            spill = max(spill, int(math.ceil(int(excess) * self.capacity_multiplier)))
+        spill = min(spill, max(n * (cand - width), 1))  # never more than the candidates past the width
         return self._list(position, jnp.asarray(self._cut_rows(full, width, spill)), jnp.asarray(excess), over,
                           cell_capacity + (width,), n * width + spill)
 
@@ -758,8 +763,9 @@ class CellListNeighbors(Builder):
         idx, occupancy, over = self._build_jit(sizing, cell_capacity, cand, sizing_active)
         max_occupancy = max(int(int(occupancy) * self.capacity_multiplier) + n * int(extra_capacity), 1,
                             at_least.max_occupancy if at_least is not None else 0)
-        if hinted:
+        if hinted:  # the list must hold its own pairs, with the same head-room
             idx, occupancy, over = self._build_jit(position, cell_capacity, cand, act)
+            max_occupancy = max(max_occupancy, int(int(occupancy) * self.capacity_multiplier))
         idx = np.asarray(idx)[:, :max_occupancy]  # on the host: no compilation per buffer size
         if idx.shape[1] < max_occupancy:
             idx = np.pad(idx, ((0, 0), (0, max_occupancy - idx.shape[1])), constant_values=n)

@@ -198,6 +198,24 @@ def test_overflow_of_pair_or_cell_buffer_is_flagged_and_reallocation_fixes_it(la
 
 
 @pytest.mark.parametrize("layout", ["rows", "pairs"])
+def test_a_list_sized_on_a_sparser_hint_holds_its_own_pairs(layout):
+    """A list sized for a hint (a buffer that fills during the run) whose own particles are
+    already denser than the hint somewhere (a coupled run's 3-D set beside its interface):
+    its buffers are sized for both, so the list holds its own pairs from the start instead
+    of overflowing at its first chunk. Here the hint is a uniform cloud and the particles
+    the same count crowded into a quarter of the area (twice the density)."""
+    rng = np.random.default_rng(4)
+    domain = nb.Domain((0.0, 0.0), (1.0, 1.0), (False, False), "float64")
+    hint = rng.uniform(0.3, 0.7, (400, 2))
+    crowded = jnp.asarray(0.5 * hint + 0.25)
+    ours = nb.CellListNeighbors(domain, 0.05, 0.01, capacity_multiplier=1.0, layout=layout)
+    b = ours.allocate(crowded, sized_for=hint)
+    assert not bool(b.did_buffer_overflow)
+    assert _pairs(b.idx, 400) == _within(crowded, 0.06, domain)
+    assert not bool(jax.jit(ours.rebuild)(crowded, b).did_buffer_overflow)  # and so does its rebuild
+
+
+@pytest.mark.parametrize("layout", ["rows", "pairs"])
 def test_a_list_that_replaces_an_overflowed_one_is_larger_where_sized_alike(layout):
     """A list sized for the same positions as the one it replaces (a buffer sized on a hint,
     whose flow then crowded it) grows its candidate buffer by an eighth of the old one per
