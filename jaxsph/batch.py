@@ -190,8 +190,8 @@ def _program(setups, params, observe, result, output_every, n_outputs):
         return stack([s.initial for s in setups]), stack(builder.stackable(lists))
 
     def compile_(carry, step):
-        exe = advance_for(slots["near_wall_slots"]).lower(
-            *carry, params_b, jnp.asarray(step, jnp.int32), jnp.asarray(step == 0)).compile()
+        exe = compiler.compiled(advance_for(slots["near_wall_slots"]),
+                                *carry, params_b, jnp.asarray(step, jnp.int32), jnp.asarray(step == 0))
 
         def chunk(carry, step):
             states, lists, *report = exe(*carry, params_b, jnp.asarray(step, jnp.int32), jnp.asarray(step == 0))

@@ -546,7 +546,7 @@ def _program(cs_):
 
     def compile_(carry, step):
         args = lambda c, st: (*c, params, jnp.asarray(st, jnp.int32), jnp.asarray(st == 0))
-        exe = advance_for(carry[0].three.capacity).lower(*args(carry, step)).compile()
+        exe = compiler.compiled(advance_for(carry[0].three.capacity), *args(carry, step))
 
         def chunk(carry, step):
             c, b2, b3, *report = exe(*args(carry, step))

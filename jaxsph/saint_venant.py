@@ -368,7 +368,7 @@ def _program(s):
     worst = [0.0]  # the largest Courant number so far
 
     def compile_(state, step):
-        exe = advance.lower(state, coefficient).compile()
+        exe = compiler.compiled(advance, state, coefficient)
         return lambda state, step: exe(state, coefficient)
 
     def check(start, end, cmax, step, attempt, counters):

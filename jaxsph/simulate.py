@@ -153,7 +153,7 @@ def _program(s, snapshots):
     def compile_(carry, step):
         state, nbrs = carry
         advance = advance_for(slots["near_wall_slots"])
-        exe = advance.lower(state, nbrs, params, jnp.asarray(step, jnp.int32), jnp.asarray(step == 0)).compile()
+        exe = compiler.compiled(advance, state, nbrs, params, jnp.asarray(step, jnp.int32), jnp.asarray(step == 0))
 
         def chunk(carry, step):
             state, nbrs, *report = exe(*carry, params, jnp.asarray(step, jnp.int32), jnp.asarray(step == 0))

@@ -33,7 +33,7 @@ def test_compiled_with_the_cpu_options_and_same_result():
         return
     assert set(opts) <= set(compiler.CPU_OPTIONS)
     if "__ynn_fusion" in jax.jit(f).lower(x, n).compile().as_text():  # this XLA has them: ours go without
-        assert opts == compiler.CPU_OPTIONS
+        assert opts["xla_cpu_experimental_ynn_fusion_type"] == ""
         assert "__ynn_fusion" not in compiler.jit(f).lower(x, n).compile().as_text()
 
 
@@ -51,3 +51,20 @@ def test_a_compiler_jit_function_composes_with_jit_grad_and_vmap():
     # jaxsph's jit of a vmap of jaxsph's jit (a batch's observables, jaxsph.batch)
     np.testing.assert_allclose(compiler.jit(jax.vmap(g, in_axes=(0, None)))(jnp.stack([x, 2 * x]), n),
                                [want, f(2 * x, n)], rtol=1e-14)
+
+
+def test_compiled_programs_are_kept_per_function_and_argument_shapes(monkeypatch):
+    """compiler.compiled: the same jitted function with arguments of the same structure,
+    shapes and dtypes (other values) gets the executable compiled before, which computes
+    with the new values; another shape or dtype compiles anew; at most EXECUTABLES_KEPT are kept."""
+    f = compiler.jit(lambda x, k: x * k)
+    a = compiler.compiled(f, jnp.ones(3), jnp.asarray(2.0))
+    b = compiler.compiled(f, jnp.arange(3.0), jnp.asarray(5.0))
+    assert a is b
+    np.testing.assert_allclose(np.asarray(b(jnp.arange(3.0), jnp.asarray(5.0))), [0.0, 5.0, 10.0])
+    assert compiler.compiled(f, jnp.ones(4), jnp.asarray(2.0)) is not a
+    assert compiler.compiled(f, jnp.ones(3, jnp.float32), jnp.asarray(2.0)) is not a
+    monkeypatch.setattr(compiler, "EXECUTABLES_KEPT", 2)
+    for n in range(5, 9):
+        compiler.compiled(f, jnp.ones(n), jnp.asarray(1.0))
+    assert compiler.compiled(f, jnp.ones(3), jnp.asarray(2.0)) is not a  # dropped, compiled again
