@@ -5,6 +5,7 @@ the 1-D model and the full 3-D model of the same case.
     python benchmarks/convergence.py widening          # widening channel: 2-D (width in the dynamics) vs 1-D
     python benchmarks/convergence.py martin-moyce      # front at T = 2..5 for slab and off at a/d = 10, 20, 40
     python benchmarks/convergence.py lobovsky          # gauge RMSE and arrivals, width/slab/off at d = 20, 10, 5 mm
+    python benchmarks/convergence.py lobovsky --phases # and each gauge's error per phase of the record
 
 Each part prints a Markdown table; paste it into benchmarks/RESULTS.md with the command and the
 machine. Martin & Moyce's tank width is not in the shared sources, so that case's "width" option
@@ -96,9 +97,45 @@ def martin_moyce(width):
             print(f"| {n} | {label} | {', '.join(f'{z:.2f}' for z in zs)} | {err} |", flush=True)
 
 
-def lobovsky(ds_list, modes):
+PHASES = (0.0, 0.8, 1.2, 1.5, 1.7, None)  # s: first wave, impact on the far wall, the wave back, the rest
+
+
+def lobovsky_phases(ds, ref, H=0.3, edges=PHASES):
+    """Per gauge and phase of the record (``edges``, s; None: the run's end): the model's mean
+    error (bias) and RMSE against each measured series, and that series' mean, all in % of
+    H; the model interpolated to the measured times. {gauge: [(bias, rmse, measured) per
+    series] per phase}."""
+    t = ds.time.values
+    ends = [t[-1] if e is None else e for e in edges]
+    out = {}
+    for gauge in GAUGES:
+        model = ds.gauge_depth.sel(gauge=gauge).values
+        rows = []
+        for lo, hi in zip(ends[:-1], ends[1:]):
+            per = []
+            for m in ref.gauges[gauge]:
+                sel = (m.time >= lo) & (m.time < hi) & (m.time <= t[-1])
+                e = np.interp(m.time[sel], t, model) - m.value[sel]
+                per.append((100 * e.mean() / H, 100 * np.sqrt(np.mean(e ** 2)) / H, 100 * m.value[sel].mean() / H))
+            rows.append(per)
+        out[gauge] = rows
+    return out
+
+
+def print_phases(label, phases, edges=PHASES):
+    names = [f"{lo}-{'end' if hi is None else hi} s" for lo, hi in zip(edges[:-1], edges[1:])]
+    print(f"\n{label}: bias (RMSE) per measured series, % of H; measured means in brackets")
+    print("| gauge | " + " | ".join(names) + " |")
+    print("|---" * (len(names) + 1) + "|")
+    for gauge, rows in phases.items():
+        cells = [", ".join(f"{b:+.1f} ({r:.1f}) [{m:.0f}]" for b, r, m in per) for per in rows]
+        print(f"| {gauge} | " + " | ".join(cells) + " |")
+
+
+def lobovsky(ds_list, modes, phases=False):
     """Lobovsky H = 300 mm at the default coefficients: the validation's scores (RMSE in % of H
-    over the whole record and the first wave, arrival at H2-H4) per side-wall option and d."""
+    over the whole record and the first wave, arrival at H2-H4) per side-wall option and d;
+    with ``phases``, each run's error per phase of the record too (:func:`lobovsky_phases`)."""
     import time
 
     import jaxsph
@@ -108,6 +145,7 @@ def lobovsky(ds_list, modes):
     ref = references.for_case(case0)
     print("| d (m) | side walls | RMSE H1 / H2 / H3 / H4 (% of H) | first wave (t <= 0.8 s) | arrival H2 / H3 / H4 (s) | run (s) |")
     print("|---|---|---|---|---|---|")
+    by_phase = []
     for d in ds_list:
         for mode in modes:
             t0 = time.perf_counter()
@@ -121,7 +159,11 @@ def lobovsky(ds_list, modes):
             join = lambda v, keys, f: " / ".join(format(v[k], f) for k in keys)
             print(f"| {d} | {mode} | {join(whole, GAUGES, '.1f')} | {join(first, GAUGES, '.1f')} | "
                   f"{join(arrival, GAUGES[1:], '.3f')} | {wall:.0f} |", flush=True)
+            if phases:
+                by_phase.append((f"d = {d} m, {mode}", lobovsky_phases(ds, ref)))
     print(f"| measured scatter | | — / {join(scatter, GAUGES[1:], '.1f')} | | mean of the repetitions | |")
+    for label, ph in by_phase:
+        print_phases(label, ph)
 
 
 GAUGES = ("H1", "H2", "H3", "H4")
@@ -132,6 +174,7 @@ def main():
     ap.add_argument("part", choices=["straight", "widening", "martin-moyce", "lobovsky"])
     ap.add_argument("--d", type=float, nargs="+", help="particle sizes (m)")
     ap.add_argument("--modes", nargs="+", default=["width", "slab", "off"], help="lobovsky: side-wall options")
+    ap.add_argument("--phases", action="store_true", help="lobovsky: each gauge's error per phase of the record")
     ap.add_argument("--width", type=float, help="martin-moyce: a tank width (m) to run 'width' with (an assumption)")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {platform.processor() or 'cpu'}; command: convergence.py {args.part}")
@@ -140,7 +183,7 @@ def main():
     elif args.part == "widening":
         widening(args.d or [0.02, 0.01, 0.005])
     elif args.part == "lobovsky":
-        lobovsky(args.d or [0.02, 0.01, 0.005], args.modes)
+        lobovsky(args.d or [0.02, 0.01, 0.005], args.modes, args.phases)
     else:
         martin_moyce(args.width)
 
