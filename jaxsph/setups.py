@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import cases as cases_mod, eos, forces, integrator, kernels, lattice, neighbors as nb_mod
-from . import obstacles as obstacles_mod, precision, walls as walls_mod, width as width_mod
+from . import obstacles as obstacles_mod, precision, wall_blocks, walls as walls_mod, width as width_mod
 from .state import ParticleState, Params, check_params
 
 
@@ -179,6 +179,9 @@ def _setup(case, params, *, h_over_d_max, builder_factory, dt, channel, capacity
                          h_over_d_max=hd_max, wall_capacity=wall_capacity(pos, walls, hd_max * d),
                          obstacle_capacity=obstacles_mod.capacity(walls.obstacles, d, hd_max * d, dim)
                          if walls.obstacles else None,
+                         block_capacity=wall_blocks.capacity(walls.blocks, d, hd_max * d, domain.lower, domain.upper,
+                                                             BLOCK_REACH_HEIGHT * case.max_fluid_height)
+                         if walls.blocks else None,
                          outflow_x=None if chan is None else chan.outflow_x)
     mult = case.neighbors["capacity_multiplier"]
     if case.neighbors["builder"] == "jax-md":
@@ -253,6 +256,11 @@ def initial_neighbors(builder, position):
     if builder.overflowed(nbrs):
         nbrs = builder.reallocate(nbrs, extra_capacity=1)
     return nbrs
+
+
+BLOCK_REACH_HEIGHT = 2.0  # the blocks' buffer holds water up to this times the highest initial water
+# above the bed (a surge running up a step's face goes higher only briefly: those steps
+# evaluate the blocks for every particle near a wall, exact and slower)
 
 
 def wall_capacity(position, walls, h_max: float) -> int | None:

@@ -246,6 +246,50 @@ def near_any(position, blocks, h):
     return out | inside_any(position, blocks)
 
 
+def within_reach(position, blocks, h):
+    """(N,) bool: within 2h of some block's solid, along every bounding plane: in front of
+    its face by less than 2h (or behind it) and within 2h of its x range. A superset of
+    the points whose kernel support meets a block (the solid is the intersection of those
+    half-spaces); beyond it every term of :func:`block_geometry` is zero or weighted by
+    omega = 0. Tighter than :func:`near_any`, whose planes run through the fluid."""
+    out = jnp.zeros(position.shape[:1], bool)
+    for b in blocks:
+        near = _dist(position, b.face) < 2.0 * h
+        if b.lo is not None:
+            near = near & (_dist(position, b.lo) > -2.0 * h)
+        if b.hi is not None:
+            near = near & (_dist(position, b.hi) < 2.0 * h)
+        out = out | near
+    return out
+
+
+CAPACITY_MARGIN = 1.5  # particles the region can hold beyond its volume / d^D (compression, a loose lattice)
+
+
+def capacity(blocks, d: float, h_max: float, lower, upper, height: float | None = None) -> int:
+    """Slots for the particles :func:`within_reach` of the blocks (static), from the
+    region's volume inside the domain box (``lower``, ``upper``, m): per block, a 2h layer
+    in front of its face over its x range widened by 2h at each end, and the two 2h bands
+    across the domain's width beyond its ends, up to ``height`` (m) above the box's floor
+    (None: the box's height); in particles of d^D, times CAPACITY_MARGIN. More particles
+    than this fall back to evaluating the blocks for every particle passed (exact, slower)."""
+    lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+    size = upper - lower
+    width = float(np.prod(size[1:-1]))  # 3-D: the y extent; 2-D: 1
+    height = size[-1] if height is None else min(float(height), size[-1])
+    two_h = 2.0 * h_max
+    total = 0.0
+    for b in blocks:
+        x0 = lower[0] if b.lo is None else max(lower[0], float(b.lo[1]) - two_h)
+        x1 = upper[0] if b.hi is None else min(upper[0], float(b.hi[1]) + two_h)
+        n = np.asarray(b.face[0], float)
+        along = abs(float(n[0])) / max(float(np.linalg.norm(n[1:-1])), 1e-12)  # a tapered face is longer
+        face = max(x1 - x0, 0.0) * float(np.sqrt(1.0 + along ** 2)) * two_h
+        ends = (b.lo is not None) + (b.hi is not None)
+        total += height * (face + ends * two_h * (width if size.size > 2 else 1.0))
+    return int(np.ceil(CAPACITY_MARGIN * total / d ** size.size)) + 1
+
+
 def contact_velocity(position, velocity, blocks, *, l_contact, dt):
     """The drift velocity (N, D) with no penetration of the blocks' faces: as
     :func:`jaxsph.walls.contact_velocity` for a plane, a particle in front of a face

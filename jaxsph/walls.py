@@ -173,8 +173,33 @@ def _near_solids(position, walls: Walls, h):
     return near
 
 
-def _block_terms(position, l, walls: Walls, h, dim: int):
-    """The blocks' faces and their gradient terms (see :mod:`jaxsph.wall_blocks`)."""
+def _block_terms(position, l, walls: Walls, h, dim: int, capacity=None, batch_axis=None):
+    """The blocks' extra gradient (N, D) and faces' (distance, weight, integrals), evaluated
+    only for the particles within reach of a block (:func:`jaxsph.wall_blocks.within_reach`)
+    when ``capacity`` (static) holds them, compacted as :func:`_obstacle_terms` does;
+    beyond reach every term is zero (weight 0, distance 4h), as in the full evaluation,
+    which is what runs when more are within reach. In a shallow channel every particle is
+    near the bed and so in the near-wall buffer, while only those beside the steps need
+    the blocks' tables."""
+    n = position.shape[0]
+    if capacity is None or capacity >= n:
+        return _block_terms_of(position, l, walls, h, dim)
+    near = wall_blocks.within_reach(position, walls.blocks, h)
+
+    def compact(_):
+        (sel,) = jnp.nonzero(near, size=capacity, fill_value=n)
+        idx = jnp.minimum(sel, n - 1)
+        put = lambda a, fill=0.0: jnp.full((n,) + a.shape[1:], fill, a.dtype).at[sel].set(a, mode="drop")
+        grad, (fl, fw, fi) = _block_terms_of(position[idx], l[idx], walls, h, dim)
+        return put(grad), (put(fl, 4.0 * h), put(fw), WallIntegrals(*(put(a) for a in fi)))
+
+    over = collective.any_member(jnp.sum(near.astype(jnp.int32)) > capacity, batch_axis)
+    return jax.lax.cond(over, lambda _: _block_terms_of(position, l, walls, h, dim), compact, None)
+
+
+def _block_terms_of(position, l, walls: Walls, h, dim: int):
+    """The blocks' faces and their gradient terms (see :mod:`jaxsph.wall_blocks`) of every
+    particle of ``position``."""
     bg = wall_blocks.block_geometry(position, walls.blocks, h, dim)
     grad = bg.extra_gradient
     fn = bg.face_normals
@@ -219,14 +244,15 @@ def _obstacle_terms(position, walls: Walls, h, dim: int, capacity, batch_axis):
     return jax.lax.cond(over, lambda _: terms(position), compact, None)
 
 
-def _solid_terms(position, l, walls: Walls, h, dim: int, obstacle_capacity=None, batch_axis=None):
+def _solid_terms(position, l, walls: Walls, h, dim: int, obstacle_capacity=None, batch_axis=None,
+                 block_capacity=None):
     """The extra gradient (N, D) of the blocks and obstacles and their faces' (distance,
     weight, integrals), blocks' faces first. An obstacle lies inside the domain, apart
     from the planes' half-spaces and the blocks, so its volume adds to theirs with no
     corner term (:mod:`jaxsph.obstacles`)."""
     parts, grad = [], jnp.zeros_like(position)
     if walls.blocks:
-        g, faces = _block_terms(position, l, walls, h, dim)
+        g, faces = _block_terms(position, l, walls, h, dim, block_capacity, batch_axis)
         grad, parts = grad + g, parts + [faces]
     if walls.obstacles:
         g, faces = _obstacle_terms(position, walls, h, dim, obstacle_capacity, batch_axis)
@@ -262,7 +288,8 @@ def near_wall_count(position, walls: Walls, h) -> jnp.ndarray:
 
 
 def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = None,
-                  batch_axis: str | None = None, obstacle_capacity: int | None = None) -> WallGeometry:
+                  batch_axis: str | None = None, obstacle_capacity: int | None = None,
+                  block_capacity: int | None = None) -> WallGeometry:
     """Distances, wall integrals and corner gradients of every particle (N, ...).
 
     The table lookups (all gathers; ~300 per particle with four walls and their
@@ -275,7 +302,8 @@ def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = No
     evaluation (``lax.cond``): slower, never wrong. In a batch of members (``batch_axis``,
     :mod:`jaxsph.batch`) the whole batch falls back when one member's buffer is too small,
     so that the branch stays a branch under ``vmap``. ``obstacle_capacity`` (static): the
-    same for the obstacles' terms among those particles (:func:`jaxsph.obstacles.capacity`).
+    same for the obstacles' terms among those particles (:func:`jaxsph.obstacles.capacity`),
+    ``block_capacity`` for the blocks' (:func:`jaxsph.wall_blocks.capacity`).
     """
     l = wall_distances(position, walls)
     n = position.shape[0]
@@ -284,7 +312,8 @@ def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = No
         if not walls.solids:
             return _tabulated(l, walls, h, dim)
         wi, grad = _tabulated(l, walls, h, dim)  # blocks and obstacles: their faces too
-        extra, (fl, fw, fi) = _solid_terms(position, l, walls, h, dim, obstacle_capacity, batch_axis)
+        extra, (fl, fw, fi) = _solid_terms(position, l, walls, h, dim, obstacle_capacity, batch_axis,
+                                           block_capacity)
         return wi, grad + extra, (fl, fw, fi)
     if capacity is None or capacity >= n or walls.count == 0:
         out = full(None)
@@ -301,7 +330,8 @@ def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = No
         wi_c, grad_c = _tabulated(l[idx], walls, h, dim)
         if not walls.solids:
             return WallIntegrals(*(put(a) for a in wi_c)), put(grad_c)
-        extra, (fl, fw, fi) = _solid_terms(position[idx], l[idx], walls, h, dim, obstacle_capacity, batch_axis)
+        extra, (fl, fw, fi) = _solid_terms(position[idx], l[idx], walls, h, dim, obstacle_capacity, batch_axis,
+                                           block_capacity)
         # a far particle's face distances are set large (no face within 2h), weights 0
         fl = jnp.full((n,) + fl.shape[1:], 4.0 * h, fl.dtype).at[sel].set(fl, mode="drop")
         return (WallIntegrals(*(put(a) for a in wi_c)), put(grad_c + extra),

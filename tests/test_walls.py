@@ -280,6 +280,47 @@ def test_near_wall_compaction_with_blocks_equals_full_evaluation():
             np.testing.assert_allclose(a * (fb[2] > 0), b * (fb[2] > 0), rtol=1e-12, atol=1e-12)
 
 
+def test_the_blocks_terms_of_the_particles_within_their_reach_alone_equal_the_full_evaluation():
+    """A stepped channel's blocks evaluated only for the particles within reach of a block
+    (wall_blocks.within_reach, compacted into block_capacity slots): the same wall geometry
+    as evaluating them for every particle, with or without the near-wall buffer around it;
+    a block buffer too small falls back to the full evaluation (the same values). The
+    particles beyond reach (most of them here) have no block term at all in the full
+    evaluation: weight 0, and no extra gradient."""
+    from jaxsph import wall_blocks
+    from jaxsph.channels import Channel
+
+    chan = Channel(width=((-1.0, 0.2), (0.0, 0.2), (0.0, 0.6), (0.5, 0.6), (0.7, 0.4), (1.0, 0.4)))
+    ws = walls.make_walls([walls.plane_wall(p, n) for _, p, n in chan.walls(3)], 3, jnp.float64, chan.blocks())
+    rng = np.random.default_rng(5)
+    n = 600
+    x = rng.uniform(-0.95, 0.95, n)
+    y = rng.uniform(-0.5, 0.5, n) * (np.asarray(chan.width_at(x)) - 0.01)
+    pts = jnp.asarray(np.stack([x, y, rng.uniform(0.005, 0.1, n)], -1))
+    h = 0.03
+    reach = np.asarray(wall_blocks.within_reach(pts, ws.blocks, h))
+    assert 0 < reach.sum() < n // 2
+    full = jax.jit(lambda p: walls.wall_geometry(p, ws, h, 3))(pts)
+    assert np.all(np.asarray(full.faces[2])[~reach] == 0.0)  # no block weight beyond reach
+    near = int(walls.near_wall_count(pts, ws, h))
+    for cap, blocks_cap in ((near + 10, int(reach.sum()) + 5), (None, 3)):
+        got = jax.jit(lambda p: walls.wall_geometry(p, ws, h, 3, cap, block_capacity=blocks_cap))(pts)
+        np.testing.assert_allclose(got.corner_gradient, full.corner_gradient, rtol=1e-12, atol=1e-12)
+        for a, b in zip(got.integrals, full.integrals):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(got.faces[2], full.faces[2], rtol=1e-12, atol=1e-12)  # weights
+        for a, b in zip(got.faces[3], full.faces[3]):  # face integrals, where they carry weight
+            np.testing.assert_allclose(a * (full.faces[2] > 0), b * (full.faces[2] > 0), rtol=1e-12, atol=1e-12)
+    # the static buffer holds a lattice (d = 0.01 m, h = 1.3 d) filling the channel, and is
+    # well below its count (what the compaction saves)
+    d = 0.01
+    lat = np.stack(np.meshgrid(np.arange(-0.995, 1.0, d), np.arange(-0.295, 0.3, d),
+                               np.arange(0.005, 0.1, d), indexing="ij"), -1).reshape(-1, 3)
+    lat = lat[np.abs(lat[:, 1]) < np.asarray(chan.width_at(lat[:, 0])) / 2]
+    cap = wall_blocks.capacity(ws.blocks, d, 1.3 * d, (-1.0, -0.3, 0.0), (1.0, 0.3, 0.1))
+    within = int(np.sum(np.asarray(wall_blocks.within_reach(jnp.asarray(lat), ws.blocks, 1.3 * d))))
+    assert within <= cap < lat.shape[0] // 2, (within, cap, lat.shape[0])
+
 
 def test_contact_velocity_limits_only_the_approach_to_a_wall():
     """No-penetration at contact: the drift may bring a particle no closer than l_c to a
