@@ -1,9 +1,13 @@
 """The 3-D step of a channel with width steps, the blocks' terms evaluated only for the
 particles within reach of a block against for every particle near a wall, interleaved.
 
+    python benchmarks/block_cost.py step-pool --d 0.01 --rounds 8 --chunk 50
     python benchmarks/block_cost.py rajar-case1 --d 0.078 --rounds 8 --chunk 50
     python benchmarks/block_cost.py rajar-case1 --d 0.078 --coupled --t-end 45 --rounds 2
 
+"step-pool": water at rest, 0.06 m deep, in a channel widening from 0.1 to 0.3 m at x = 0.2 m
+with a 1 m long wide reach (most of the water away from the steps, as below an expansion
+late in a dam break); otherwise a built-in case or a TOML file, run in 3-D.
 The same case and particles, two compiled steps: the model as set up (``block_capacity``
 from :func:`jaxsph.wall_blocks.capacity`) and the same with ``block_capacity = None``. Each
 round runs one chunk of each (compacted, full, compacted, full, ...) from the same state
@@ -30,6 +34,18 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+def load(name: str, d: float):
+    import jaxsph
+
+    if name == "step-pool":
+        return jaxsph.case_from_dict({
+            "name": "step-pool", "description": "water at rest across a sudden expansion (benchmarks/block_cost.py)",
+            "dimensions": 3, "particles": {"d": d}, "time": {"t_end": 1.0, "output_interval": 0.05},
+            "channel": {"width": [[-0.1, 0.1], [0.2, 0.1], [0.2, 0.3], [1.2, 0.3]], "x_gate": 0.0,
+                        "reservoir_depth": 0.06, "tailwater_depth": 0.06}})
+    return jaxsph.load_case(name).with_overrides(d=d, dimensions=3)
 
 
 def coupled_run(case_name: str, d: float, t_end: float, full: bool):
@@ -66,8 +82,8 @@ def coupled_rounds(args):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("case", nargs="?", default="rajar-case1")
-    ap.add_argument("--d", type=float, default=0.078)
+    ap.add_argument("case", nargs="?", default="step-pool")
+    ap.add_argument("--d", type=float, default=0.01)
     ap.add_argument("--rounds", type=int, default=8)
     ap.add_argument("--chunk", type=int, default=50)
     ap.add_argument("--coupled", action="store_true", help="whole coupled runs in alternating processes")
@@ -83,11 +99,12 @@ def main():
     print(f"machine: {platform.node()} ({os.cpu_count()} cores), load {os.getloadavg()}; jaxsph {jaxsph.__version__}")
     if args.coupled:
         return coupled_rounds(args)
-    case = jaxsph.load_case(args.case).with_overrides(d=args.d, dimensions=3)
+    case = load(args.case, args.d)
     compact = Runner(case, args.chunk)
     full = copy.copy(compact)  # the same set-up and neighbour builder; its own model and step
     full.model = dataclasses.replace(full.model, block_capacity=None)
     full._compile()
+    full._advance()  # its compilation, outside the timing (the result is not kept)
     n = int(np.sum(np.asarray(full.s.initial.active)))
     print(f"{args.case}, 3-D, d = {args.d} m: {n} particles, {len(full.model.walls.blocks)} blocks, block buffer "
           f"{compact.model.block_capacity} slots, dt = {full.s.dt:.3g} s, chunks of {args.chunk} steps")

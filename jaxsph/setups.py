@@ -258,9 +258,9 @@ def initial_neighbors(builder, position):
     return nbrs
 
 
-BLOCK_REACH_HEIGHT = 2.0  # the blocks' buffer holds water up to this times the highest initial water
-# above the bed (a surge running up a step's face goes higher only briefly: those steps
-# evaluate the blocks for every particle near a wall, exact and slower)
+BLOCK_REACH_HEIGHT = 1.0  # the blocks' buffer holds water up to this times the highest initial water
+# above the box's floor (water piling up against a step's face goes higher only briefly:
+# those steps evaluate the blocks for every particle near a wall, exact and slower)
 
 
 def wall_capacity(position, walls, h_max: float) -> int | None:

@@ -269,25 +269,32 @@ CAPACITY_MARGIN = 1.5  # particles the region can hold beyond its volume / d^D (
 def capacity(blocks, d: float, h_max: float, lower, upper, height: float | None = None) -> int:
     """Slots for the particles :func:`within_reach` of the blocks (static), from the
     region's volume inside the domain box (``lower``, ``upper``, m): per block, a 2h layer
-    in front of its face over its x range widened by 2h at each end, and the two 2h bands
-    across the domain's width beyond its ends, up to ``height`` (m) above the box's floor
-    (None: the box's height); in particles of d^D, times CAPACITY_MARGIN. More particles
-    than this fall back to evaluating the blocks for every particle passed (exact, slower)."""
+    in front of its face over its x range widened by 2h at each end, and at each end a 2h
+    band across the block's own width (face to cap) plus 2h, up to ``height`` (m) above the
+    box's floor (None: the box's height); in particles of d^D, times CAPACITY_MARGIN. More
+    particles than this fall back to evaluating the blocks for every particle passed
+    (exact, slower). Blocks are 3-D (a channel's width steps)."""
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)
     size = upper - lower
-    width = float(np.prod(size[1:-1]))  # 3-D: the y extent; 2-D: 1
+    if size.size != 3:
+        raise ValueError(f"wall_blocks.capacity: a box of {size.size} dimensions; blocks are 3-D")
     height = size[-1] if height is None else min(float(height), size[-1])
     two_h = 2.0 * h_max
     total = 0.0
     for b in blocks:
         x0 = lower[0] if b.lo is None else max(lower[0], float(b.lo[1]) - two_h)
         x1 = upper[0] if b.hi is None else min(upper[0], float(b.hi[1]) + two_h)
-        n = np.asarray(b.face[0], float)
-        along = abs(float(n[0])) / max(float(np.linalg.norm(n[1:-1])), 1e-12)  # a tapered face is longer
-        face = max(x1 - x0, 0.0) * float(np.sqrt(1.0 + along ** 2)) * two_h
-        ends = (b.lo is not None) + (b.hi is not None)
-        total += height * (face + ends * two_h * (width if size.size > 2 else 1.0))
-    return int(np.ceil(CAPACITY_MARGIN * total / d ** size.size)) + 1
+        nf, cf = np.asarray(b.face[0], float), float(b.face[1])
+        along = abs(nf[0]) / max(abs(nf[1]), 1e-12)  # a tapered face is longer than its x range
+        total += height * max(x1 - x0, 0.0) * float(np.sqrt(1.0 + along ** 2)) * two_h
+        nc, cc = np.asarray(b.cap[0], float), float(b.cap[1])
+        for end, x_e in ((b.lo, x0), (b.hi, x1)):
+            if end is None:
+                continue
+            y_face = (cf - nf[0] * x_e) / nf[1] if abs(nf[1]) > 1e-12 else 0.0
+            width = abs(nc[0] * x_e + nc[1] * y_face - cc)  # face to cap at that end
+            total += height * two_h * (width + two_h)
+    return int(np.ceil(CAPACITY_MARGIN * total / d ** 3)) + 1
 
 
 def contact_velocity(position, velocity, blocks, *, l_contact, dt):
