@@ -132,6 +132,7 @@ def test_coupled_mass_is_conserved_width_integrated(straight_runs):
     # float32 sums of ~1e3 particles: round-off ~1e-7
     np.testing.assert_allclose(ds.total_mass.values + ds.outflow_mass.values, m0, rtol=1e-6)
     assert int(ds.particles_3d[-1]) > 0 and int(ds.particles_2d[-1]) < int(ds.particles_2d[0])
+    assert ds.attrs["side_walls"] == "width"  # the 2-D set's side walls: the channel's width is known
     # every 3-D particle came through the interface (dry bed downstream)
     np.testing.assert_allclose(ds.interface_mass.values, ds.mass_3d.values + ds.outflow_mass.values, rtol=1e-6)
     cs_ = coupled.setup_coupled(case)
