@@ -176,25 +176,32 @@ def _near_solids(position, walls: Walls, h):
 def _block_terms(position, l, walls: Walls, h, dim: int, capacity=None, batch_axis=None):
     """The blocks' extra gradient (N, D) and faces' (distance, weight, integrals), evaluated
     only for the particles within reach of a block (:func:`jaxsph.wall_blocks.within_reach`)
-    when ``capacity`` (static) holds them, compacted as :func:`_obstacle_terms` does;
-    beyond reach every term is zero (weight 0, distance 4h), as in the full evaluation,
-    which is what runs when more are within reach. In a shallow channel every particle is
-    near the bed and so in the near-wall buffer, while only those beside the steps need
-    the blocks' tables."""
-    n = position.shape[0]
-    if capacity is None or capacity >= n:
-        return _block_terms_of(position, l, walls, h, dim)
-    near = wall_blocks.within_reach(position, walls.blocks, h)
+    when ``capacity`` (static) holds them (:func:`_near_only`); beyond reach every term is
+    zero or weighted by omega = 0. In a shallow channel every particle is near the bed and
+    so in the near-wall buffer, while only those beside the steps need the blocks' tables."""
+    terms = lambda x, l_: _block_terms_of(x, l_, walls, h, dim)
+    if capacity is None or capacity >= position.shape[0]:
+        return terms(position, l)
+    return _near_only(terms, (position, l), wall_blocks.within_reach(position, walls.blocks, h), capacity,
+                      batch_axis, h)
+
+
+def _near_only(terms, arrays, near, capacity: int, batch_axis, h):
+    """``terms(*arrays)`` -> (extra gradient (N, D), (face distance, weight, integrals)),
+    evaluated only for the ``near`` (N,) particles, compacted into ``capacity`` (static)
+    slots and scattered back (far: zero, distance 4h); the full evaluation where more are
+    near (``lax.cond``; in a batch, where a member's are)."""
+    n = arrays[0].shape[0]
 
     def compact(_):
         (sel,) = jnp.nonzero(near, size=capacity, fill_value=n)
         idx = jnp.minimum(sel, n - 1)
         put = lambda a, fill=0.0: jnp.full((n,) + a.shape[1:], fill, a.dtype).at[sel].set(a, mode="drop")
-        grad, (fl, fw, fi) = _block_terms_of(position[idx], l[idx], walls, h, dim)
+        grad, (fl, fw, fi) = terms(*(a[idx] for a in arrays))
         return put(grad), (put(fl, 4.0 * h), put(fw), WallIntegrals(*(put(a) for a in fi)))
 
     over = collective.any_member(jnp.sum(near.astype(jnp.int32)) > capacity, batch_axis)
-    return jax.lax.cond(over, lambda _: _block_terms_of(position, l, walls, h, dim), compact, None)
+    return jax.lax.cond(over, lambda _: terms(*arrays), compact, None)
 
 
 def _block_terms_of(position, l, walls: Walls, h, dim: int):
@@ -222,26 +229,15 @@ def _block_terms_of(position, l, walls: Walls, h, dim: int):
 def _obstacle_terms(position, walls: Walls, h, dim: int, capacity, batch_axis):
     """The obstacles' extra gradient (N, D) and faces' (distance, weight, integrals),
     evaluated only for the particles within 2h of an obstacle when ``capacity`` (static)
-    holds them (compacted, as :func:`wall_geometry` does for walls; beyond 2h every term
-    is zero: weight 0, distance 4h), else for all."""
-    n = position.shape[0]
-
+    holds them (:func:`_near_only`; beyond 2h every term is zero), else for all."""
     def terms(x):
         og = obstacles_mod.geometry(x, walls.obstacles, h, dim)
         return og.extra_gradient, (og.face_distance, og.face_weight, og.face_integrals)
 
-    if capacity is None or capacity >= n:
+    if capacity is None or capacity >= position.shape[0]:
         return terms(position)
-    near = obstacles_mod.near_any(position, walls.obstacles, h)
-
-    def compact(_):
-        (sel,) = jnp.nonzero(near, size=capacity, fill_value=n)
-        put = lambda a, fill=0.0: jnp.full((n,) + a.shape[1:], fill, a.dtype).at[sel].set(a, mode="drop")
-        grad, (fl, fw, fi) = terms(position[jnp.minimum(sel, n - 1)])
-        return put(grad), (put(fl, 4.0 * h), put(fw), WallIntegrals(*(put(a) for a in fi)))
-
-    over = collective.any_member(jnp.sum(near.astype(jnp.int32)) > capacity, batch_axis)
-    return jax.lax.cond(over, lambda _: terms(position), compact, None)
+    return _near_only(terms, (position,), obstacles_mod.near_any(position, walls.obstacles, h), capacity,
+                      batch_axis, h)
 
 
 def _solid_terms(position, l, walls: Walls, h, dim: int, obstacle_capacity=None, batch_axis=None,
