@@ -46,7 +46,8 @@ class Runner:
 
         self.s = jaxsph.setup(c)
         self.chunk = chunk
-        self.nbrs = setups.initial_neighbors(self.s.builder, self.s.initial.position)
+        self.nbrs = setups.initial_neighbors(self.s.builder, self.s.initial.position, self.s.model.d,
+                                                self.s.initial.active)
         self.state = self.s.initial
         self.model = self.s.model
         self.step = 0

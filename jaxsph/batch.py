@@ -186,7 +186,7 @@ def _program(setups, params, observe, result, output_every, n_outputs):
         return make_advance(_with_wall_capacity(model, capacity), s0.domain, builder, s0.dt, output_every)
 
     def init():
-        lists = [initial_neighbors(builder, s.initial.position) for s in setups]
+        lists = [initial_neighbors(builder, s.initial.position, s.model.d, s.initial.active) for s in setups]
         return stack([s.initial for s in setups]), stack(builder.stackable(lists))
 
     def compile_(carry, step):

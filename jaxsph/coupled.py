@@ -510,7 +510,8 @@ def _program(cs_):
     park[-1] = s3.domain.upper[-1]
 
     def list3(c, extra=0, replacing=None):
-        hint = dense_block(c.three.capacity, iface, s3.domain, s3.model.d, case.max_fluid_height)
+        hint = nb_mod.disordered(dense_block(c.three.capacity, iface, s3.domain, s3.model.d, case.max_fluid_height),
+                                 s3.model.d, s3.domain)  # sized for moving water, not a lattice
         return s3.builder.allocate(c.three.position, extra_capacity=extra, active=c.three.active,
                                    sized_for=jnp.asarray(hint, s3.dtype), at_least=replacing)
 
@@ -533,8 +534,8 @@ def _program(cs_):
         return cs.replace(handed=jnp.zeros_like(cs.handed))  # the seeded water was not handed over: no flux
 
     def initial():
-        nb2 = s2.builder.allocate(s2.initial.position if hint_of is None
-                                  else jnp.asarray(_hint2(s2, hint_of, s2.domain), s2.dtype))
+        at = s2.initial.position if hint_of is None else jnp.asarray(_hint2(s2, hint_of, s2.domain), s2.dtype)
+        nb2 = s2.builder.allocate(at, sized_for=jnp.asarray(nb_mod.disordered(at, s2.model.d, s2.domain), s2.dtype))
         cs = coupling.init_state(s2.initial, s3.initial, iface)
         for r in (ret, back):
             if r is not None:  # host side: the interface's slots

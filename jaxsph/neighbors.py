@@ -188,6 +188,30 @@ TRIGGERS = ("local", "global")
 ROWS_FROM = 8.0
 
 
+DISORDER = 0.25
+"""Half-width of the jitter (in lattice spacings, per axis) of :func:`disordered`."""
+
+
+def disordered(position, spacing: float, domain: Domain, active=None) -> np.ndarray:
+    """Host side: the ``active`` (N,) positions of ``position`` (N, D) (None: all), each moved
+    by a seeded uniform jitter of +-DISORDER ``spacing`` (m) per axis and kept inside the
+    domain; (M, D), M the active count. A hint to size a list on (``allocate(sized_for=)``)
+    for a set that starts on a lattice: a lattice has fewer pairs within a radius than the
+    same fluid has once it moves (3-D, cutoff + skin = 2.2 d: 32 neighbours against
+    4/3 pi 2.2^3 = 44.6 of a disordered fluid; 2-D: 12 against 15.2), so a list sized on it
+    overflows within the first steps and is re-allocated and its chunk compiled again. A
+    jitter of +-d/4 gives a dam break's developed rows (mean 14.6 against 14.9 pairs per
+    row, the 90th percentile and the longest equal; benchmarks/RESULTS.md)."""
+    x = np.asarray(position)
+    if active is not None:
+        x = x[np.asarray(active, bool)]
+    rng = np.random.default_rng(0)
+    lo, hi = np.asarray(domain.lower, np.float64), np.asarray(domain.upper, np.float64)
+    inside = 1e-6 * np.maximum(hi - lo, 1.0)
+    moved = x + rng.uniform(-DISORDER * spacing, DISORDER * spacing, x.shape)
+    return np.clip(moved, lo + inside, hi - inside).astype(x.dtype)
+
+
 def choose_layout(dim: int, d: float, cutoff: float, skin: float) -> str:
     """"rows" where a lattice of spacing ``d`` (m) has at least ROWS_FROM pairs per row
     (half the particles within cutoff + skin), else "pairs" (see CellListNeighbors)."""

@@ -249,10 +249,18 @@ WALL_CAPACITY_FULL = 0.8  # a buffer this full at an output grows before the nex
 WALL_CAPACITY_MAX = 0.75  # a buffer for more than this share of the particles saves nothing
 
 
-def initial_neighbors(builder, position):
+def initial_neighbors(builder, position, spacing: float | None = None, active=None):
     """The neighbour list a run starts from: allocated at ``position`` and, for a builder
-    that sizes below the initial pairs, re-allocated once (the initial rates need them all)."""
-    nbrs = builder.allocate(position)
+    that sizes below the initial pairs, re-allocated once (the initial rates need them all).
+    ``spacing`` (m): the initial lattice's, where the set starts on one; the cell builder's
+    buffers are then sized for the fluid it becomes (:func:`jaxsph.neighbors.disordered` of
+    the ``active`` slots), not for the lattice's fewer pairs."""
+    if spacing is not None and isinstance(builder, nb_mod.CellListNeighbors):
+        hint = nb_mod.disordered(position, spacing, builder.domain, active)
+        nbrs = builder.allocate(position, sized_for=jnp.asarray(hint, position.dtype)) if len(hint) else \
+            builder.allocate(position)
+    else:
+        nbrs = builder.allocate(position)
     if builder.overflowed(nbrs):
         nbrs = builder.reallocate(nbrs, extra_capacity=1)
     return nbrs

@@ -148,7 +148,7 @@ def _program(s, snapshots):
         return advances[capacity]
 
     def init():
-        return s.initial, initial_neighbors(builder, s.initial.position)
+        return s.initial, initial_neighbors(builder, s.initial.position, s.model.d, s.initial.active)
 
     def compile_(carry, step):
         state, nbrs = carry

@@ -215,6 +215,35 @@ def test_a_list_sized_on_a_sparser_hint_holds_its_own_pairs(layout):
     assert not bool(jax.jit(ours.rebuild)(crowded, b).did_buffer_overflow)  # and so does its rebuild
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+def test_a_list_sized_on_a_disordered_lattice_holds_the_moving_fluids_pairs(dim):
+    """A set that starts on a lattice has fewer pairs within cutoff + skin than the same
+    water has once it moves (3-D, 2.2 d: 32 lattice neighbours against 44.6 in a disordered
+    fluid of that density), so a list sized on the lattice overflows when the particles
+    leave it. Sized on :func:`disordered` (the lattice jittered by +-d/4), it holds the
+    pairs of the lattice moved by another, independent jitter of the same size, and lists
+    exactly the lattice's own pairs."""
+    d = 0.02  # 3-D in rows (where the lattice-sized list overflows), 2-D in pairs (the layout chosen there)
+    n_ = (16, 8, 8)[:dim] if dim == 3 else (24, 16)
+    upper = tuple(k * d + 0.1 for k in n_)
+    domain = nb.Domain((0.0,) * dim, upper, (False,) * dim, "float64")
+    grid = np.stack(np.meshgrid(*[np.arange(k) for k in n_], indexing="ij"), -1).reshape(-1, dim)
+    x = (grid + 0.5) * d + 0.05
+    hint = nb.disordered(x, d, domain)
+    assert hint.shape == x.shape and np.max(np.abs(hint - x)) <= nb.DISORDER * d + 1e-12
+    moved = jnp.asarray(x + np.random.default_rng(1).uniform(-0.25 * d, 0.25 * d, x.shape))
+    ours = nb.CellListNeighbors(domain, 2.0 * d, 0.2 * d, layout="rows" if dim == 3 else "pairs")
+    on_lattice = ours.allocate(jnp.asarray(x))
+    sized = ours.allocate(jnp.asarray(x), sized_for=hint)
+    assert _pairs(sized.idx, len(x)) == _within(x, 2.2 * d, domain)
+    if dim == 3:  # the problem is real here (in 2-D the pairs layout's head-room nearly covers it: 1.25 vs 1.27)
+        assert bool(jax.jit(ours.rebuild)(moved, on_lattice).did_buffer_overflow)
+    after = jax.jit(ours.rebuild)(moved, sized)
+    assert not bool(after.did_buffer_overflow)
+    assert _pairs(after.idx, len(x)) == _within(moved, 2.2 * d, domain)
+    assert nb.disordered(x, d, domain, active=np.arange(len(x)) < 10).shape == (10, dim)  # the active slots alone
+
+
 @pytest.mark.parametrize("layout", ["rows", "pairs"])
 def test_a_list_that_replaces_an_overflowed_one_is_larger_where_sized_alike(layout):
     """A list sized for the same positions as the one it replaces (a buffer sized on a hint,
