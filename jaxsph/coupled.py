@@ -11,9 +11,10 @@ The 3-D buffer follows its content, because the step costs by slots, used or not
 empty 3-D buffer sized for the whole reach made the coupled Rajar step cost three 2-D
 steps): it starts with what the first output interval needs, and between chunks it is
 resized (:func:`jaxsph.coupling.resize_three`: particles first, outflowed slots taken
-back) to twice the next interval's estimated need (:func:`slots_wanted`: the particles
-there plus n images for every 2-D particle that can reach the image window by then) when
-that exceeds it, and down to 1.25 times the need once the reach drains, where the saving
+back) to 1.25-2 times the next interval's estimated need (:func:`slots_wanted`: the
+particles there plus n images for every 2-D particle that can reach the image window by
+then; the factor from :func:`growth_factor`, compilations against empty slots) when that
+exceeds it, and down to 1.25 times the need once the reach drains, where the saving
 outweighs the recompilation (:func:`shrink_pays`, a count of slot-steps: the same run
 resizes at the same steps every time). Sizes come from a ladder of steps of at
 most 1.5 (:func:`bucket`), so few programs are compiled. A chunk that still runs out of
@@ -105,6 +106,21 @@ def ceiling_pays(cap: int, ceiling: int, remaining_steps: int) -> bool:
     that has grown its 3-D set once in a short run then compiles its step once more, not at
     every growth. A count, like :func:`shrink_pays`."""
     return (ceiling - cap) * remaining_steps <= SHRINK_SLOT_STEPS // 4
+
+
+def growth_factor(want: int, arriving: int, interval_steps: int) -> float:
+    """The factor a 3-D buffer that needs ``want`` slots grows by, ``arriving`` of them (the
+    next output interval's images, :func:`slots_wanted`) being new within ``interval_steps``:
+    for a need growing steadily at r = arriving / interval_steps slots per step, a buffer of
+    g want slots lasts (g - 1) want / r steps and holds (g - 1) want / 2 empty slots on
+    average, so compilations and empty slot-steps cost per step (g - 1) want / 2 +
+    C r / ((g - 1) want), C one compilation in slot-steps (SHRINK_SLOT_STEPS / 2: an empty
+    slot costs ~3/4 of a particle's, benchmarks/RESULTS.md). Least at g - 1 = sqrt(2 C r) /
+    want; kept within [1.25, 2]. A slowly filling large reach grows by a quarter, a small or
+    fast-filling one doubles."""
+    r = max(int(arriving), 0) / max(int(interval_steps), 1)
+    x = math.sqrt(2.0 * (SHRINK_SLOT_STEPS / 2) * r) / max(int(want), 1)
+    return min(2.0, max(1.25, 1.0 + x))
 
 
 def grown(cap: int, ceiling: int, remaining_steps: int) -> int:
@@ -598,13 +614,16 @@ def _program(cs_):
 
     def after_output(carry, chunk, counters):
         # the 3-D buffer follows its content (the step costs by slots, used or not): larger
-        # before the next interval's water arrives (twice what it needs: a growing flow keeps
+        # before the next interval's water arrives (by growth_factor: a growing flow keeps
         # growing), smaller once the reach drains, where that saves more than a compilation
         cs, nb2, _ = carry
+        live = int(np.sum(np.asarray(cs.three.active)))
         want, cap = wanted(cs), cs.three.capacity
         new_cap = cap
         if want > cap:
-            new_cap = grown(bucket(2 * want), cs_.max_capacity3, cs_.n_steps - (chunk + 1) * cs_.output_every)
+            g = growth_factor(want, want - live - slot_margin(iface), cs_.output_every)
+            new_cap = grown(bucket(int(math.ceil(g * want))), cs_.max_capacity3,
+                            cs_.n_steps - (chunk + 1) * cs_.output_every)
         elif 2 * cap > 5 * want:
             small = bucket(5 * want // 4)
             if shrink_pays(cap, small, cs_.n_steps - (chunk + 1) * cs_.output_every):

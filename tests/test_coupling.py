@@ -102,6 +102,22 @@ def test_buffer_sizes_step_by_at_most_one_and_a_half():
     assert not coupled.shrink_pays(4096, 1024, remaining_steps=2000)
 
 
+def test_a_growing_buffer_grows_by_the_factor_that_costs_least():
+    """growth_factor minimises empty slot-steps plus compilations per step for a need that
+    grows steadily: (g - 1) want / 2 + C r / ((g - 1) want), C = SHRINK_SLOT_STEPS / 2;
+    within [1.25, 2]."""
+    c = coupled.SHRINK_SLOT_STEPS / 2
+    cost = lambda g, want, r: (g - 1) * want / 2 + c * r / ((g - 1) * want)
+    want, arriving, steps = 10_000, 430, 1099  # Rajar case 1 at d = 0.039 m late in the event
+    g = coupled.growth_factor(want, arriving, steps)
+    assert 1.25 < g < 2.0
+    r = arriving / steps
+    assert cost(g, want, r) < min(cost(g - 0.05, want, r), cost(g + 0.05, want, r))
+    assert coupled.growth_factor(500, 400, 1099) == 2.0  # small and fast-filling: compilations dominate
+    assert coupled.growth_factor(100_000, 10, 1099) == 1.25  # large and slow: empty slots dominate
+    assert coupled.growth_factor(5000, 0, 1099) == 1.25
+
+
 def test_interface_buffer_overflow_is_flagged():
     iface = coupling.Interface(x=1.0, width=0.1, rows=2, window=0.1, buffer=2)
     two = _set([[0.95, 0.01], [0.96, 0.01], [0.97, 0.01]], 0.4)
