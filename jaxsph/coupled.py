@@ -80,11 +80,23 @@ def slots_wanted(two, phase, live3: int, iface: coupling.Interface, horizon_s: f
     by then, plus :func:`slot_margin`. A particle can reach it at 1.5x (its velocity towards
     it + ``celerity``, the long-wave speed sqrt(g H) (m/s)): water at rest is set moving by
     a wave (a dam break's front accelerates to 2 sqrt(g H))."""
+    reach = 1.5 * (np.maximum(np.asarray(two.velocity)[:, 0], 0.0) + celerity) * horizon_s
+    return int(live3) + _images_within(two, phase, iface, reach) + slot_margin(iface)
+
+
+def slots_arriving(two, phase, iface: coupling.Interface, horizon_s: float) -> int:
+    """The images the next ``horizon_s`` seconds make at the flow's present velocity (host
+    side): n for every 2-D particle that reaches the image window by then at its own velocity
+    towards it -- the need's growth, where :func:`slots_wanted` bounds the need from above."""
+    return _images_within(two, phase, iface, np.maximum(np.asarray(two.velocity)[:, 0], 0.0) * horizon_s)
+
+
+def _images_within(two, phase, iface, reach) -> int:
+    """n images for every plain 2-D particle within ``reach`` (N,) (m) upstream of the image window or in it."""
     x = np.asarray(two.position)[:, 0]
-    u = np.maximum(np.asarray(two.velocity)[:, 0], 0.0) + celerity
     lo, hi = iface.x - iface.window, iface.x + iface.window
-    coming = np.asarray(two.active) & (np.asarray(phase) == coupling.PLAIN) & (x < hi) & (x + 1.5 * u * horizon_s >= lo)
-    return int(live3) + iface.rows * int(np.sum(coming)) + slot_margin(iface)
+    coming = np.asarray(two.active) & (np.asarray(phase) == coupling.PLAIN) & (x < hi) & (x + reach >= lo)
+    return iface.rows * int(np.sum(coming))
 
 
 SHRINK_SLOT_STEPS = 2e7  # about two compilations of a Rajar coupled step (~20 s) at ~2 us per slot-step
@@ -109,8 +121,8 @@ def ceiling_pays(cap: int, ceiling: int, remaining_steps: int) -> bool:
 
 
 def growth_factor(want: int, arriving: int, interval_steps: int) -> float:
-    """The factor a 3-D buffer that needs ``want`` slots grows by, ``arriving`` of them (the
-    next output interval's images, :func:`slots_wanted`) being new within ``interval_steps``:
+    """The factor a 3-D buffer that needs ``want`` slots grows by, ``arriving`` slots (the
+    next output interval's images, :func:`slots_arriving`) being new within ``interval_steps``:
     for a need growing steadily at r = arriving / interval_steps slots per step, a buffer of
     g want slots lasts (g - 1) want / r steps and holds (g - 1) want / 2 empty slots on
     average, so compilations and empty slot-steps cost per step (g - 1) want / 2 +
@@ -617,11 +629,10 @@ def _program(cs_):
         # before the next interval's water arrives (by growth_factor: a growing flow keeps
         # growing), smaller once the reach drains, where that saves more than a compilation
         cs, nb2, _ = carry
-        live = int(np.sum(np.asarray(cs.three.active)))
         want, cap = wanted(cs), cs.three.capacity
         new_cap = cap
         if want > cap:
-            g = growth_factor(want, want - live - slot_margin(iface), cs_.output_every)
+            g = growth_factor(want, slots_arriving(cs.two, cs.phase, iface, horizon), cs_.output_every)
             new_cap = grown(bucket(int(math.ceil(g * want))), cs_.max_capacity3,
                             cs_.n_steps - (chunk + 1) * cs_.output_every)
         elif 2 * cap > 5 * want:

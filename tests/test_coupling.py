@@ -116,6 +116,15 @@ def test_a_growing_buffer_grows_by_the_factor_that_costs_least():
     assert coupled.growth_factor(500, 400, 1099) == 2.0  # small and fast-filling: compilations dominate
     assert coupled.growth_factor(100_000, 10, 1099) == 1.25  # large and slow: empty slots dominate
     assert coupled.growth_factor(5000, 0, 1099) == 1.25
+    # the growth rate is the arrivals at the flow's own velocity: a particle 0.1 m upstream of
+    # the window at 0.5 m/s arrives within 0.3 s, one 0.3 m upstream does not (though within
+    # slots_wanted's bound 1.5 (u + sqrt(g H)) of it)
+    iface = coupling.Interface(x=1.0, width=0.1, rows=2, window=0.1, buffer=8)
+    two = _set([[0.8, 0.01], [0.6, 0.01]], 0.4, velocity=0.5)
+    phase = np.full(2, coupling.PLAIN)
+    assert coupled.slots_arriving(two, phase, iface, 0.3) == 2
+    wanted = coupled.slots_wanted(two, phase, 0, iface, 0.3, celerity=1.0) - coupled.slot_margin(iface)
+    assert wanted == 4
 
 
 def test_interface_buffer_overflow_is_flagged():
