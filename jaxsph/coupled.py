@@ -588,6 +588,7 @@ def _program(cs_):
         c0, b20, b30 = start
         f_step, f_code, f_set, f2, f3 = report
         f_step = int(f_step)
+        counters["slot_steps_3d"] += c0.three.capacity * cs_.output_every  # the chunk's work, redone or not
         o2, o3 = s2.builder.overflowed(nb2n), s3.builder.overflowed(nb3n)
         short = bool(new.short) and c0.three.capacity < cs_.max_capacity3
         if (o2 or o3 or short) and not (attempt >= 1 and f_step >= 0):
@@ -665,7 +666,7 @@ def _program(cs_):
         check=check, observe=lambda c: observe(c[0], params),
         dataset=lambda times, records, snaps, meta: _dataset(cs_, times, records, meta, snaps),
         snapshot=(lambda c: snapshot(c[0])) if case.output["snapshots"] else None,
-        after_output=after_output, finish=finish, restart=restartable, counters=("buffer_resizes_3d",))
+        after_output=after_output, finish=finish, restart=restartable, counters=("buffer_resizes_3d", "slot_steps_3d"))
 
 
 def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, progress: bool = False,
@@ -743,5 +744,6 @@ def _dataset(cs_: CoupledSetup, times, records, meta, snaps=()):
     ds.attrs.update({"interface_x_m": iface.x, "coupling_direction": "two-way" if iface.two_way else "one-way",
                      "interface_width_m": iface.width, "interface_rows": iface.rows,
                      "interface_band_m": iface.window, "buffer_resizes_3d": int(meta.get("buffer_resizes_3d", 0)),
+                     "slot_steps_3d": int(meta.get("slot_steps_3d", 0)),
                      "n_particles": int(records[0]["particles_2d"]) + int(records[0]["particles_3d"])})
     return ds

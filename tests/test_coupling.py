@@ -220,6 +220,10 @@ def test_3d_buffer_grew_as_particles_were_handed_over(straight_runs):
     case, ds, state, _ = straight_runs
     assert ds.attrs["buffer_slots_3d"] > 100 and ds.attrs["buffer_resizes_3d"] >= 1
     assert state.three.capacity == ds.attrs["buffer_slots_3d"]
+    # the 3-D work counted: every chunk stepped (re-runs included) at its buffer's size, the
+    # buffer never below its start nor above its end here
+    n, every = int(ds.attrs["n_steps"]), int(ds.attrs["n_steps"]) // (ds.sizes["time"] - 1)
+    assert 100 * n < ds.attrs["slot_steps_3d"] <= state.three.capacity * every * (n // every + ds.attrs["neighbor_reallocations"])
     # sized by its content: what is in use plus the next interval's estimated need; grown to
     # twice the need, rounded up to a buffer size, so at most 3x (the need only grew here) --
     # or, in a run as short as this one, straight to the most it can use, which costs less

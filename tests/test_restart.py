@@ -144,5 +144,6 @@ def test_coupled_run_resumes_to_the_uninterrupted_result_bit_for_bit(tmp_path, m
         np.testing.assert_array_equal(resumed[name].values, whole[name].values, err_msg=name)
     assert resumed.attrs["buffer_slots_3d"] == whole.attrs["buffer_slots_3d"]
     assert resumed.attrs["buffer_resizes_3d"] == whole.attrs["buffer_resizes_3d"] >= 1
+    assert resumed.attrs["slot_steps_3d"] == whole.attrs["slot_steps_3d"] > 0
     with pytest.raises(restart.RestartError, match="another (case|model)"):  # a coupled file is no 3-D run's
         jaxsph.run(case.with_overrides(dimensions=3), checkpoint=ck, resume=True)
