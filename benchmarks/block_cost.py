@@ -62,19 +62,16 @@ def coupled_run(case_name: str, d: float, t_end: float, full: bool):
 
 
 def coupled_rounds(args):
-    import subprocess
+    from alternating import alternating_runs
 
     times = {"within reach": [], "all near walls": []}
     print("| round | variant | stepping (s) | steps | 3-D particles at the end | largest axis depth at the end (m) |")
     print("|---|---|---|---|---|---|")
-    for r in range(args.rounds):
-        for label in times:
-            cmd = [sys.executable, __file__, args.case, "--d", str(args.d), "--t-end", str(args.t_end), "--one"]
-            cmd += ["--full"] if label == "all near walls" else []
-            out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
-            wall, steps, n3, depth = next(line for line in out.splitlines() if line.startswith("RESULT")).split()[1:]
-            times[label].append(float(wall))
-            print(f"| {r} | {label} | {float(wall):.1f} | {steps} | {n3} | {depth} |", flush=True)
+    base = [sys.executable, __file__, args.case, "--d", str(args.d), "--t-end", str(args.t_end), "--one"]
+    for r, label, (wall, steps, n3, depth) in alternating_runs(
+            args.rounds, {"within reach": base, "all near walls": base + ["--full"]}):
+        times[label].append(float(wall))
+        print(f"| {r} | {label} | {float(wall):.1f} | {steps} | {n3} | {depth} |", flush=True)
     a, b = (np.median(v) for v in times.values())
     print(f"stepping median {a:.1f} s (within reach) / {b:.1f} s (all near walls): ratio {a / b:.3f}; "
           f"load {os.getloadavg()}")

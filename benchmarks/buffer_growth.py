@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import subprocess
 import sys
 import time
 
@@ -54,14 +53,12 @@ def main():
     runs = {"growth_factor": [], "fixed 2": []}
     print("| round | growth | stepping (s) | elapsed (s) | resizes | 3-D slot-steps | slots at the end | largest axis depth at the end (m) |")
     print("|---|---|---|---|---|---|---|---|")
-    for r in range(args.rounds):
-        for label in runs:
-            cmd = [sys.executable, __file__, args.case, "--d", str(args.d), "--t-end", str(args.t_end), "--one"]
-            cmd += ["--fixed"] if label == "fixed 2" else []
-            out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
-            vals = next(line for line in out.splitlines() if line.startswith("RESULT")).split()[1:]
-            runs[label].append([float(v) for v in vals])
-            print(f"| {r} | {label} | " + " | ".join(vals) + " |", flush=True)
+    from alternating import alternating_runs
+
+    base = [sys.executable, __file__, args.case, "--d", str(args.d), "--t-end", str(args.t_end), "--one"]
+    for r, label, vals in alternating_runs(args.rounds, {"growth_factor": base, "fixed 2": base + ["--fixed"]}):
+        runs[label].append([float(v) for v in vals])
+        print(f"| {r} | {label} | " + " | ".join(vals) + " |", flush=True)
     a, b = (np.median(np.asarray(v), 0) for v in runs.values())
     print(f"growth_factor / fixed 2, medians: stepping {a[0] / b[0]:.3f}, elapsed {a[1] / b[1]:.3f}, "
           f"slot-steps {a[3] / b[3]:.3f}; load {os.getloadavg()}")
