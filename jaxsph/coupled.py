@@ -31,7 +31,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import cases as cases_mod, compiler, precision
-from . import collapse, coupling, depth as depth_mod, driver, faults, io, kernels, neighbors as nb_mod, simulate, stepping
+from . import collapse, coupling, depth as depth_mod, driver, faults, io, kernels, neighbors as nb_mod, outflow, simulate, \
+    stepping
 from .state import Params
 
 
@@ -286,8 +287,8 @@ def _hint2(s2, ret: collapse.Return, domain: nb_mod.Domain) -> np.ndarray:
 
 def make_coupled_step(cs_: CoupledSetup):
     s2, s3, iface, ret, back = cs_.two, cs_.three, cs_.iface, cs_.ret, cs_.back
-    init2, step2 = stepping.make_step(s2.model, s2.domain, s2.builder, cs_.dt, escape=False)
-    init3, step3 = stepping.make_step(s3.model, s3.domain, s3.builder, cs_.dt, escape=False)
+    init2, step2 = stepping.make_step(s2.model, s2.domain, s2.builder, cs_.dt, escape_faces=outflow.TOP)
+    init3, step3 = stepping.make_step(s3.model, s3.domain, s3.builder, cs_.dt, escape_faces=outflow.TOP)
     reach = s3.builder.cutoff + s3.builder.skin
 
     def init_fn(cs, nb2, nb3, params):
@@ -391,9 +392,12 @@ def make_observe(cs_: CoupledSetup):
         real2 = two.active & (cs.phase != coupling.GHOST) & (cs.phase != collapse.NODE)
         width2 = b
         out2 = 0.0
+        # splashes over a set's open top left it (outflow.escape_open_faces): counted apart
+        esc2 = outflow.escaped(two, s2.model, s2.domain, outflow.TOP)
+        esc3 = outflow.escaped(three, s3.model, s3.domain, outflow.TOP)
         if ret is not None:
             width2 = collapse.width_of(ret, two.position[:, 0])
-            out2 = jnp.sum(jnp.where(two.active, 0.0, two.mass)) * ret.width
+            out2 = jnp.sum(jnp.where(two.active | esc2, 0.0, two.mass)) * ret.width
         real3 = three.active & ~cs.image
         m2 = jnp.where(real2, two.mass, 0.0) * width2
         m3 = jnp.where(real3, three.mass, 0.0)
@@ -431,7 +435,9 @@ def make_observe(cs_: CoupledSetup):
             "front_x": front,
             "depth_section": jnp.where(inside, sec, jnp.nan) if n_sec else sec,
             "total_mass": jnp.sum(m2) + jnp.sum(m3),
-            "outflow_mass": jnp.sum(jnp.where(three.active, 0.0, three.mass)) + out2 + cs.outflow3,
+            "outflow_mass": jnp.sum(jnp.where(three.active | esc3, 0.0, three.mass)) + out2 + cs.outflow3,
+            "escaped_mass": jnp.sum(jnp.where(esc2, two.mass, 0.0) * width2) + jnp.sum(jnp.where(esc3, three.mass, 0.0)),
+            "escaped_particles": jnp.sum(esc2.astype(jnp.int32)) + jnp.sum(esc3.astype(jnp.int32)),
             "kinetic_energy": ke,
             "potential_energy": pe,
             "active_particles": jnp.sum(whole2.astype(jnp.int32)) + jnp.sum(real3.astype(jnp.int32)),
@@ -648,6 +654,7 @@ def _program(cs_):
 
     def finish(ds, carry):
         ds.attrs["buffer_slots_3d"] = int(carry[0].three.capacity)
+        outflow.warn_if_escaped(ds)
         if not iface.two_way:
             coupling.warn_if_not_one_way(ds.interface_froude.values, ds.interface_depth.values,
                                          int(ds.backflow_particles.values[-1]), case.d, iface.x)

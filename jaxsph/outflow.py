@@ -22,20 +22,30 @@ def outflow(state: ParticleState, x_out: float) -> ParticleState:
                          acceleration=jnp.where(gone[:, None], 0.0, state.acceleration))
 
 
-def outside_box(position, domain: nb_mod.Domain):
-    """(N,) bool: beyond one of the box's bounded (not periodic) faces."""
-    lo = jnp.asarray(domain.lower, position.dtype)
+TOP = "top"  # the box's upper face along its last axis (z): ``faces=TOP`` below
+
+
+def outside_box(position, domain: nb_mod.Domain, faces=None):
+    """(N,) bool: beyond one of the box's bounded (not periodic) faces; ``faces=TOP``: beyond its top."""
     hi = jnp.asarray(domain.upper, position.dtype)
+    if faces == TOP:
+        return position[:, -1] > hi[-1]
+    if faces is not None:
+        raise ValueError(f"faces = {faces!r}: accepted None (every bounded face) or outflow.TOP")
+    lo = jnp.asarray(domain.lower, position.dtype)
     bounded = ~jnp.asarray(domain.periodic)
     return jnp.any(bounded & ((position < lo) | (position > hi)), -1)
 
 
-def escape_open_faces(state: ParticleState, model: forces.Model, domain: nb_mod.Domain) -> ParticleState:
+def escape_open_faces(state: ParticleState, model: forces.Model, domain: nb_mod.Domain,
+                      faces=None) -> ParticleState:
     """Particles beyond a box face that is not a wall (a splash over an open top) leave
     the particle set: inactive, at rest where they left, their mass kept so that
     :func:`escaped` counts it. A particle beyond a wall's face is behind that wall: a
-    fault (:func:`fault_check`), never an escape."""
-    gone = state.active & outside_box(state.position, domain)
+    fault (:func:`fault_check`), never an escape. ``faces``: every face (None) or the top
+    alone (:data:`TOP`: the coupled model's sets, whose other faces are interfaces, where a
+    particle outside is a fault)."""
+    gone = state.active & outside_box(state.position, domain, faces)
     if model.walls.count:  # the wall distances only in a step where some particle is outside
         gone = jax.lax.cond(collective.any_member(jnp.any(gone), model.batch_axis),
                             lambda g: g & ~walls_mod.behind_wall(state.position, model.walls), lambda g: g, gone)
@@ -44,11 +54,11 @@ def escape_open_faces(state: ParticleState, model: forces.Model, domain: nb_mod.
                          acceleration=jnp.where(gone[:, None], 0.0, state.acceleration))
 
 
-def escaped(state: ParticleState, model: forces.Model, domain: nb_mod.Domain):
+def escaped(state: ParticleState, model: forces.Model, domain: nb_mod.Domain, faces=None):
     """(N,) bool: the slots whose particle escaped through an open face
-    (:func:`escape_open_faces`): inactive, with mass, outside the box and not beyond
-    the open downstream end (those left as outflow)."""
-    gone = ~state.active & (state.mass > 0) & outside_box(state.position, domain)
+    (:func:`escape_open_faces` with the same ``faces``): inactive, with mass, outside the
+    box and not beyond the open downstream end (those left as outflow)."""
+    gone = ~state.active & (state.mass > 0) & outside_box(state.position, domain, faces)
     if model.outflow_x is not None:
         gone &= ~(state.position[:, 0] > model.outflow_x)
     return gone

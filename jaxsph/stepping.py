@@ -10,12 +10,13 @@ from . import compiler, faults, forces, integrator, neighbors as nb_mod, walls a
 from .outflow import escape_open_faces, outflow
 
 
-def make_step(model: forces.Model, domain: nb_mod.Domain, builder, dt: float, escape: bool = True):
+def make_step(model: forces.Model, domain: nb_mod.Domain, builder, dt: float, escape_faces=None):
     """Pure ``init_fn(state, nbrs, params)`` and ``step_fn(state, nbrs, params)``.
 
-    escape: particles leaving the box through a face that is not a wall leave the
-    particle set (:func:`escape_open_faces`); False keeps them, so that :func:`fault_check`
-    reports them (the coupled model's sets, whose box faces upstream are interfaces).
+    escape_faces: the faces through which particles leaving the box leave the particle set
+    (:func:`escape_open_faces`; those that are walls excepted): None, every face; ``TOP``,
+    the top alone (the coupled model's sets, whose faces along x are interfaces: a particle
+    outside one is a fault, :func:`jaxsph.faults.fault_check`).
     """
     box = nb_mod.periodic_box(domain)
 
@@ -35,8 +36,7 @@ def make_step(model: forces.Model, domain: nb_mod.Domain, builder, dt: float, es
         state, nbrs = fns(params)[1](state, nbrs, moving)
         if model.outflow_x is not None:
             state = outflow(state, model.outflow_x)
-        if escape:
-            state = escape_open_faces(state, model, domain)
+        state = escape_open_faces(state, model, domain, escape_faces)
         return state, nbrs
 
     return init_fn, step_fn

@@ -4,6 +4,7 @@ full 3-D run of the same case."""
 import warnings
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -342,3 +343,65 @@ def test_still_tailwater_stays_still_across_the_interface():
         assert np.max(np.abs(dep[wet] - 3 * d)) < d, float(ds.time[k])
         step = np.interp(x_c + 1.5 * d, x, dep) - np.interp(x_c - 1.5 * d, x, dep)
         assert abs(step) < d, float(ds.time[k])
+
+
+def test_a_splash_over_either_sets_open_top_leaves_and_is_counted():
+    """The coupled sets' boxes are open at the top (their faces along x are interfaces,
+    where a particle outside is a fault): a 2-D particle and a 3-D particle thrown through
+    their boxes' tops leave the run as escaped water (the 2-D one width-integrated, its
+    mass times b), not as a fault and not as outflow; the run completes with the warning,
+    and the width-integrated mass is total + outflow + escaped, exactly."""
+    raw = jaxsph.load_case(CASE).raw
+    d = raw["particles"]["d"]
+    raw["channel"].update(width=[[-0.6, 0.1], [1.0, 0.1]], downstream="wall", reservoir_depth=3 * d,
+                          tailwater_depth=3 * d)
+    raw["time"].update(t_end=0.1, output_interval=0.05)
+    case = jaxsph.cases.case_from_dict(raw)
+    cs_ = coupled.setup_coupled(case)
+    thrown = {}
+    for name, s in (("2-D", cs_.two), ("3-D", cs_.three)):
+        x = np.asarray(s.initial.position).copy()
+        v = np.asarray(s.initial.velocity).copy()
+        far = np.asarray(s.initial.active) & (np.abs(x[:, 0] - cs_.iface.x) > 0.3)  # far from the interface
+        k = int(np.flatnonzero(far)[np.argmax(x[far, -1])])  # a top-layer particle ...
+        x[k, -1] = s.domain.upper[-1] - 0.5 * d  # ... lifted just below its box's top, thrown through it
+        v[k, -1] = 5.0
+        s.initial = s.initial.replace(position=jnp.asarray(x, s.dtype), velocity=jnp.asarray(v, s.dtype))
+        thrown[name] = (k, float(s.initial.mass[k]))
+    with pytest.warns(RuntimeWarning) as caught:
+        ds, state = coupled.run_coupled(case, setup_=cs_, return_state=True)
+    assert any("2 particle(s) left the domain through a face that is not a wall" in str(w.message) for w in caught)
+    assert ds.attrs["status"] == "complete"
+    b = cs_.iface.width
+    m_esc = thrown["2-D"][1] * b + thrown["3-D"][1]
+    assert ds.escaped_particles.values.tolist() == [0, 2, 2]
+    np.testing.assert_allclose(ds.escaped_mass.values, [0.0, m_esc, m_esc], rtol=1e-6)
+    m0 = float(ds.total_mass[0])
+    np.testing.assert_allclose(ds.total_mass + ds.outflow_mass + ds.escaped_mass, m0, rtol=1e-6)
+    assert float(ds.outflow_mass.max()) == 0.0  # an end wall: nothing flows out
+    for name, st in (("2-D", state.two), ("3-D", state.three)):
+        k = thrown[name][0]
+        assert not bool(st.active[k]) and float(st.mass[k]) > 0
+
+
+def test_resize_keeps_the_slots_of_water_escaped_over_the_top_apart_from_outflow():
+    """A 3-D particle that left over the box's top (inactive, with mass, above ``park``'s
+    height) keeps its slot through a resize, so that the results go on counting it as
+    escaped water; an outflowed slot's mass moves to outflow3 as before."""
+    d, b = 0.02, 0.1
+    iface = coupling.Interface(x=1.0, width=b, rows=5, window=0.1, buffer=8)
+    m2 = 1000.0 * d * d
+    two = _set([[0.5, 0.05], [0.95, 0.03], [1.001, 0.01]], m2)
+    cs, _ = coupling.exchange(coupling.init_state(two, _set(np.zeros((0, 3)), 0.0, cap=40), iface), iface)
+    links = np.asarray(cs.links)
+    out, up = links[2, 0], links[2, 1]  # two copies of the ghost: one outflowed, one over the top
+    top = 0.5
+    three = cs.three.replace(active=cs.three.active.at[out].set(False).at[up].set(False),
+                             position=cs.three.position.at[up, 2].set(top + d))
+    cs = cs.replace(three=three)
+    small = coupling.resize_three(cs, 16, np.array([1.5, 0.0, top]), 1000.0)
+    act, mass = np.asarray(small.three.active), np.asarray(small.three.mass)
+    kept = np.flatnonzero(~act & (mass > 0))
+    assert kept.size == 1 and float(np.asarray(small.three.position)[kept[0], 2]) == pytest.approx(top + d)
+    assert act.sum() == np.asarray(cs.three.active).sum()
+    assert float(small.outflow3) == pytest.approx(m2 * b / 5, rel=1e-12)  # the outflowed copy alone
