@@ -308,6 +308,17 @@ def test_snapshots_hold_both_sets_and_go_to_paraview(straight_runs, tmp_path):
 
 
 
+def _still_water(**time):
+    """(case, d): the straight channel closed at x = 1 m, water 3 d deep at rest on both sides
+    of the open gate and through the interface; ``time``: its [time] settings."""
+    raw = jaxsph.load_case(CASE).raw
+    d = raw["particles"]["d"]
+    raw["channel"].update(width=[[-0.6, 0.1], [1.0, 0.1]], downstream="wall", reservoir_depth=3 * d,
+                          tailwater_depth=3 * d)
+    raw["time"].update(**time)
+    return jaxsph.cases.case_from_dict(raw), d
+
+
 def test_still_tailwater_stays_still_across_the_interface():
     """A wet bed at rest through the interface (level water on both sides of the open
     gate, an end wall): the exact solution is no flow. The tailwater's ghost band starts
@@ -317,12 +328,7 @@ def test_still_tailwater_stays_still_across_the_interface():
     (seen in Rajar case 4). Bounds: a particle of still water that moves d/2 has left
     its lattice cell (flow, not settling); the axis depth is that of the still water
     within one d (the issue's bound), no step at x_c, nothing goes back upstream."""
-    raw = jaxsph.load_case(CASE).raw
-    d = raw["particles"]["d"]
-    raw["channel"].update(width=[[-0.6, 0.1], [1.0, 0.1]], downstream="wall", reservoir_depth=3 * d,
-                          tailwater_depth=3 * d)
-    raw["time"].update(t_end=0.3, output_interval=0.1)
-    case = jaxsph.cases.case_from_dict(raw)
+    case, d = _still_water(t_end=0.3, output_interval=0.1)
     cs_ = coupled.setup_coupled(case)
     x_c = cs_.iface.x
     x0 = np.asarray(cs_.two.initial.position)
@@ -351,12 +357,7 @@ def test_a_splash_over_either_sets_open_top_leaves_and_is_counted():
     their boxes' tops leave the run as escaped water (the 2-D one width-integrated, its
     mass times b), not as a fault and not as outflow; the run completes with the warning,
     and the width-integrated mass is total + outflow + escaped, exactly."""
-    raw = jaxsph.load_case(CASE).raw
-    d = raw["particles"]["d"]
-    raw["channel"].update(width=[[-0.6, 0.1], [1.0, 0.1]], downstream="wall", reservoir_depth=3 * d,
-                          tailwater_depth=3 * d)
-    raw["time"].update(t_end=0.1, output_interval=0.05)
-    case = jaxsph.cases.case_from_dict(raw)
+    case, d = _still_water(t_end=0.1, output_interval=0.05)
     cs_ = coupled.setup_coupled(case)
     thrown = {}
     for name, s in (("2-D", cs_.two), ("3-D", cs_.three)):
