@@ -54,15 +54,22 @@ def test_hand_over_images_rows_then_makes_particles_and_ghosts():
     assert not bool(cs3.overflow)
 
 
-def test_resize_keeps_particles_images_links_and_mass():
-    """Shrinking the 3-D buffer (coupling.resize_three): the particles and images stay, in
-    their order, the links follow them, an outflowed slot's mass moves to outflow3, and the
-    width-integrated mass is unchanged."""
+def _imaged_and_handed_over():
+    """(d, b, 2-D mass, interface, state): three 2-D particles at an interface in 3-D buffers of
+    40 slots, after one exchange (one far upstream, one imaged, one handed over: a ghost)."""
     d, b = 0.02, 0.1
     iface = coupling.Interface(x=1.0, width=b, rows=5, window=0.1, buffer=8)
     m2 = 1000.0 * d * d
     two = _set([[0.5, 0.05], [0.95, 0.03], [1.001, 0.01]], m2)
     cs, _ = coupling.exchange(coupling.init_state(two, _set(np.zeros((0, 3)), 0.0, cap=40), iface), iface)
+    return d, b, m2, iface, cs
+
+
+def test_resize_keeps_particles_images_links_and_mass():
+    """Shrinking the 3-D buffer (coupling.resize_three): the particles and images stay, in
+    their order, the links follow them, an outflowed slot's mass moves to outflow3, and the
+    width-integrated mass is unchanged."""
+    d, b, m2, iface, cs = _imaged_and_handed_over()
     # one copy leaves through the outflow (inactive, keeps its mass); scatter the rest
     # over the buffer so that the resize has to move them
     links = np.asarray(cs.links)
@@ -389,11 +396,7 @@ def test_resize_keeps_the_slots_of_water_escaped_over_the_top_apart_from_outflow
     """A 3-D particle that left over the box's top (inactive, with mass, above ``park``'s
     height) keeps its slot through a resize, so that the results go on counting it as
     escaped water; an outflowed slot's mass moves to outflow3 as before."""
-    d, b = 0.02, 0.1
-    iface = coupling.Interface(x=1.0, width=b, rows=5, window=0.1, buffer=8)
-    m2 = 1000.0 * d * d
-    two = _set([[0.5, 0.05], [0.95, 0.03], [1.001, 0.01]], m2)
-    cs, _ = coupling.exchange(coupling.init_state(two, _set(np.zeros((0, 3)), 0.0, cap=40), iface), iface)
+    d, b, m2, iface, cs = _imaged_and_handed_over()
     links = np.asarray(cs.links)
     out, up = links[2, 0], links[2, 1]  # two copies of the ghost: one outflowed, one over the top
     top = 0.5
