@@ -557,7 +557,8 @@ def _program(cs_):
 
     def resize(c, capacity):
         """The 3-D buffer at ``capacity`` slots (coupling.resize_three) and its list."""
-        c = coupling.resize_three(c, min(cs_.max_capacity3, capacity), park, s3.model.rho0)
+        c = coupling.resize_three(c, min(cs_.max_capacity3, capacity), park, s3.model.rho0,
+                                  escaped=outflow.escaped(c.three, s3.model, s3.domain, outflow.TOP))
         return c, list3(c)
 
     @jax.jit  # one program, not an eager dispatch (and compilation) per operation

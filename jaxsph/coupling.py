@@ -278,20 +278,20 @@ def _average_ghosts(cs: CoupledState, iface: Interface) -> CoupledState:
                       overflow=overflow)
 
 
-def resize_three(cs: CoupledState, capacity: int, park, rho0: float) -> CoupledState:
+def resize_three(cs: CoupledState, capacity: int, park, rho0: float, escaped=None) -> CoupledState:
     """The state with the 3-D set in a buffer of ``capacity`` slots (host side, between
-    chunks): its particles and images (the active slots) and the particles that escaped
-    over the box's top (inactive, with mass, above ``park``) first, in their order, then
-    free slots (inactive, massless, at rest at ``park`` (D,), a point of the box's top
-    face). The slots of particles that left through the outflow are taken back, their mass
-    added to ``outflow3``; the links (and a chain's nodes) follow their slots, 'none'
-    becomes ``capacity``. Slot order is no physics: the pairs are summed in another order,
-    equal to round-off."""
+    chunks): its particles and images (the active slots) and the ``escaped`` slots (N3,)
+    bool (particles that left over the box's top, :func:`jaxsph.outflow.escaped`: kept, so
+    that the results go on counting them as escaped; None: none) first, in their order, then
+    free slots (inactive, massless, at rest at ``park`` (D,)). The slots of particles that
+    left through the outflow are taken back, their mass added to ``outflow3``; the links
+    (and a chain's nodes) follow their slots, 'none' becomes ``capacity``. Slot order is no
+    physics: the pairs are summed in another order, equal to round-off."""
     three = jax.device_get(cs.three)
     n3 = three.position.shape[0]
     act = np.asarray(three.active)
     mass = np.asarray(three.mass)
-    escaped = ~act & (mass > 0) & (np.asarray(three.position)[:, -1] > park[-1])  # counted as escaped, kept
+    escaped = np.zeros_like(act) if escaped is None else np.asarray(escaped) & ~act
     keep = np.flatnonzero(act | escaped)
     if keep.size > capacity:
         raise ValueError(f"3-D buffer of {capacity} slots: {keep.size} particles, images and escaped particles "

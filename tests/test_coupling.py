@@ -393,9 +393,10 @@ def test_a_splash_over_either_sets_open_top_leaves_and_is_counted():
 
 
 def test_resize_keeps_the_slots_of_water_escaped_over_the_top_apart_from_outflow():
-    """A 3-D particle that left over the box's top (inactive, with mass, above ``park``'s
-    height) keeps its slot through a resize, so that the results go on counting it as
-    escaped water; an outflowed slot's mass moves to outflow3 as before."""
+    """A 3-D particle that left over the box's top (inactive, with mass, above it; the
+    ``escaped`` slots the coupled run passes) keeps its slot through a resize, so that the
+    results go on counting it as escaped water; an outflowed slot's mass moves to outflow3
+    as before."""
     d, b, m2, iface, cs = _imaged_and_handed_over()
     links = np.asarray(cs.links)
     out, up = links[2, 0], links[2, 1]  # two copies of the ghost: one outflowed, one over the top
@@ -403,7 +404,9 @@ def test_resize_keeps_the_slots_of_water_escaped_over_the_top_apart_from_outflow
     three = cs.three.replace(active=cs.three.active.at[out].set(False).at[up].set(False),
                              position=cs.three.position.at[up, 2].set(top + d))
     cs = cs.replace(three=three)
-    small = coupling.resize_three(cs, 16, np.array([1.5, 0.0, top]), 1000.0)
+    escaped = np.zeros(40, bool)
+    escaped[up] = True
+    small = coupling.resize_three(cs, 16, np.array([1.5, 0.0, top]), 1000.0, escaped=escaped)
     act, mass = np.asarray(small.three.active), np.asarray(small.three.mass)
     kept = np.flatnonzero(~act & (mass > 0))
     assert kept.size == 1 and float(np.asarray(small.three.position)[kept[0], 2]) == pytest.approx(top + d)
