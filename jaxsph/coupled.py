@@ -147,7 +147,8 @@ def setup_coupled(case: cases_mod.Case, params: Params | None = None, *,
     """The two sets, the interface and the time step of a coupled run of ``case``.
 
     initial_capacity3: slots of the 3-D buffer at the start (default: what the first
-    output interval needs, :func:`slots_wanted`); the run resizes it to its content.
+    output interval needs, :func:`slots_wanted`, or the most the run can use where its
+    empty slots cost less than a compilation, :func:`grown`); the run resizes it to its content.
     """
     with precision.scope(case.time["precision"]):
         return _setup_coupled(case, params, initial_capacity3)
@@ -231,6 +232,9 @@ def _setup_coupled(case, params, initial_capacity3):
         phase = np.full(s2.initial.capacity, coupling.PLAIN)
         start = bucket(slots_wanted(s2.initial, phase, n3_init + nodes3, iface, s2.output_every * s2.dt,
                                     celerity(case)))
+        # a short run starts at its ceiling where the empty slots cost less than the growth's
+        # compilation (the rule a growing buffer follows, :func:`grown`)
+        start = grown(start, most, s2.output_every * s2.n_outputs)
     else:
         x0, a0 = np.asarray(s2.initial.position[:, 0]), np.asarray(s2.initial.active)
         n_seed = int(np.sum(a0 & (x0 >= xi) & (x0 < seeded)))  # their copies, made before the first step

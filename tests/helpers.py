@@ -126,12 +126,9 @@ def three_models(path):
     from jaxsph import coupled
 
     case = jaxsph.load_case(path)
-    # the 3-D buffer at its ceiling from the start: one compilation fewer (its growth is
-    # tests/test_coupling.py's subject)
-    setup_ = coupled.setup_coupled(case, initial_capacity3=coupled.setup_coupled(case).max_capacity3)
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
-        ds = coupled.run_coupled(case, setup_=setup_)
+        ds = coupled.run_coupled(case)
     full = jaxsph.run(case.with_overrides(dimensions=3))
     flat = jaxsph.run(case.with_overrides(dimensions=2))
     return case, ds, full, flat

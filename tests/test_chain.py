@@ -107,12 +107,9 @@ def test_return_nodes_carry_the_other_sets_uniform_flow():
 @pytest.fixture(scope="module")
 def chain_runs():
     case = jaxsph.load_case(CASE)
-    # the 3-D buffer at its ceiling from the start: one compilation (its growth is
-    # tests/test_coupling.py's subject)
-    setup_ = coupled.setup_coupled(case, initial_capacity3=coupled.setup_coupled(case).max_capacity3)
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)  # supercritical at both interfaces: no warning
-        ds, state = coupled.run_coupled(case, setup_=setup_, return_state=True)
+        ds, state = coupled.run_coupled(case, return_state=True)
     full = jaxsph.run(case.with_overrides(dimensions=3))
     return case, ds, state, full
 

@@ -274,12 +274,9 @@ def test_a_dam_break_through_x_c_into_a_3d_taper_is_the_full_3d_run():
     raw = cases.load_case("expansion-coupled").raw
     raw["channel"]["width"] = [[-0.6, 0.1], [0.6, 0.1], [1.0, 0.3], [1.6, 0.3]]
     case = cases.case_from_dict(raw)  # to 0.8 s
-    # the 3-D buffer at its ceiling from the start (one compilation; its growth is
-    # tests/test_coupling.py's subject)
-    setup_ = coupled.setup_coupled(case, initial_capacity3=coupled.setup_coupled(case).max_capacity3)
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)  # supercritical at x_c: no one-way warning
-        ds = coupled.run_coupled(case, setup_=setup_)
+        ds = coupled.run_coupled(case)
     full = jaxsph.run(case.with_overrides(dimensions=3))
     m0 = float(ds.total_mass[0])
     np.testing.assert_allclose(ds.total_mass.values + ds.outflow_mass.values, m0, rtol=1e-6)

@@ -239,6 +239,7 @@ def test_3d_buffer_grew_as_particles_were_handed_over(straight_runs):
     cs_ = coupled.setup_coupled(case)
     live = int(np.sum(np.asarray(state.three.active)))
     assert coupled.ceiling_pays(128, cs_.max_capacity3, cs_.n_steps)
+    assert cs_.three.initial.capacity == cs_.max_capacity3  # by default such a run starts there: one compilation
     assert live < state.three.capacity == cs_.max_capacity3
     assert coupled.grown(256, 4096, remaining_steps=20000) == 256  # a long run: twice the need
     assert coupled.grown(256, 900, remaining_steps=1000) == 900
@@ -274,12 +275,10 @@ def test_a_surge_back_through_the_interface_is_reported():
     raw["channel"]["downstream"] = "wall"
     raw["time"]["t_end"] = 1.0
     case = jaxsph.cases.case_from_dict(raw)
-    # the buffer this run grows to (a resize is a compilation: not what this test is about)
-    setup_ = coupled.setup_coupled(case, initial_capacity3=768)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            ds = coupled.run_coupled(case, setup_=setup_)
+            ds = coupled.run_coupled(case)
         except jaxsph.SimulationError as err:
             assert "went back upstream of the interface at x = 0.35 m" in str(err)
             ds = err.partial

@@ -124,7 +124,9 @@ def test_coupled_run_resumes_to_the_uninterrupted_result_bit_for_bit(tmp_path, m
     from jaxsph import coupled
 
     case = jaxsph.load_case("data/cases/straight-coupled.toml").with_overrides(t_end=0.3)
-    whole = coupled.run_coupled(case)
+    # a 3-D buffer started small, so that it is resized (a run this short would start at its ceiling)
+    small = coupled.setup_coupled(case, initial_capacity3=100)
+    whole = coupled.run_coupled(case, setup_=small)
     ck = restart.Checkpoint(tmp_path / "c.npz", every=2)
     real, calls = simulate.Progress.update, {"n": 0}
 
@@ -137,9 +139,9 @@ def test_coupled_run_resumes_to_the_uninterrupted_result_bit_for_bit(tmp_path, m
     with monkeypatch.context() as m:
         m.setattr(simulate.Progress, "update", update)
         with pytest.raises(jaxsph.SimulationError, match="interrupted") as info:
-            coupled.run_coupled(case, checkpoint=ck)
+            coupled.run_coupled(case, setup_=small, checkpoint=ck)
     assert info.value.partial.sizes["time"] == 4 and ck.path.exists()
-    resumed = coupled.run_coupled(case, checkpoint=ck, resume=True)
+    resumed = coupled.run_coupled(case, setup_=small, checkpoint=ck, resume=True)
     for name in ("depth", "mass_2d", "mass_3d", "interface_mass", "front_x", "kinetic_energy", "particles_3d"):
         np.testing.assert_array_equal(resumed[name].values, whole[name].values, err_msg=name)
     assert resumed.attrs["buffer_slots_3d"] == whole.attrs["buffer_slots_3d"]
