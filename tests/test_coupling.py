@@ -23,7 +23,8 @@ def test_hand_over_images_rows_then_makes_particles_and_ghosts():
     two = _set([[0.5, 0.05], [0.95, 0.03], [1.001, 0.01]], m2)
     three = _set(np.zeros((0, 3)), 0.0, cap=20)
     cs = coupling.init_state(two, three, iface)
-    cs, new = coupling.exchange(cs, iface)
+    exchange = jax.jit(lambda c: coupling.exchange(c, iface))  # one program for the three exchanges below
+    cs, new = exchange(cs)
     phase = np.asarray(cs.phase)
     assert phase.tolist() == [coupling.PLAIN, coupling.IMAGED, coupling.GHOST]
     assert int(new.sum()) == 10 and float(cs.handed) == pytest.approx(m2)
@@ -42,12 +43,12 @@ def test_hand_over_images_rows_then_makes_particles_and_ghosts():
     assert m2d + m3d + out == pytest.approx(3 * m2 * b, rel=1e-15)
     # the ghost is the average of its copies; past the band it is freed
     moved = cs.three.position.at[links[2], 0].add(0.2)
-    cs2, _ = coupling.exchange(cs.replace(three=cs.three.replace(position=moved)), iface)
+    cs2, _ = exchange(cs.replace(three=cs.three.replace(position=moved)))
     assert not bool(cs2.two.active[2]) and int(cs2.phase[2]) == coupling.PLAIN
     assert bool(cs2.three.active[links[2]].all())
     # a particle that goes back upstream out of the window loses its images
     back = cs.two.position.at[1, 0].set(1.0 - 0.1 - 0.3)
-    cs3, _ = coupling.exchange(cs.replace(two=cs.two.replace(position=back)), iface)
+    cs3, _ = exchange(cs.replace(two=cs.two.replace(position=back)))
     assert int(cs3.phase[1]) == coupling.PLAIN
     assert not np.asarray(cs3.three.active)[links[1]].any()
     assert np.all(np.asarray(cs3.three.mass)[links[1]] == 0.0)  # free again, not outflow

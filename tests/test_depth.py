@@ -1,5 +1,6 @@
 """Water depth (Eqs. 10-11) next to walls: the kernel sum's part behind a vertical wall,
 counted on the lattice continued through it (jaxsph.depth.wall_fraction)."""
+import jax
 import numpy as np
 import pytest
 
@@ -14,9 +15,9 @@ TOL = 0.1
 
 def _depth(s, points, hd, walls=True):
     st, case = s.initial, s.case
-    return np.asarray(depth.depth_at(np.asarray(points, float), st.position, st.mass, st.active,
-                                     rho0=s.model.rho0, h=hd * case.d, dim=case.dimensions,
-                                     walls=s.model.walls if walls else None, d=case.d))
+    at = jax.jit(lambda p, x, m, a: depth.depth_at(p, x, m, a, rho0=s.model.rho0, h=hd * case.d, dim=case.dimensions,
+                                                   walls=s.model.walls if walls else None, d=case.d))
+    return np.asarray(at(np.asarray(points, float), st.position, st.mass, st.active))
 
 
 @pytest.mark.parametrize("hd", [1.0, 1.3, 2.0])

@@ -155,7 +155,7 @@ def test_the_local_trigger_rebuilds_less_and_gives_the_same_run_to_round_off():
         init, step_fn = stepping.make_step(s.model, s.domain, s.builder, s.dt)
         step = compiler.jit(lambda st, nb: step_fn(st, nb, s.params))
         nbl = s.builder.allocate(s.initial.position, active=s.initial.active)
-        st, rebuilds = init(s.initial, nbl, s.params), 0
+        st, rebuilds = compiler.jit(lambda st, nb: init(st, nb, s.params))(s.initial, nbl), 0
         for _ in range(1000):
             st, new = step(st, nbl)
             rebuilds += int(not np.array_equal(np.asarray(new.reference_position), np.asarray(nbl.reference_position)))
@@ -372,8 +372,8 @@ def test_rates_from_rows_equal_rates_from_the_pair_list(row_width, monkeypatch):
     b = s.builder.allocate(st.position)
     pr = nb.pairs(b, s.builder)
     assert (int(np.sum(np.asarray(pr.spill) < st.capacity)) > 0) == (row_width is not None)
-    by_rows = forces.rates(st, pr, s.params, s.model, 1e-4)
-    by_pairs = forces.rates(st, b.idx, s.params, s.model, 1e-4)
+    rates = jax.jit(lambda st, pairs, p: forces.rates(st, pairs, p, s.model, 1e-4))
+    by_rows, by_pairs = rates(st, pr, s.params), rates(st, b.idx, s.params)
     for r, p in zip(by_rows, by_pairs):
         np.testing.assert_allclose(np.asarray(r), np.asarray(p), rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(p))))
 

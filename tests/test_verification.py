@@ -139,7 +139,7 @@ def test_derivatives_finite_at_zero_velocity_and_coincident_particles(coincident
         a, dr, _ = forces.rates(state.replace(velocity=vel), pairs, p, model, 1e-4)
         return jnp.sum(a**2) + jnp.sum(dr**2)
 
-    grads = jax.grad(loss, argnums=(0, 1, 2, 3))(0.01, 0.001, 1.2, state.velocity)
+    grads = jax.jit(jax.grad(loss, argnums=(0, 1, 2, 3)))(0.01, 0.001, 1.2, state.velocity)
     for g in jax.tree_util.tree_leaves(grads):
         assert np.all(np.isfinite(np.asarray(g)))
 

@@ -66,10 +66,11 @@ def test_sigma_is_minus_dgamma_and_derivatives_smooth(dim):
     h = 0.013
     l = jnp.linspace(0.05, 1.95, 37) * h
     vol = lambda x: plane_integrals.wall_integrals(x, h, dim).volume
-    dvol = jax.vmap(jax.grad(vol))(l)
-    np.testing.assert_allclose(dvol, -plane_integrals.wall_integrals(l, h, dim).plane, rtol=1e-6, atol=1e-6 / h)
+    dvol = jax.jit(jax.vmap(jax.grad(vol)))(l)
+    plane = jax.jit(lambda x: plane_integrals.wall_integrals(x, h, dim).plane)(l)
+    np.testing.assert_allclose(dvol, -plane, rtol=1e-6, atol=1e-6 / h)
     # d/dh exists and is finite (h/d is a calibration parameter)
-    g = jax.grad(lambda hh: jnp.sum(plane_integrals.wall_integrals(l, hh, dim).beta1))(h)
+    g = jax.jit(jax.grad(lambda hh: jnp.sum(plane_integrals.wall_integrals(l, hh, dim).beta1)))(h)
     assert np.isfinite(float(g))
 
 
@@ -98,14 +99,13 @@ def test_corner_gradient_is_the_derivative_of_the_corner_volume(dim):
     l1, l2 = (jnp.asarray(rng.uniform(-0.2 * h, 2.3 * h, 500)) for _ in range(2))
     one = jnp.ones_like(l1)
     vol = lambda x, y, hh=h: plane_integrals.corner_volume(x, y, hh, dim)
-    _, a = jax.jvp(vol, (l1, l2), (one, 0 * one))
-    _, b = jax.jvp(vol, (l1, l2), (0 * one, one))
-    g1, g2 = plane_integrals.corner_volume_gradient(l1, l2, h, dim)
+    a, b = jax.jit(lambda x, y: (jax.jvp(vol, (x, y), (one, 0 * one))[1], jax.jvp(vol, (x, y), (0 * one, one))[1]))(l1, l2)
+    g1, g2 = jax.jit(lambda x, y: plane_integrals.corner_volume_gradient(x, y, h, dim))(l1, l2)
     scale = float(jnp.max(jnp.abs(a)))  # ~26 / h: interpolation round-off is ~1e-14 of it
     np.testing.assert_allclose(g1, a, atol=1e-12 * scale)
     np.testing.assert_allclose(g2, b, atol=1e-12 * scale)
-    dh = jax.grad(lambda hh: jnp.sum(plane_integrals.corner_volume_gradient(l1, l2, hh, dim)[0]))(h)
-    dh_ref = jax.grad(lambda hh: jnp.sum(jax.jvp(lambda x, y: vol(x, y, hh), (l1, l2), (one, 0 * one))[1]))(h)
+    dh = jax.jit(jax.grad(lambda hh: jnp.sum(plane_integrals.corner_volume_gradient(l1, l2, hh, dim)[0])))(h)
+    dh_ref = jax.jit(jax.grad(lambda hh: jnp.sum(jax.jvp(lambda x, y: vol(x, y, hh), (l1, l2), (one, 0 * one))[1])))(h)
     assert float(dh) == pytest.approx(float(dh_ref), rel=1e-10)
 
 
@@ -179,6 +179,20 @@ def _block_quadrature(p, h, blocks, n=64):
     return float(np.sum(w[inside]))
 
 
+def _block_terms(blocks, h, pts):
+    """The blocks' volume, gradient and face weights at ``pts`` (N, 3), in one jitted program."""
+    from types import SimpleNamespace
+
+    from jaxsph import wall_blocks
+
+    def terms(x):
+        g = wall_blocks.block_geometry(x, blocks, h, 3)
+        return g.volume, g.extra_gradient, g.face_weight
+
+    volume, extra_gradient, face_weight = jax.jit(terms)(jnp.asarray(pts))
+    return SimpleNamespace(volume=volume, extra_gradient=extra_gradient, face_weight=face_weight)
+
+
 def test_block_volume_matches_quadrature_at_a_step_and_gradient_is_its_derivative():
     """The signed-quadrant volumes (jaxsph.wall_blocks) against direct integration of
     the kernel over the solid beside an expansion from 0.2 to 0.6 m at x = 0, at points
@@ -195,12 +209,12 @@ def test_block_volume_matches_quadrature_at_a_step_and_gradient_is_its_derivativ
                     [0.05, 0.25, 0.0],   # in front of the step face
                     [0.02, 0.28, 0.0],   # concave corner of step face and wide wall
                     [0.5, 0.0, 0.0]])    # far from every block
-    geo = wall_blocks.block_geometry(jnp.asarray(pts), blocks, h, 3)
+    geo = _block_terms(blocks, h, pts)
     for p, v in zip(pts, np.asarray(geo.volume)):
         # midpoint rule on 64^3 nodes, the kernel cut by a face inside a cell: ~1e-4 absolute
         assert v == pytest.approx(_block_quadrature(p, h, blocks), abs=5e-4), p  # measured <= 1.2e-4
     vol = lambda x: jnp.sum(wall_blocks.block_geometry(x, blocks, h, 3).volume)
-    g = jax.grad(vol)(jnp.asarray(pts))
+    g = jax.jit(jax.grad(vol))(jnp.asarray(pts))
     np.testing.assert_allclose(np.asarray(geo.extra_gradient), -np.asarray(g), rtol=1e-6, atol=1e-6 / h)
     # omega: 1 along a face far from its ends, 0 behind it
     w = np.asarray(geo.face_weight)
@@ -241,9 +255,9 @@ def test_a_tapered_channels_wall_gradient_is_the_gradient_of_the_volume_it_count
                     total = total + bg.face_weight[:, f] * q
         return jnp.sum(total)
 
-    want = np.asarray(jax.grad(counted)(pts))
-    got = np.asarray(walls.wall_geometry(pts, ws, h, 3).corner_gradient)
-    w = np.asarray(wall_blocks.block_geometry(pts, ws.blocks, h, 3).face_weight)
+    want = np.asarray(jax.jit(jax.grad(counted))(pts))
+    got = np.asarray(jax.jit(lambda r: walls.wall_geometry(r, ws, h, 3).corner_gradient)(pts))
+    w = np.asarray(jax.jit(lambda r: wall_blocks.block_geometry(r, ws.blocks, h, 3).face_weight)(pts))
     assert ((w > 0.05) & (w < 0.95)).any()  # omega changes among these points
     # the tables' Hermite interpolation is differentiated exactly either way: round-off
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 / h)
@@ -457,10 +471,10 @@ def test_tapered_blocks_match_quadrature_and_the_gradient_is_their_derivative():
                     [0.19, 0.08, 0.0],   # at the taper's end (convex vertex)
                     [0.23, 0.08, 0.0],   # the narrow reach just downstream
                     [0.6, 0.0, 0.0]])    # far from every wall
-    geo = wall_blocks.block_geometry(jnp.asarray(pts), blocks, h, 3)
+    geo = _block_terms(blocks, h, pts)
     for p, v in zip(pts, np.asarray(geo.volume)):
         assert v == pytest.approx(_tapered_quadrature(p, h, width), abs=5e-4), p
     vol = lambda x: jnp.sum(wall_blocks.block_geometry(x, blocks, h, 3).volume)
-    g = jax.grad(vol)(jnp.asarray(pts))
+    g = jax.jit(jax.grad(vol))(jnp.asarray(pts))
     np.testing.assert_allclose(np.asarray(geo.extra_gradient), -np.asarray(g), rtol=1e-6, atol=1e-6 / h)
     assert np.abs(np.asarray(g)[2]).max() > 1.0  # the taper's face pushes there

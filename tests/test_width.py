@@ -57,8 +57,9 @@ def _layer(*, d, side_walls, b=0.3, bvis=0.004, depth=0.1):
 def _mean_friction(case):
     s = simulate.setup(case)
     nbrs = s.builder.allocate(s.initial.position)
-    accel, _, _ = forces.rates(s.initial, nb_mod.pairs(nbrs), simulate.params_from_case(case), s.model,
-                               periodic_box=nb_mod.periodic_box(s.domain))
+    box = nb_mod.periodic_box(s.domain)
+    accel, _, _ = jax.jit(lambda st, pairs, p: forces.rates(st, pairs, p, s.model, periodic_box=box))(
+        s.initial, nb_mod.pairs(nbrs), simulate.params_from_case(case))
     return float(np.mean(np.asarray(accel)[np.asarray(s.initial.active), 0]))
 
 
