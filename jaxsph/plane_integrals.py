@@ -172,13 +172,15 @@ def corner_table(dim: int):
     rho = np.sqrt(lam[:, None, None] ** 2 + z[None, :, :] ** 2)  # (N1, N2, K): l1 fixed, z2 nodes
     line = _edge_line(rho.reshape(-1), dim).reshape(rho.shape)
     d1 = -np.sum(wz[None] * line, -1)  # dQ/dl1 at (l1, l2) = -int_{l2}^2 L(sqrt(l1^2+z2^2)) dz2
-    # Q(l1, l2) = -int_{l1}^{2} dQ/dl1(z1, l2) dz1
-    d1_at = np.empty((N_CORNER, z.shape[1], N_CORNER))
+    # Q(l1, l2) = -int_{l1}^{2} dQ/dl1(z1, l2) dz1, for l2 >= l1: Q is symmetric (the same
+    # rule in both directions), so the other half is its transpose
+    q = np.zeros((N_CORNER, N_CORNER))
     for k in range(N_CORNER):
         zz = z[k]  # nodes in l1 direction starting at lam[k]
-        r = np.sqrt(zz[:, None, None] ** 2 + z[None, :, :] ** 2)  # (K, N2, K)
-        d1_at[k] = -np.sum(wz[None] * _edge_line(r.reshape(-1), dim).reshape(r.shape), -1)
-    q = -np.einsum("ak,akb->ab", wz, d1_at)
+        r = np.sqrt(zz[:, None, None] ** 2 + z[None, k:, :] ** 2)  # (K, N2 - k, K)
+        d1_at = -np.sum(wz[None, k:] * _edge_line(r.reshape(-1), dim).reshape(r.shape), -1)
+        q[k, k:] = -wz[k] @ d1_at
+    q = q + np.triu(q, 1).T
     d2 = d1.T.copy()
     cross = _edge_line(np.sqrt(lam[:, None] ** 2 + lam[None, :] ** 2), dim)
     return q, d1, d2, cross
