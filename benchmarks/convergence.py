@@ -45,28 +45,55 @@ def straight(ds_list):
                   f"{float(two.front_x[-1]):.3f} / {float(three.front_x[-1]):.3f} |")
 
 
+FINE_DX = 0.0005  # m: the 1-D reference at a resolution its front has converged at (to the printed mm)
+FRONT_DEPTH = 0.005  # m: a front both models resolve at every d here: where the depth falls below 5 mm
+
+
+def _front_at_depth(ds, depth):
+    """(time,) downstream-most profile point at least ``depth`` deep (m)."""
+    x = ds.x.values
+    wet = ds.depth.values >= depth
+    return np.where(wet.any(1), x[np.where(wet, np.arange(x.size), 0).max(1)], np.nan)
+
+
 def widening(ds_list):
     """Dam break (0.15 m reservoir) into a channel widening from 0.2 to 0.6 m over x = 0.3-1.3 m
     (tests/test_width.py's case), to 1 s: gauge depths 0.1 and 0.3 m into the widening against
-    the 1-D model with the same friction law, with and without b(x) in the dynamics."""
+    the 1-D model with the same friction law, with and without b(x) in the dynamics; the fronts
+    at the same times (the SPH run's outputs; a 1-D run may end an output later, its count
+    rounds up): the foremost particle against the 1-D front (the last cell deeper than 1e-3 H),
+    both against the 1-D model at its own dx = d/2 and at FINE_DX, and the front of water
+    FRONT_DEPTH deep in both, read from 301 profile points."""
     import sys
     from pathlib import Path
 
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
     import test_width
-    from jaxsph import saint_venant as sv, simulate
+    from jaxsph import cases, saint_venant as sv, simulate
 
-    print("| d (m) | model | max gauge depth error vs 1-D (m) | in d | front SPH / 1-D at 1 s (m) |")
-    print("|---|---|---|---|---|")
+    mm = FRONT_DEPTH * 1e3
+    print(f"| d (m) | model | max gauge depth error vs 1-D (m) | in d | front at 1 s: SPH / 1-D (dx = d/2) / "
+          f"1-D (dx = {FINE_DX * 1e3:g} mm) (m) | max \\|front − 1-D front\\| for t ≥ 0.3 s (in d) | "
+          f"{mm:g}-mm front at 1 s: SPH / 1-D fine (m) |")
+    print("|---|---|---|---|---|---|---|")
     for d in ds_list:
-        case = test_width._taper(d, 1.0, reservoir=0.15)
-        one = sv.run(case)
+        raw = test_width._taper(d, 1.0, reservoir=0.15).raw
+        raw["output"]["profile_points"] = 301
+        case = cases.case_from_dict(raw)
+        one, fine = sv.run(case), sv.run(case, dx=FINE_DX)
         for label, kw in (("width in the dynamics", {}), ("former (friction only)", {"width_dynamics": False})):
             two = simulate.run(case, setup_=simulate.setup(case, **kw))
-            ref = one.gauge_depth.interp(time=two.time.values).values
-            err = float(np.nanmax(np.abs(two.gauge_depth.values - ref)))
-            print(f"| {d} | {label} | {err:.4f} | {err / d:.2f} | {float(two.front_x[-1]):.3f} / "
-                  f"{float(one.front_x[-1]):.3f} |")
+            t = two.time.values
+            at = lambda ds, var: ds[var].interp(time=t).values
+            err = float(np.nanmax(np.abs(two.gauge_depth.values - at(one, "gauge_depth"))))
+            late = t >= 0.3 - 1e-9
+            gap = float(np.max(np.abs(two.front_x.values - at(fine, "front_x"))[late]))
+            k = int(np.argmin(np.abs(t - 1.0)))
+            deep2 = _front_at_depth(two, FRONT_DEPTH)[k]
+            deep1 = np.interp(t[k], fine.time.values, _front_at_depth(fine, FRONT_DEPTH))
+            print(f"| {d} | {label} | {err:.4f} | {err / d:.2f} | {float(two.front_x[k]):.3f} / "
+                  f"{at(one, 'front_x')[k]:.3f} / {at(fine, 'front_x')[k]:.3f} | {gap / d:.1f} | "
+                  f"{deep2:.3f} / {deep1:.3f} |", flush=True)
 
 
 def martin_moyce(width):
