@@ -60,8 +60,8 @@ def widening(ds_list):
     """Dam break (0.15 m reservoir) into a channel widening from 0.2 to 0.6 m over x = 0.3-1.3 m
     (tests/test_width.py's case), to 1 s: gauge depths 0.1 and 0.3 m into the widening against
     the 1-D model with the same friction law, with and without b(x) in the dynamics; the fronts
-    at the same times (the SPH run's outputs; a 1-D run may end an output later, its count
-    rounds up): the foremost particle against the 1-D front (the last cell deeper than 1e-3 H),
+    at each output (both models' outputs are at the same times, jaxsph.driver.schedule): the
+    foremost particle against the 1-D front (the last cell deeper than 1e-3 H),
     both against the 1-D model at its own dx = d/2 and at FINE_DX, and the front of water
     FRONT_DEPTH deep in both, read from 301 profile points."""
     import sys
@@ -84,7 +84,7 @@ def widening(ds_list):
         for label, kw in (("width in the dynamics", {}), ("former (friction only)", {"width_dynamics": False})):
             two = simulate.run(case, setup_=simulate.setup(case, **kw))
             t = two.time.values
-            at = lambda ds, var: ds[var].interp(time=t).values
+            at = lambda ds, var: ds[var].sel(time=t, method="nearest", tolerance=1e-9).values  # the same times
             err = float(np.nanmax(np.abs(two.gauge_depth.values - at(one, "gauge_depth"))))
             late = t >= 0.3 - 1e-9
             gap = float(np.max(np.abs(two.front_x.values - at(fine, "front_x"))[late]))

@@ -210,7 +210,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "dx": (_number(1e-5, 100.0), None),  # m; default d / 2
         "friction": (_choice("manning", "sph-2d", "sph-3d"), "manning"),  # jaxsph.friction
         "manning": (_number(0.0, 0.2), 0.0),  # s m^-1/3; 0: frictionless
-        "cfl": (_number(0.01, 0.9), 0.4),  # dt = cfl dx / (2 sqrt(g H))
+        "cfl": (_number(0.01, 0.9), 0.4),  # dt <= cfl dx / (2 sqrt(g H)), dividing the output interval
     },
     "neighbors": {
         "skin": (_number(0.0, 2.0), None),  # in h; default DEFAULT_SKIN by dimension

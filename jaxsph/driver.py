@@ -33,6 +33,16 @@ from . import precision, restart
 MAX_REALLOCATIONS = 8
 
 
+def schedule(t_end: float, output_interval: float, dt_max: float) -> tuple[float, int, int]:
+    """Evenly spaced outputs, the last at ``t_end`` (s), every model alike: the interval is
+    t_end / ceil(t_end / output_interval) (never longer than asked) and dt (s) the largest
+    step up to ``dt_max`` that divides it. Returns (dt, steps per output, outputs)."""
+    n_outputs = max(1, int(np.ceil(t_end / output_interval - 1e-9)))
+    interval = t_end / n_outputs
+    output_every = max(1, int(np.ceil(interval / dt_max)))
+    return interval / output_every, output_every, n_outputs
+
+
 class SimulationError(RuntimeError):
     """A run that blew up. ``partial`` holds the Dataset of the outputs before it."""
 

@@ -189,9 +189,9 @@ def setup(case: cases_mod.Case | str, *, dx: float | None = None, friction=None)
         raise cases_mod.CaseError("the case has no water for the 1-D model (reservoir, tailwater or fluid blocks)")
     drop = float(np.max(grid.bed) - np.min(grid.bed))
     speed = WAVE_SPEED_FACTOR * math.sqrt(g * (h_max + drop))
-    dt = opts["cfl"] * grid.dx / speed
-    output_every = max(1, int(round(case.time["output_interval"] / dt)))
-    n_outputs = max(1, int(np.ceil(case.time["t_end"] / (output_every * dt) - 1e-9)))
+    # the SPH models' outputs (driver.schedule): at the same times, the last at t_end
+    dt, output_every, n_outputs = driver.schedule(case.time["t_end"], case.time["output_interval"],
+                                                  opts["cfl"] * grid.dx / speed)
     dtype = jnp.float64 if case.time["precision"] == "float64" else jnp.float32
     with precision.scope(dtype):
         init = State(jnp.asarray(grid.width * h, dtype), jnp.zeros(grid.x.size, dtype), jnp.zeros((), dtype))

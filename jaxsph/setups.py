@@ -8,7 +8,7 @@ from typing import Callable
 import jax.numpy as jnp
 import numpy as np
 
-from . import cases as cases_mod, eos, forces, integrator, kernels, lattice, neighbors as nb_mod
+from . import cases as cases_mod, driver, eos, forces, integrator, kernels, lattice, neighbors as nb_mod
 from . import obstacles as obstacles_mod, precision, wall_blocks, walls as walls_mod, width as width_mod
 from .state import ParticleState, Params, check_params
 
@@ -127,14 +127,13 @@ def _setup(case, params, *, h_over_d_max, builder_factory, dt, channel, capacity
         + float(params.bvis) * d * v_ref / walls_mod.L_MIN_FRACTION
     accel_max = g + float(np.linalg.norm(body))
     dt_cfl = float(integrator.time_step(h=h, c_s=c_s, nu_max=nu_max, accel_max=accel_max, cfl=case.time["cfl"]))
-    # evenly spaced outputs, the last at t_end: the interval is t_end / ceil(t_end / output_interval)
-    # (never longer than asked) and dt the largest stable step that divides it (stable: within
-    # the tolerance DT_TOLERANCE an imposed dt is held to)
-    n_outputs = max(1, int(np.ceil(case.time["t_end"] / case.time["output_interval"] - 1e-9)))
+    # evenly spaced outputs, the last at t_end (driver.schedule), dt the largest stable step that
+    # divides the interval (stable: within the tolerance DT_TOLERANCE an imposed dt is held to)
+    auto_dt, output_every, n_outputs = driver.schedule(case.time["t_end"], case.time["output_interval"],
+                                                       DT_TOLERANCE * dt_cfl)
     interval = case.time["t_end"] / n_outputs
     if dt is None:
-        output_every = max(1, int(np.ceil(interval / (DT_TOLERANCE * dt_cfl))))
-        dt = interval / output_every
+        dt = auto_dt
     elif not 0 < dt <= DT_TOLERANCE * dt_cfl:
         raise ValueError(f"dt = {dt} s: accepted range (0, {dt_cfl:.6g}] s (the stability limit for these parameters)")
     else:

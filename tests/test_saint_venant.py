@@ -32,6 +32,22 @@ def test_ritter_within_the_sph_tolerances_and_converging():
     assert coarse[1] < fine[1] <= 1.0
 
 
+def test_outputs_are_at_the_sph_models_times_and_the_last_at_t_end():
+    """Both models space their outputs by one rule (jaxsph.driver.schedule): evenly, the last
+    at t_end, the 1-D step the largest stable one that divides the interval -- so the results
+    of one case compare output by output. (The 1-D model used to round the interval to its own
+    step: outputs 0.1 % early and, for some dx, one output past t_end.)"""
+    from jaxsph import simulate
+
+    case = jaxsph.load_case("ritter")
+    s = simulate.setup(case)
+    sph_times = np.arange(s.n_outputs + 1) * s.output_every * s.dt
+    for dx in (0.004, 0.003):
+        ds = sv.run(case, dx=dx)
+        np.testing.assert_allclose(ds.time.values, sph_times, rtol=0, atol=1e-9)
+        assert ds.attrs["max_courant_number"] < sv.MAX_COURANT
+
+
 def test_stoker_plateau_and_bore_speed_within_the_sph_tolerances():
     """The SPH bounds (test_dambreak): plateau within 5 % of h_m, bore speed within 0.05 of S.
     Measured at dx = H/100: plateau 0.9999 h_m, bore 0.999 S."""

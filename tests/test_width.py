@@ -135,10 +135,10 @@ def test_a_dam_break_into_a_widening_spreads_and_thins_as_the_1d_model():
     With b(x) in the dynamics the water below the start of the widening thins as the 1-D
     model's does (same friction law, the SPH 2-D one): at gauges 0.1 and 0.3 m into the
     widening the depth stays within d of the 1-D model's at every output to 1 s (the issue's
-    goal; measured at d = 0.01 m: at most 0.44 d and 0.69 d). Once the wave has filled the
+    goal; measured at d = 0.01 m: at most 0.46 d and 0.62 d). Once the wave has filled the
     widening (t >= 0.7 s) the model without the width in the dynamics (the former 2-D model)
-    is 2.5-2.7x further from the 1-D model on average (measured 0.60 d and 0.88 d against
-    0.22 d and 0.36 d); the bound is 2x. The mass per metre of the reference width is
+    is 3.5-5.6x further from the 1-D model on average (measured 0.68 d and 0.97 d against
+    0.20 d and 0.17 d); the bound is 2x. The mass per metre of the reference width is
     conserved to float32 round-off."""
     d = 0.01
     case = _taper(d, 1.0, reservoir=0.15)
@@ -146,7 +146,7 @@ def test_a_dam_break_into_a_widening_spreads_and_thins_as_the_1d_model():
     two = simulate.run(case)
     former = simulate.run(case, setup_=simulate.setup(case, width_dynamics=False))
     t = two.time.values
-    ref = one.gauge_depth.interp(time=t).values
+    ref = one.gauge_depth.sel(time=t, method="nearest", tolerance=1e-9).values  # the same output times
     err = np.abs(two.gauge_depth.values - ref)
     err_former = np.abs(former.gauge_depth.values - ref)
     assert np.nanmax(ref) > 3 * d  # the wave arrived at the gauges
