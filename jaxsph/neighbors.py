@@ -332,13 +332,23 @@ def _kth_true(packed, before, k):
 
 
 def _cell_order(cid, n_cells: int):
-    """Stable argsort of the cell indices ``cid`` (N,) in [0, n_cells]: one sort of unique
-    integer keys cell * N + index where they fit 32 bits (4x faster than a two-operand argsort
-    on XLA:CPU), else the argsort."""
+    """Stable argsort of the cell indices ``cid`` (N,) in [0, n_cells], by sorts of unique
+    32-bit keys digit * N + index (one such sort is ~4x faster than a two-operand argsort on
+    XLA:CPU): one sort where cell * N + index fits 32 bits; else two, least significant digit
+    first (the cell's low bits, then its high bits with the first order as the tie-break, so
+    the order is the stable argsort's: a long channel's grid of ~10^6 cells); else the argsort."""
     n = cid.shape[0]
+    index = jnp.arange(n, dtype=jnp.uint32)
+
+    def by(digit, tie):  # the stable order of ``digit``, ties by ``tie`` (a permutation of 0..N-1)
+        return (jnp.sort(digit.astype(jnp.uint32) * np.uint32(n) + tie) % np.uint32(n)).astype(jnp.int32)
+
     if (n_cells + 1) * n < 2**32:
-        key = cid.astype(jnp.uint32) * np.uint32(n) + jnp.arange(n, dtype=jnp.uint32)
-        return (jnp.sort(key) % np.uint32(n)).astype(jnp.int32)
+        return by(cid, index)
+    low = 32 - max(1, int(math.ceil(math.log2(n))))  # bits of the first digit: (2^low - 1) N + N - 1 < 2^32
+    if ((n_cells >> low) + 1) * n < 2**32:
+        first = by(cid & ((1 << low) - 1), index)
+        return first[by((cid >> low)[first], index)]
     return jnp.argsort(cid, stable=True).astype(jnp.int32)
 
 

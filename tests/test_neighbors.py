@@ -388,6 +388,21 @@ def test_layout_is_chosen_by_the_pairs_per_row_and_refused_when_unknown():
         nb.CellListNeighbors(domain, 0.04, 0.01, layout="dense")
 
 
+@pytest.mark.parametrize("n, n_cells", [(24576, 1000), (24576, 958_737), (2**20, 2**30)])
+def test_the_cell_order_is_the_stable_argsort(n, n_cells):
+    """neighbors._cell_order by one sort of 32-bit keys (a small grid), by two (a long
+    channel's ~10^6 cells at 24,576 slots: the keys need 35 bits) or by the argsort (keys of
+    50 bits): the stable argsort of the cell ids every time, the sentinel cell n_cells last."""
+    from jaxsph.neighbors import _cell_order
+
+    rng = np.random.default_rng(2)
+    cid = rng.integers(0, min(n_cells, 3000), n) * max(1, n_cells // 3000)  # many ties
+    cid[rng.random(n) < 0.1] = n_cells  # free slots
+    cid[:5] = [0, n_cells - 1, n_cells - 1, 0, n_cells]
+    got = np.asarray(jax.jit(_cell_order, static_argnums=1)(jnp.asarray(cid, jnp.int32), n_cells))
+    np.testing.assert_array_equal(got, np.argsort(cid, kind="stable"))
+
+
 def test_kth_true_inverts_the_row_ranks():
     """neighbors._kth_true (the rows' gather of their k-th found candidate) is the inverse of
     row_ranks on random rows of several words, empty and full rows included."""
