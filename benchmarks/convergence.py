@@ -73,7 +73,7 @@ def widening(ds_list):
 
     mm = FRONT_DEPTH * 1e3
     print(f"| d (m) | model | max gauge depth error vs 1-D (m) | in d | front at 1 s: SPH / 1-D (dx = d/2) / "
-          f"1-D (dx = {FINE_DX * 1e3:g} mm) (m) | max \\|front − 1-D front\\| for t ≥ 0.3 s (in d) | "
+          f"1-D (dx = {FINE_DX * 1e3:g} mm) (m) | max \\|front − 1-D front (fine)\\| for t ≥ 0.3 s (in d) | "
           f"{mm:g}-mm front at 1 s: SPH / 1-D fine (m) |")
     print("|---|---|---|---|---|---|---|")
     for d in ds_list:
