@@ -142,6 +142,16 @@ def grown(cap: int, ceiling: int, remaining_steps: int) -> int:
     return ceiling if ceiling_pays(cap, ceiling, remaining_steps) else min(cap, ceiling)
 
 
+def refit_headroom(counters) -> int:
+    """The ``extra_capacity`` a refitted 3-D list gets (:meth:`CellListNeighbors.refit`): none
+    at first (the allocation's own head-room), one unit more (twice the spill, an eighth more
+    candidates) per overflow of a refitted list so far in the run (``refit_overflows_3d``):
+    water that deepens again costs a chunk run twice, so a run where it does keeps more room.
+    (A spill list past the rows is the dearest pair slot: doubling it at the first refit left
+    the late Rajar step 0.87x instead of 0.73x, benchmarks/RESULTS.md.)"""
+    return int(counters.get("refit_overflows_3d", 0))
+
+
 def setup_coupled(case: cases_mod.Case, params: Params | None = None, *,
                   initial_capacity3: int | None = None) -> CoupledSetup:
     """The two sets, the interface and the time step of a coupled run of ``case``.
@@ -614,6 +624,8 @@ def _program(cs_):
                                 _hint2(c0.two, hint_of, s2.domain))
                 b20 = s2.builder.allocate(jnp.asarray(hint, s2.dtype), extra_capacity=int(2 ** attempt), at_least=b20)
             if o3:  # larger than the list that overflowed (sized by the same hint, it would be its size)
+                if counters["list_refits_3d"] and attempt == 0:
+                    counters["refit_overflows_3d"] += 1
                 b30 = list3(c0, extra=int(2 ** (attempt + 1)), replacing=b30)
             return driver.Redo((c0, b20, b30))
         t_kept = step * cs_.dt
@@ -651,10 +663,23 @@ def _program(cs_):
             small = bucket(5 * want // 4)
             if shrink_pays(cap, small, cs_.n_steps - (chunk + 1) * cs_.output_every):
                 new_cap = small
-        if new_cap == cap:
+        nb3 = carry[2]
+        if new_cap != cap:
+            counters["buffer_resizes_3d"] += 1
+            cs, nb3 = resize(cs, new_cap)
+        # the 3-D list sized for the water there now, once that pays: resize and overflow size it
+        # for a full reach (list3), and water that has spread thin leaves most of its slots empty;
+        # each overflow of such a list gives the next more head-room (refit_headroom)
+        fitted = None
+        if want <= cap:  # not while the set grows: its arriving water would overflow the list
+            fitted = s3.builder.refit(nb3, cs.three.position, cs.three.active,
+                                      remaining_steps=cs_.n_steps - (chunk + 1) * cs_.output_every,
+                                      extra_capacity=refit_headroom(counters))
+        if fitted is not None:
+            counters["list_refits_3d"] += 1
+            nb3 = fitted
+        elif new_cap == cap:
             return None
-        counters["buffer_resizes_3d"] += 1
-        cs, nb3 = resize(cs, new_cap)
         return cs, nb2, nb3
 
     def finish(ds, carry):
@@ -678,7 +703,7 @@ def _program(cs_):
         check=check, observe=lambda c: observe(c[0], params),
         dataset=lambda times, records, snaps, meta: _dataset(cs_, times, records, meta, snaps),
         snapshot=(lambda c: snapshot(c[0])) if case.output["snapshots"] else None,
-        after_output=after_output, finish=finish, restart=restartable, counters=("buffer_resizes_3d", "slot_steps_3d"))
+        after_output=after_output, finish=finish, restart=restartable, counters=("buffer_resizes_3d", "slot_steps_3d", "list_refits_3d", "refit_overflows_3d"))
 
 
 def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, progress: bool = False,
@@ -757,5 +782,7 @@ def _dataset(cs_: CoupledSetup, times, records, meta, snaps=()):
                      "interface_width_m": iface.width, "interface_rows": iface.rows,
                      "interface_band_m": iface.window, "buffer_resizes_3d": int(meta.get("buffer_resizes_3d", 0)),
                      "slot_steps_3d": int(meta.get("slot_steps_3d", 0)),
+                     "list_refits_3d": int(meta.get("list_refits_3d", 0)),
+                     "refit_overflows_3d": int(meta.get("refit_overflows_3d", 0)),
                      "n_particles": int(records[0]["particles_2d"]) + int(records[0]["particles_3d"])})
     return ds

@@ -127,6 +127,18 @@ class Builder:
         raise ValueError(f"{type(self).__name__}: its lists cannot be restored from a restart file; "
                          "use the 'cells' neighbour builder")
 
+    @staticmethod
+    def pair_slots(neighbors) -> int:
+        """The pair slots a force evaluation with ``neighbors`` runs over, listed or empty:
+        the pair loop's work (both layouts: the length of the list's (2, M) index array)."""
+        return int(neighbors.idx.shape[-1])
+
+    def refit(self, neighbors, position, active=None, *, remaining_steps: int, extra_capacity: int = 0):
+        """Host side: a list sized for the particles as they are now instead of ``neighbors``,
+        where that pays (:func:`refit_pays`), else None. A builder that cannot size a list
+        for its content answers None."""
+        return None
+
 
 @dataclasses.dataclass(frozen=True)
 class JaxMDNeighbors(Builder):
@@ -181,6 +193,23 @@ class JaxMDNeighbors(Builder):
 # even) 2-4 % (3-D: 1.5x the mean still 0.5-1.2 %); the spill has 2-4x that.
 ROW_WIDTH = {2: 1.25, 3: 1.3}
 SPILL = {2: 0.03, 3: 0.1}
+REFIT_PAIR_SLOT_STEPS = 5e8
+"""What a list sized anew must save (pair slots x steps) to be worth its compilations: about two
+compilations of a coupled 3-D step (the late Rajar case 1 chunk at d = 0.039 m: ~0.09 us per pair
+slot and step, ~25 s to compile the step and the build; benchmarks/RESULTS.md)."""
+REFIT_FRACTION = 0.8
+"""A list is sized anew only when that leaves at most this fraction of its pair slots (no churn
+over small changes)."""
+
+
+def refit_pays(slots_now: int, slots_new: int, remaining_steps: int) -> bool:
+    """Whether a list of ``slots_new`` pair slots had better replace one of ``slots_now`` for
+    the remaining steps (:data:`REFIT_FRACTION`, :data:`REFIT_PAIR_SLOT_STEPS`). A count, not
+    a measured time, so that the same run re-sizes at the same steps every time."""
+    return (slots_new <= REFIT_FRACTION * slots_now
+            and (slots_now - slots_new) * int(remaining_steps) > REFIT_PAIR_SLOT_STEPS)
+
+
 LAYOUTS = ("rows", "pairs")
 TRIGGERS = ("local", "global")
 """The rebuild triggers of :class:`CellListNeighbors` (its ``trigger``)."""
@@ -774,6 +803,44 @@ class CellListNeighbors(Builder):
         spill = min(spill, max(n * (cand - width), 1))  # never more than the candidates past the width
         return self._list(position, jnp.asarray(self._cut_rows(full, width, spill)), jnp.asarray(excess), over,
                           cell_capacity + (width,), n * width + spill)
+
+    def fitted_pair_slots(self, neighbors, active=None, extra_capacity: int = 0) -> int:
+        """Host side: about the pair slots of a list that :meth:`allocate` would size for the
+        pairs ``neighbors`` holds (its rows' counts: the same head-room rules), without building
+        one. ``active``: (N,) bool, the slots listed (None: all)."""
+        idx = np.asarray(neighbors.idx[0])
+        n = neighbors.reference_position.shape[0]
+        live = max(int(n if active is None else np.sum(np.asarray(active))), 1)
+        if not self.rows:
+            found = int(np.sum(idx < n))
+            return max(int(found * self.capacity_multiplier) + n * int(extra_capacity), 1)
+        width, _ = self._row_width(n, neighbors.cell_list_capacity, neighbors.max_occupancy)
+        count = np.sum(idx[:n * width].reshape(n, width) < n, 1)
+        spilled = int(np.sum(idx[n * width:] < n))
+        listed = int(count.sum()) + spilled
+        new_width = max(int(math.ceil(ROW_WIDTH[self.dim] * listed / live)), 1)
+        excess = int(np.sum(np.maximum(count - new_width, 0))) + spilled
+        spill = max(int(math.ceil(excess * self.capacity_multiplier)), int(math.ceil(SPILL[self.dim] * listed)),
+                    1) << int(extra_capacity)
+        return n * new_width + spill
+
+    def refit(self, neighbors, position, active=None, *, remaining_steps: int, extra_capacity: int = 0):
+        """Host side: a list sized for the particles as they are now (:meth:`allocate` at
+        ``position`` (N, D), its ``active`` (N,) slots, ``extra_capacity`` as there) instead of
+        ``neighbors``, where its fewer pair slots pay for the compilations over the
+        ``remaining_steps`` (:func:`refit_pays`); else None. Estimated from the pairs
+        ``neighbors`` holds first (no build where it would not pay), decided on the list built.
+
+        Why: a list sized for a buffer that fills (the dense block of a coupled run's 3-D
+        reach, a dam break's initial column) is mostly empty once the water has spread thin:
+        its rows and candidates are as long as the deepest water needs (benchmarks/RESULTS.md).
+        The new list holds the same pairs (a rebuild now), in other slots: the pair sums differ
+        by round-off only."""
+        now = self.pair_slots(neighbors)
+        if not refit_pays(now, self.fitted_pair_slots(neighbors, active, extra_capacity), remaining_steps):
+            return None
+        new = self.allocate(position, extra_capacity, active=active)
+        return new if refit_pays(now, self.pair_slots(new), remaining_steps) else None
 
     @staticmethod
     def _cut_rows(idx, width: int, spill: int):

@@ -153,8 +153,11 @@ def straight_runs():
     # chunks or by re-running the chunk that ran out, without changing the physics below
     small = coupled.setup_coupled(case, initial_capacity3=100)
     assert small.three.initial.capacity == 100
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), pytest.MonkeyPatch.context() as m:
         warnings.simplefilter("error", RuntimeWarning)  # a supercritical interface: no one-way warning
+        # its 3-D list refitted to the water wherever that saves a fifth of its pair slots
+        # (test_the_3d_list_was_refitted_to_its_water_and_overflowed_into_a_reallocation)
+        m.setattr(jaxsph.neighbors, "REFIT_PAIR_SLOT_STEPS", 0.0)
         ds, state = coupled.run_coupled(case, setup_=small, return_state=True)
     full = jaxsph.run(case.with_overrides(dimensions=3))
     return case, ds, state, full
@@ -251,6 +254,18 @@ def test_3d_buffer_grew_as_particles_were_handed_over(straight_runs):
     # every link points at a slot of the grown buffer or is 'none' (= its capacity)
     links = np.asarray(state.links)
     assert links.max() <= state.three.capacity
+
+
+def test_the_3d_list_was_refitted_to_its_water_and_overflowed_into_a_reallocation(straight_runs):
+    """The fixture's run sizes its 3-D list anew for the water in the reach
+    (``CellListNeighbors.refit``) at every output where that saves a fifth of the pair slots
+    (the compilation cost set to 0 there: a run this short would never pay for it), so the
+    tests on it (mass, depth against the full 3-D run) hold with refitted lists; the same
+    pairs in other slots (tests/test_neighbors.py). A refitted list that overflows as water
+    arrives is re-allocated like any (the chunk run again) and counted."""
+    _, ds, _, _ = straight_runs
+    assert ds.attrs["list_refits_3d"] >= 1
+    assert ds.attrs["neighbor_reallocations"] >= ds.attrs["refit_overflows_3d"]
 
 
 def test_one_way_interface_warns_when_the_flow_there_is_subcritical_or_goes_back():

@@ -420,3 +420,46 @@ def test_kth_true_inverts_the_row_ranks():
         cols = np.flatnonzero(ok[i])
         np.testing.assert_array_equal(got[i, :cols.size], cols)
         np.testing.assert_array_equal(ranks[i, cols], np.arange(cols.size))
+
+
+@pytest.mark.parametrize("layout", ["rows", "pairs"])
+def test_a_list_refitted_to_water_spread_thin_holds_its_pairs_in_fewer_slots(layout):
+    """A 3-D list sized for a reach full of water (a block six layers deep, as a coupled run
+    sizes its 3-D set) holding water that has spread into two layers: ``refit`` sizes one for
+    the water as it is, with the same pairs (those within cutoff + skin) in fewer slots, its
+    size as ``fitted_pair_slots`` estimated from the old list; it answers None where the
+    saving would not pay for the compilations (few steps left) or is under a fifth (a list
+    already fitted), and the refitted list's rates are the old list's to round-off."""
+    from jaxsph import forces, walls as walls_mod
+
+    d = 0.02
+    domain = nb.Domain((0.0, 0.0, 0.0), (1.2, 0.2, 0.2), (False, False, False), "float64")
+    grid = lambda nx, nz: ((np.stack(np.meshgrid(np.arange(nx), np.arange(8), np.arange(nz), indexing="ij"), -1)
+                            .reshape(-1, 3) + 0.5) * d + [0.02, 0.02, 0.0])
+    deep, thin = grid(16, 6), grid(48, 2)  # 768 positions each
+    rng = np.random.default_rng(3)
+    x = jnp.asarray(thin + rng.uniform(-0.2 * d, 0.2 * d, thin.shape))
+    ours = nb.CellListNeighbors(domain, 2.0 * d, 0.2 * d, layout=layout)
+    full = ours.allocate(x, sized_for=nb.disordered(deep, d, domain))
+    assert ours.refit(full, x, remaining_steps=1) is None  # not worth two compilations
+    estimate = ours.fitted_pair_slots(full)
+    fitted = ours.refit(full, x, remaining_steps=10**9)
+    assert fitted is not None and not bool(fitted.did_buffer_overflow)
+    assert ours.pair_slots(fitted) == estimate <= nb.REFIT_FRACTION * ours.pair_slots(full)
+    assert _pairs(fitted.idx, len(x)) == _pairs(full.idx, len(x)) == _within(x, 2.2 * d, domain)
+    assert ours.refit(fitted, x, remaining_steps=10**9) is None  # fitted already: less than a fifth to gain
+    # the same pair sums in other slots
+    from jaxsph.state import ParticleState, Params
+
+    n = len(x)
+    st = ParticleState(position=x, velocity=jnp.asarray(rng.normal(0.0, 0.3, (n, 3))),
+                       density=jnp.full((n,), 1000.0) + jnp.asarray(rng.normal(0.0, 1.0, n)),
+                       mass=jnp.full((n,), 1000.0 * d**3), active=jnp.ones((n,), bool),
+                       acceleration=jnp.zeros((n, 3)), density_rate=jnp.zeros((n,)))
+    bed = walls_mod.make_walls([walls_mod.plane_wall((0.0, 0.0, 0.0), (0.0, 0.0, 1.0))], 3, jnp.float64)
+    model = forces.Model(dim=3, d=d, rho0=1000.0, gamma=7.0, c_s=20.0, gravity=(0.0, 0.0, -9.81),
+                         body_force=(0.0, 0.0, 0.0), walls=bed)
+    params = Params(avis=0.01, bvis=0.001, h_over_d=1.0)
+    rates = jax.jit(lambda pairs: forces.rates(st, pairs, params, model, 1e-4))
+    for a, b in zip(rates(ours.pairs(fitted)), rates(ours.pairs(full))):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(b))))
