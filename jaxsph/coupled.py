@@ -142,16 +142,6 @@ def grown(cap: int, ceiling: int, remaining_steps: int) -> int:
     return ceiling if ceiling_pays(cap, ceiling, remaining_steps) else min(cap, ceiling)
 
 
-def refit_headroom(counters) -> int:
-    """The ``extra_capacity`` a refitted 3-D list gets (:meth:`CellListNeighbors.refit`): none
-    at first (the allocation's own head-room), one unit more (twice the spill, an eighth more
-    candidates) per overflow of a refitted list so far in the run (``refit_overflows_3d``):
-    water that deepens again costs a chunk run twice, so a run where it does keeps more room.
-    (A spill list past the rows is the dearest pair slot: doubling it at the first refit left
-    the late Rajar step 0.87x instead of 0.73x, benchmarks/RESULTS.md.)"""
-    return int(counters.get("refit_overflows_3d", 0))
-
-
 def setup_coupled(case: cases_mod.Case, params: Params | None = None, *,
                   initial_capacity3: int | None = None) -> CoupledSetup:
     """The two sets, the interface and the time step of a coupled run of ``case``.
@@ -623,10 +613,16 @@ def _program(cs_):
                 hint = np.where(np.asarray(c0.two.active)[:, None], np.asarray(b20.reference_position),
                                 _hint2(c0.two, hint_of, s2.domain))
                 b20 = s2.builder.allocate(jnp.asarray(hint, s2.dtype), extra_capacity=int(2 ** attempt), at_least=b20)
-            if o3:  # larger than the list that overflowed (sized by the same hint, it would be its size)
-                if counters["list_refits_3d"] and attempt == 0:
-                    counters["refit_overflows_3d"] += 1
+            if o3 and counters["refitted_3d"] and attempt == 0:
+                # a list refitted to thinner water: back to one sized for the full reach (the
+                # program of that size is compiled already), and no refit for a while (refit_paused)
+                counters["refit_overflows_3d"] += 1
+                counters["refit_overflow_step_3d"] = step
+                b30 = list3(c0, replacing=b30)
+            elif o3:  # larger than the list that overflowed (sized by the same hint, it would be its size)
                 b30 = list3(c0, extra=int(2 ** (attempt + 1)), replacing=b30)
+            if o3 or short:
+                counters["refitted_3d"] = 0
             return driver.Redo((c0, b20, b30))
         t_kept = step * cs_.dt
         for r, name in ((ret, "return interface"), (back, "coupling interface (3-D -> 2-D)")):
@@ -666,17 +662,18 @@ def _program(cs_):
         nb3 = carry[2]
         if new_cap != cap:
             counters["buffer_resizes_3d"] += 1
+            counters["refitted_3d"] = 0
             cs, nb3 = resize(cs, new_cap)
         # the 3-D list sized for the water there now, once that pays: resize and overflow size it
-        # for a full reach (list3), and water that has spread thin leaves most of its slots empty;
-        # each overflow of such a list gives the next more head-room (refit_headroom)
-        fitted = None
-        if want <= cap:  # not while the set grows: its arriving water would overflow the list
-            fitted = s3.builder.refit(nb3, cs.three.position, cs.three.active,
-                                      remaining_steps=cs_.n_steps - (chunk + 1) * cs_.output_every,
-                                      extra_capacity=refit_headroom(counters))
+        # for a full reach (list3), and water that has spread thin leaves most of its slots empty
+        fitted, now = None, (chunk + 1) * cs_.output_every
+        paused = nb_mod.refit_paused(counters["refit_overflows_3d"], counters["refit_overflow_step_3d"], now,
+                                     cs_.output_every)
+        if want <= cap and not paused:  # not while the set grows: its arriving water would overflow the list
+            fitted = s3.builder.refit(nb3, cs.three.position, cs.three.active, remaining_steps=cs_.n_steps - now)
         if fitted is not None:
             counters["list_refits_3d"] += 1
+            counters["refitted_3d"] = 1  # the list in use is a refitted one (a count: restart files keep it)
             nb3 = fitted
         elif new_cap == cap:
             return None
@@ -703,7 +700,9 @@ def _program(cs_):
         check=check, observe=lambda c: observe(c[0], params),
         dataset=lambda times, records, snaps, meta: _dataset(cs_, times, records, meta, snaps),
         snapshot=(lambda c: snapshot(c[0])) if case.output["snapshots"] else None,
-        after_output=after_output, finish=finish, restart=restartable, counters=("buffer_resizes_3d", "slot_steps_3d", "list_refits_3d", "refit_overflows_3d"))
+        after_output=after_output, finish=finish, restart=restartable,
+        counters=("buffer_resizes_3d", "slot_steps_3d", "list_refits_3d", "refit_overflows_3d", "refitted_3d",
+                  "refit_overflow_step_3d"))
 
 
 def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, progress: bool = False,

@@ -210,6 +210,18 @@ def refit_pays(slots_now: int, slots_new: int, remaining_steps: int) -> bool:
             and (slots_now - slots_new) * int(remaining_steps) > REFIT_PAIR_SLOT_STEPS)
 
 
+REFIT_PAUSE_OUTPUTS = 10
+"""Outputs a run keeps a larger list after a refitted one overflowed before it refits again: a
+flow that outgrew one list (water arriving, deepening) would outgrow the next, each overflow
+running a chunk twice."""
+
+
+def refit_paused(overflows: int, overflow_step: int, step: int, output_every: int) -> bool:
+    """Whether a run whose refitted list last overflowed at ``overflow_step`` (``overflows`` so
+    far) is still within :data:`REFIT_PAUSE_OUTPUTS` outputs of it at ``step``."""
+    return int(overflows) > 0 and int(step) - int(overflow_step) < REFIT_PAUSE_OUTPUTS * int(output_every)
+
+
 LAYOUTS = ("rows", "pairs")
 TRIGGERS = ("local", "global")
 """The rebuild triggers of :class:`CellListNeighbors` (its ``trigger``)."""
