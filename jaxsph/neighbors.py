@@ -753,7 +753,8 @@ class CellListNeighbors(Builder):
     def _build_jit(self):
         return compiler.jit(self._build, static_argnums=(1, 2))
 
-    def allocate(self, position, extra_capacity: int = 0, *, active=None, sized_for=None, at_least=None):
+    def allocate(self, position, extra_capacity: int = 0, *, active=None, sized_for=None, at_least=None,
+                 filling: bool = False):
         """Host side: size the candidate and pair buffers for ``position`` (N, D) with head-room.
 
         sized_for: (M, D) positions, M <= N, to size the buffers for as well (e.g. a dense
@@ -768,6 +769,12 @@ class CellListNeighbors(Builder):
         at_least: a list (of N slots) this one replaces after it overflowed: no buffer is
         smaller than its, and its candidate buffer grows by an eighth of its size per unit of
         ``extra_capacity`` (sized at the same positions again, it would be the same size).
+
+        filling: the listed particles stand for a buffer that fills (free slots that water will
+        take, as in a coupled run's 3-D set): the buffers whose length follows the number of
+        particles (the rows layout's spill list, the pairs layout's list) are sized for all N
+        slots holding water like theirs, i.e. scaled by N over the particles listed. The rows
+        and candidates are per slot already.
         """
         position = jnp.asarray(position)
         n = position.shape[0]
@@ -794,16 +801,17 @@ class CellListNeighbors(Builder):
             old = int(at_least.cell_list_capacity[0])
             cand = max(cand, old + grow(old))
         cell_capacity = (cand,)
+        fill = n / max(int(np.sum(np.asarray(sizing_active))), 1) if filling else 1.0
         if not self.rows:
             return self._allocate_pairs(position, act, sizing, sizing_active, cell_capacity, n * cand,
-                                        sized_for is not None, extra_capacity, at_least)
+                                        sized_for is not None, extra_capacity, at_least, fill)
         idx, _, over = self._build_jit(sizing, cell_capacity, (cand, 0), sizing_active)
         count = np.sum(np.asarray(idx[0, :n * cand]).reshape(n, cand) < n, 1)
         listed = int(count.sum())
         mean = listed / max(int(np.sum(np.asarray(sizing_active))), 1)
         width = max(int(math.ceil(ROW_WIDTH[self.dim] * mean)), 1)
-        spill = (max(int(math.ceil(np.sum(np.maximum(count - width, 0)) * self.capacity_multiplier)),
-                     int(math.ceil(SPILL[self.dim] * listed)), 1) << int(extra_capacity))
+        spill = (max(int(math.ceil(np.sum(np.maximum(count - width, 0)) * self.capacity_multiplier * fill)),
+                     int(math.ceil(SPILL[self.dim] * listed * fill)), 1) << int(extra_capacity))
         if at_least is not None:
             spill = max(spill, self._row_width(n, at_least.cell_list_capacity, at_least.max_occupancy)[1])
         if sized_for is not None:
@@ -816,25 +824,26 @@ class CellListNeighbors(Builder):
         return self._list(position, jnp.asarray(self._cut_rows(full, width, spill)), jnp.asarray(excess), over,
                           cell_capacity + (width,), n * width + spill)
 
-    def fitted_pair_slots(self, neighbors, active=None, extra_capacity: int = 0) -> int:
+    def fitted_pair_slots(self, neighbors, active=None, extra_capacity: int = 0, *, filling: bool = False) -> int:
         """Host side: about the pair slots of a list that :meth:`allocate` would size for the
-        pairs ``neighbors`` holds (its rows' counts: the same head-room rules), without building
-        one. ``active``: (N,) bool, the slots listed (None: all)."""
+        pairs ``neighbors`` holds (its rows' counts: the same head-room rules, ``filling`` as
+        there), without building one. ``active``: (N,) bool, the slots listed (None: all)."""
         idx = np.asarray(neighbors.idx[0])
         n = neighbors.reference_position.shape[0]
         live = max(int(n if active is None else np.sum(np.asarray(active))), 1)
+        fill = n / live if filling else 1.0
         if not self.rows:
             found = int(np.sum(idx < n))
-            return max(int(found * self.capacity_multiplier) + n * int(extra_capacity), 1)
+            return max(int(found * self.capacity_multiplier * fill) + n * int(extra_capacity), 1)
         width, _ = self._row_width(n, neighbors.cell_list_capacity, neighbors.max_occupancy)
         count = np.sum(idx[:n * width].reshape(n, width) < n, 1)
         spilled = int(np.sum(idx[n * width:] < n))
         listed = int(count.sum()) + spilled
         new_width = max(int(math.ceil(ROW_WIDTH[self.dim] * listed / live)), 1)
         excess = int(np.sum(np.maximum(count - new_width, 0))) + spilled
-        spill = max(int(math.ceil(excess * self.capacity_multiplier)), int(math.ceil(SPILL[self.dim] * listed)),
-                    1) << int(extra_capacity)
-        return n * new_width + spill
+        spill = max(int(math.ceil(excess * self.capacity_multiplier * fill)),
+                    int(math.ceil(SPILL[self.dim] * listed * fill)), 1) << int(extra_capacity)
+        return n * new_width + min(spill, max(n * (int(neighbors.cell_list_capacity[0]) - new_width), 1))
 
     def refit(self, neighbors, position, active=None, *, remaining_steps: int, extra_capacity: int = 0):
         """Host side: a list sized for the particles as they are now (:meth:`allocate` at
@@ -847,11 +856,15 @@ class CellListNeighbors(Builder):
         reach, a dam break's initial column) is mostly empty once the water has spread thin:
         its rows and candidates are as long as the deepest water needs (benchmarks/RESULTS.md).
         The new list holds the same pairs (a rebuild now), in other slots: the pair sums differ
-        by round-off only."""
+        by round-off only. It is sized ``filling`` (see :meth:`allocate`): the free slots of a
+        buffer take water like the present water, and a spill list sized for the present
+        particles alone is outgrown while they arrive (the excess past the row width grows with
+        them: benchmarks/RESULTS.md)."""
         now = self.pair_slots(neighbors)
-        if not refit_pays(now, self.fitted_pair_slots(neighbors, active, extra_capacity), remaining_steps):
+        if not refit_pays(now, self.fitted_pair_slots(neighbors, active, extra_capacity, filling=True),
+                          remaining_steps):
             return None
-        new = self.allocate(position, extra_capacity, active=active)
+        new = self.allocate(position, extra_capacity, active=active, filling=True)
         return new if refit_pays(now, self.pair_slots(new), remaining_steps) else None
 
     @staticmethod
@@ -869,12 +882,13 @@ class CellListNeighbors(Builder):
         return np.concatenate([rows.reshape(2, -1), out], 1)
 
     def _allocate_pairs(self, position, act, sizing, sizing_active, cell_capacity, cand, hinted, extra_capacity,
-                        at_least=None):
+                        at_least=None, fill: float = 1.0):
         """allocate for the (2, M) layout: one build at the largest pair count the strips
-        allow, cut to the sized buffer (its pairs are packed at the front)."""
+        allow, cut to the sized buffer (its pairs are packed at the front). ``fill``: the
+        pairs found are scaled by it (``allocate``'s ``filling``)."""
         n = position.shape[0]
         idx, occupancy, over = self._build_jit(sizing, cell_capacity, cand, sizing_active)
-        max_occupancy = max(int(int(occupancy) * self.capacity_multiplier) + n * int(extra_capacity), 1,
+        max_occupancy = max(int(int(occupancy) * self.capacity_multiplier * fill) + n * int(extra_capacity), 1,
                             at_least.max_occupancy if at_least is not None else 0)
         if hinted:  # the list must hold its own pairs, with the same head-room
             idx, occupancy, over = self._build_jit(position, cell_capacity, cand, act)

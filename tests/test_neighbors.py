@@ -423,6 +423,31 @@ def test_kth_true_inverts_the_row_ranks():
 
 
 @pytest.mark.parametrize("layout", ["rows", "pairs"])
+def test_a_list_refitted_to_a_filling_buffer_holds_the_pairs_of_the_buffer_full(layout):
+    """A coupled run's 3-D buffer fills while it runs: a list refitted when half its slots hold
+    water must hold the pairs of all its slots holding water like that (here: the other half of
+    the same reach, water one and six layers deep by turns, whose rows are uneven, so that the
+    excess past the row width grows with the particles). Sized for the half alone (no
+    ``filling``), the same list overflows once the rest arrives: that is what the test guards."""
+    d = 0.02
+    domain = nb.Domain((0.0, 0.0, 0.0), (1.2, 0.2, 0.2), (False, False, False), "float64")
+    cells = np.array([(i, j, k) for i in range(48) for j in range(8) for k in range(1 + 5 * ((i // 4) % 2))], float)
+    rng = np.random.default_rng(3)
+    x = jnp.asarray((cells + 0.5) * d + [0.02, 0.02, 0.0] + rng.uniform(-0.2 * d, 0.2 * d, cells.shape))
+    half, every = jnp.asarray(cells[:, 0] < 24), jnp.ones((len(x),), bool)
+    deep = (np.stack(np.meshgrid(np.arange(28), np.arange(8), np.arange(6), indexing="ij"), -1).reshape(-1, 3)
+            + 0.5) * d + [0.02, 0.02, 0.0]  # as many positions as slots: the reach full to six layers
+    ours = nb.CellListNeighbors(domain, 2.0 * d, 0.2 * d, layout=layout)
+    full = ours.allocate(x, active=half, sized_for=nb.disordered(deep, d, domain))
+    fitted = ours.refit(full, x, half, remaining_steps=10**9)
+    assert fitted is not None and ours.pair_slots(fitted) <= nb.REFIT_FRACTION * ours.pair_slots(full)
+    filled = ours.rebuild(x, fitted, every)
+    assert not bool(filled.did_buffer_overflow)
+    assert _pairs(filled.idx, len(x)) == _within(x, 2.2 * d, domain)
+    assert bool(ours.rebuild(x, ours.allocate(x, active=half), every).did_buffer_overflow)
+
+
+@pytest.mark.parametrize("layout", ["rows", "pairs"])
 def test_a_list_refitted_to_water_spread_thin_holds_its_pairs_in_fewer_slots(layout):
     """A 3-D list sized for a reach full of water (a block six layers deep, as a coupled run
     sizes its 3-D set) holding water that has spread into two layers: ``refit`` sizes one for
