@@ -650,14 +650,15 @@ def _program(cs_):
         # growing), smaller once the reach drains, where that saves more than a compilation
         cs, nb2, _ = carry
         want, cap = wanted(cs), cs.three.capacity
+        now = (chunk + 1) * cs_.output_every
+        remaining = cs_.n_steps - now
         new_cap = cap
         if want > cap:
             g = growth_factor(want, slots_arriving(cs.two, cs.phase, iface, horizon), cs_.output_every)
-            new_cap = grown(bucket(int(math.ceil(g * want))), cs_.max_capacity3,
-                            cs_.n_steps - (chunk + 1) * cs_.output_every)
+            new_cap = grown(bucket(int(math.ceil(g * want))), cs_.max_capacity3, remaining)
         elif 2 * cap > 5 * want:
             small = bucket(5 * want // 4)
-            if shrink_pays(cap, small, cs_.n_steps - (chunk + 1) * cs_.output_every):
+            if shrink_pays(cap, small, remaining):
                 new_cap = small
         nb3 = carry[2]
         if new_cap != cap:
@@ -666,11 +667,11 @@ def _program(cs_):
             cs, nb3 = resize(cs, new_cap)
         # the 3-D list sized for the water there now, once that pays: resize and overflow size it
         # for a full reach (list3), and water that has spread thin leaves most of its slots empty
-        fitted, now = None, (chunk + 1) * cs_.output_every
+        fitted = None
         paused = nb_mod.refit_paused(counters["refit_overflows_3d"], counters["refit_overflow_step_3d"], now,
                                      cs_.output_every)
-        if want <= cap and not paused:  # not while the set grows: its arriving water would overflow the list
-            fitted = s3.builder.refit(nb3, cs.three.position, cs.three.active, remaining_steps=cs_.n_steps - now)
+        if want <= cap and not paused:  # not at an output whose buffer grows: refitted from the next one
+            fitted = s3.builder.refit(nb3, cs.three.position, cs.three.active, remaining_steps=remaining)
         if fitted is not None:
             counters["list_refits_3d"] += 1
             counters["refitted_3d"] = 1  # the list in use is a refitted one (a count: restart files keep it)
