@@ -613,11 +613,9 @@ def _program(cs_):
                 hint = np.where(np.asarray(c0.two.active)[:, None], np.asarray(b20.reference_position),
                                 _hint2(c0.two, hint_of, s2.domain))
                 b20 = s2.builder.allocate(jnp.asarray(hint, s2.dtype), extra_capacity=int(2 ** attempt), at_least=b20)
-            if o3 and counters["refitted_3d"] and attempt == 0:
+            if o3 and attempt == 0 and nb_mod.refit_overflowed(counters, step, "_3d"):
                 # a list refitted to thinner water: back to one sized for the full reach (the
                 # program of that size is compiled already), and no refit for a while (refit_paused)
-                counters["refit_overflows_3d"] += 1
-                counters["refit_overflow_step_3d"] = step
                 b30 = list3(c0, replacing=b30)
             elif o3:  # larger than the list that overflowed (sized by the same hint, it would be its size)
                 b30 = list3(c0, extra=int(2 ** (attempt + 1)), replacing=b30)
@@ -668,13 +666,10 @@ def _program(cs_):
         # the 3-D list sized for the water there now, once that pays: resize and overflow size it
         # for a full reach (list3), and water that has spread thin leaves most of its slots empty
         fitted = None
-        paused = nb_mod.refit_paused(counters["refit_overflows_3d"], counters["refit_overflow_step_3d"], now,
-                                     cs_.output_every)
-        if want <= cap and not paused:  # not at an output whose buffer grows: refitted from the next one
-            fitted = s3.builder.refit(nb3, cs.three.position, cs.three.active, remaining_steps=remaining)
+        if want <= cap:  # not at an output whose buffer grows: refitted from the next one
+            fitted = nb_mod.refit_at_output(s3.builder, nb3, cs.three.position, cs.three.active, counters, step=now,
+                                            remaining_steps=remaining, output_every=cs_.output_every, suffix="_3d")
         if fitted is not None:
-            counters["list_refits_3d"] += 1
-            counters["refitted_3d"] = 1  # the list in use is a refitted one (a count: restart files keep it)
             nb3 = fitted
         elif new_cap == cap:
             return None
@@ -702,8 +697,7 @@ def _program(cs_):
         dataset=lambda times, records, snaps, meta: _dataset(cs_, times, records, meta, snaps),
         snapshot=(lambda c: snapshot(c[0])) if case.output["snapshots"] else None,
         after_output=after_output, finish=finish, restart=restartable,
-        counters=("buffer_resizes_3d", "slot_steps_3d", "list_refits_3d", "refit_overflows_3d", "refitted_3d",
-                  "refit_overflow_step_3d"))
+        counters=("buffer_resizes_3d", "slot_steps_3d", *nb_mod.refit_counters("_3d")))
 
 
 def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, progress: bool = False,

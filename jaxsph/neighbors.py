@@ -222,6 +222,41 @@ def refit_paused(overflows: int, overflow_step: int, step: int, output_every: in
     return int(overflows) > 0 and int(step) - int(overflow_step) < REFIT_PAUSE_OUTPUTS * int(output_every)
 
 
+def refit_counters(suffix: str = "") -> tuple:
+    """The driver counters of a run whose list ``suffix`` names (e.g. "_3d") is refitted:
+    list_refits, refit_overflows (counts, in the result's attributes), and the refit's own
+    state, refitted (1 while the list in use is a refitted one) and refit_overflow_step, kept
+    as counters so that restart files carry them."""
+    return tuple(name + suffix for name in ("list_refits", "refit_overflows", "refitted", "refit_overflow_step"))
+
+
+def refit_at_output(builder, neighbors, position, active, counters: dict, *, step: int, remaining_steps: int,
+                    output_every: int, suffix: str = ""):
+    """After an output at global ``step``: ``builder.refit`` of ``neighbors`` unless refits are
+    paused (:func:`refit_paused`), counted in ``counters`` (:func:`refit_counters`); the new
+    list, or None to keep the one in use."""
+    if refit_paused(counters["refit_overflows" + suffix], counters["refit_overflow_step" + suffix], step,
+                    output_every):
+        return None
+    fitted = builder.refit(neighbors, position, active, remaining_steps=remaining_steps)
+    if fitted is not None:
+        counters["list_refits" + suffix] += 1
+        counters["refitted" + suffix] = 1
+    return fitted
+
+
+def refit_overflowed(counters: dict, step: int, suffix: str = "") -> bool:
+    """At an overflow of the list at global ``step``: whether the list in use was a refitted
+    one; if so it is counted and refits pause (:func:`refit_paused`). Either way the list that
+    replaces it is not a refitted one."""
+    if not counters.get("refitted" + suffix, 0):
+        return False
+    counters["refit_overflows" + suffix] += 1
+    counters["refit_overflow_step" + suffix] = int(step)
+    counters["refitted" + suffix] = 0
+    return True
+
+
 LAYOUTS = ("rows", "pairs")
 TRIGGERS = ("local", "global")
 """The rebuild triggers of :class:`CellListNeighbors` (its ``trigger``)."""

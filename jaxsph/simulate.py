@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from . import cases as cases_mod, compiler, obstacles as obstacles_mod, precision
+from . import cases as cases_mod, compiler, neighbors as nb_mod, obstacles as obstacles_mod, precision
 from . import depth as depth_mod, driver, io, walls as walls_mod, width as width_mod
 from ._version import __version__
 from .driver import MAX_REALLOCATIONS, Progress, SimulationError  # noqa: F401  (the model's interface)
@@ -114,7 +114,9 @@ def check_chunk(builder, dt: float):
         f_step = int(report[0])
         if builder.overflowed(end[1]) and not (attempt >= 1 and f_step >= 0):
             # the chunk's pairs were incomplete: re-size where the list was built and redo it (a fault
-            # that survives a re-allocation is real: NaN positions also overflow the cell list)
+            # that survives a re-allocation is real: NaN positions also overflow the cell list); a
+            # refitted list that overflowed is counted and refits pause (neighbors.refit_overflowed)
+            nb_mod.refit_overflowed(counters, step)
             nbrs = builder.reallocate(start[1], extra_capacity=int(2 ** attempt))
             return driver.Redo((start[0], nbrs, *start[2:]))
         if f_step >= 0:
@@ -163,15 +165,22 @@ def _program(s, snapshots):
 
     def after_output(carry, chunk, counters):
         """A near-wall buffer about to be outgrown grows (compiled again): past it the wall
-        tables fall back to every particle, exact but slower (walls.wall_geometry)."""
+        tables fall back to every particle, exact but slower (walls.wall_geometry). The list,
+        sized for the initial water, is sized anew for the water as it is where that pays
+        (neighbors.refit_at_output): a column that collapses into a thin layer lists fewer
+        pairs per particle."""
+        state, nbrs = carry
+        now = (chunk + 1) * s.output_every
+        fitted = nb_mod.refit_at_output(builder, nbrs, state.position, state.active, counters, step=now,
+                                        remaining_steps=s.output_every * s.n_outputs - now,
+                                        output_every=s.output_every)
         cap = slots["near_wall_slots"] or s.model.wall_capacity
-        if cap is None:
+        grown = cap if cap is None else (grown_wall_capacity(int(near_count(state.position)), cap, n) or n)
+        if grown == cap and fitted is None:
             return None
-        grown = grown_wall_capacity(int(near_count(carry[0].position)), cap, n) or n  # n: every particle
-        if grown == cap:
-            return None
-        slots["near_wall_slots"] = counters["near_wall_slots"] = grown
-        return carry
+        if grown != cap:  # n: every particle
+            slots["near_wall_slots"] = counters["near_wall_slots"] = grown
+        return state, nbrs if fitted is None else fitted
 
     def join(state, lists, counters):
         slots["near_wall_slots"] = counters.get("near_wall_slots", 0)
@@ -196,7 +205,7 @@ def _program(s, snapshots):
                           particles=int(np.sum(np.asarray(s.initial.active))), init=init, compile=compile_,
                           check=check_chunk(builder, s.dt), observe=lambda c: observe(c[0], params), dataset=dataset,
                           snapshot=snapshot if snapshots else None, after_output=after_output, finish=finish,
-                          restart=restartable, counters=("near_wall_slots",))
+                          restart=restartable, counters=("near_wall_slots", *nb_mod.refit_counters()))
 
 
 def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: bool = False,
@@ -335,6 +344,10 @@ def make_dataset(setup_: Setup, times, records, snapshots, meta) -> xr.Dataset:
         "compile_time_s": float(meta.get("compile_time_s", 0.0)),
         "particle_steps_per_s": (n_particles * n_steps / wall) if wall > 0 else 0.0,
         "neighbor_reallocations": int(meta.get("reallocations", 0)),
+        # the list sized anew for the water as it is (docs/physics.md, "Neighbours"), and how often
+        # a list so sized overflowed (re-allocated like any)
+        "list_refits": int(meta.get("list_refits", 0)),
+        "refit_overflows": int(meta.get("refit_overflows", 0)),
         # the wall tables' near-wall buffer at the end (slots; the particle count: no buffer)
         "near_wall_slots": int(meta.get("near_wall_slots", 0) or model.wall_capacity or setup_.initial.position.shape[0]),
         "precision": case.time["precision"],

@@ -90,12 +90,17 @@ def test_neighbour_overflow_gives_same_result():
     np.testing.assert_allclose(ds_small.depth.values, ds_big.depth.values, atol=1e-10)
 
 
-def test_3d_dam_break_stays_symmetric():
+@pytest.fixture(scope="module")
+def dambreak_3d():
     case = jaxsph.load_case("dambreak-3d").with_overrides(d=0.012, t_end=0.15)  # 10 across; wave at gauges by ~0.1 s
     raw = case.raw
     raw["time"]["precision"] = "float64"
     case = cases.case_from_dict(raw)
-    ds, state = jaxsph.run(case, return_state=True)
+    return case, *jaxsph.run(case, return_state=True)
+
+
+def test_3d_dam_break_stays_symmetric(dambreak_3d):
+    case, ds, state = dambreak_3d
     left = ds.gauge_depth.sel(gauge="g1_left").values
     right = ds.gauge_depth.sel(gauge="g1_right").values
     H = case.fluid[0]["z"][1]
@@ -110,6 +115,25 @@ def test_3d_dam_break_stays_symmetric():
     a = x[key(x)]
     b = mirrored[key(mirrored)]
     assert np.abs(a - b).max() < 1e-6 * H
+
+
+def test_a_3d_dam_break_whose_list_is_refitted_to_its_collapsing_column_is_the_same_run(dambreak_3d, monkeypatch):
+    """The column's list sized anew for the water as it collapses (every output where that
+    saves a fifth of the pair slots: the compilation cost set to 0, as a run this short would
+    never pay it) lists the same pairs in other slots: the run is the default run's to the
+    round-off of another summation order. Measured: one refit (which then overflowed and was
+    re-allocated, as the water piled up at the far wall), positions within 2.6e-15 m after the
+    510 steps in float64. Bound 1e-9 H: room for that round-off to grow through the chaotic
+    dynamics (test_3d_dam_break_stays_symmetric allows 1e-6 H for the mirror's), far below what
+    a pair missing for one step would do."""
+    case, ds, state = dambreak_3d
+    monkeypatch.setattr(jaxsph.neighbors, "REFIT_PAIR_SLOT_STEPS", 0.0)
+    ds_r, state_r = jaxsph.run(case, return_state=True)
+    assert ds.attrs["list_refits"] == 0 and ds_r.attrs["list_refits"] >= 1
+    assert ds_r.attrs["neighbor_reallocations"] >= ds_r.attrs["refit_overflows"]
+    H = case.fluid[0]["z"][1]
+    np.testing.assert_allclose(np.asarray(state_r.position), np.asarray(state.position), atol=1e-9 * H)
+    np.testing.assert_allclose(ds_r.gauge_depth.values, ds.gauge_depth.values, atol=1e-9 * H)
 
 
 def _pair_state(v_scale, coincident=False):
