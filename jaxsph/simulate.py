@@ -175,10 +175,11 @@ def _program(s, snapshots):
                                         remaining_steps=s.output_every * s.n_outputs - now,
                                         output_every=s.output_every)
         cap = slots["near_wall_slots"] or s.model.wall_capacity
+        # n: every particle (no buffer)
         grown = cap if cap is None else (grown_wall_capacity(int(near_count(state.position)), cap, n) or n)
         if grown == cap and fitted is None:
             return None
-        if grown != cap:  # n: every particle
+        if grown != cap:
             slots["near_wall_slots"] = counters["near_wall_slots"] = grown
         return state, nbrs if fitted is None else fitted
 
