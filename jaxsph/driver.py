@@ -5,8 +5,9 @@ with it, e.g. neighbour lists), a compiled chunk that advances the carry by one 
 interval, a check of the chunk's outcome, its observables and the Dataset they make. The
 driver (:func:`run`) owns what every run needs the same way:
 
-- the chunks between outputs, timed (``wall_time_s`` is stepping only; the first
-  compilation is ``compile_time_s``);
+- the chunks between outputs, timed (``wall_time_s`` is stepping only; ``compile_time_s``
+  is the chunk's compilations in this process: the first, and those for buffers re-sized
+  after an overflow or by the model between outputs);
 - a buffer that overflowed in a chunk (a neighbour list, a coupled model's 3-D slots): the
   check answers :class:`Redo` with re-allocated buffers, and the driver runs the chunk again
   from its start, so an overflow never changes a result;
@@ -223,9 +224,16 @@ def _run(program, progress, checkpoint, resume):
     def stop(msg, status, **where):
         return SimulationError(msg, partial=p.dataset(times, records, snaps, meta(status + msg)), **where)
 
-    t0 = _time.perf_counter()
-    chunk_fn = p.compile(carry, step)
-    compile_s = _time.perf_counter() - t0
+    compile_s = 0.0
+
+    def compiled(c):
+        nonlocal compile_s
+        t0 = _time.perf_counter()
+        fn = p.compile(c, step)
+        compile_s += _time.perf_counter() - t0
+        return fn
+
+    chunk_fn = compiled(carry)
     prog = Progress(p.n_steps, p.dt, p.particles, enabled=progress, unit=p.unit, first_step=step)
     try:
         for chunk in range(step // p.output_every, p.n_outputs):
@@ -240,7 +248,7 @@ def _run(program, progress, checkpoint, resume):
                     break
                 counters["reallocations"] += 1
                 start = verdict.carry
-                chunk_fn = p.compile(start, step)
+                chunk_fn = compiled(start)
             else:
                 raise stop(f"buffers still overflowing after {MAX_REALLOCATIONS} re-allocations", "stopped: ",
                            step=step, time=step * p.dt)
@@ -255,7 +263,7 @@ def _run(program, progress, checkpoint, resume):
                 resized = p.after_output(carry, chunk, counters)
                 if resized is not None:
                     carry = resized
-                    chunk_fn = p.compile(carry, step)
+                    chunk_fn = compiled(carry)
             prog.update(step)
             if checkpoint is not None and (chunk + 1) % checkpoint.every == 0:
                 with restart.deferred_interrupts():
