@@ -664,11 +664,11 @@ def _program(cs_):
             counters["refitted_3d"] = 0
             cs, nb3 = resize(cs, new_cap)
         # the 3-D list sized for the water there now, once that pays: resize and overflow size it
-        # for a full reach (list3), and water that has spread thin leaves most of its slots empty
-        fitted = None
-        if want <= cap:  # not at an output whose buffer grows: refitted from the next one
-            fitted = nb_mod.refit_at_output(s3.builder, nb3, cs.three.position, cs.three.active, counters, step=now,
-                                            remaining_steps=remaining, output_every=cs_.output_every, suffix="_3d")
+        # for a full reach (list3), and water that has spread thin leaves most of its slots empty.
+        # Right after a resize too (its free slots counted: allocate's filling), so that the
+        # resized buffer's program is compiled once, for the refitted list
+        fitted = nb_mod.refit_at_output(s3.builder, nb3, cs.three.position, cs.three.active, counters, step=now,
+                                        remaining_steps=remaining, output_every=cs_.output_every, suffix="_3d")
         if fitted is not None:
             nb3 = fitted
         elif new_cap == cap:
