@@ -133,7 +133,7 @@ class Builder:
         the pair loop's work (both layouts: the length of the list's (2, M) index array)."""
         return int(neighbors.idx.shape[-1])
 
-    def refit(self, neighbors, position, active=None, *, remaining_steps: int, extra_capacity: int = 0):
+    def refit(self, neighbors, position, active=None, *, remaining_steps: int):
         """Host side: a list sized for the particles as they are now instead of ``neighbors``,
         where that pays (:func:`refit_pays`), else None. A builder that cannot size a list
         for its content answers None."""
@@ -836,17 +836,17 @@ class CellListNeighbors(Builder):
             old = int(at_least.cell_list_capacity[0])
             cand = max(cand, old + grow(old))
         cell_capacity = (cand,)
-        fill = n / max(int(np.sum(np.asarray(sizing_active))), 1) if filling else 1.0
+        live = max(int(np.sum(np.asarray(sizing_active))), 1)
+        fill = n / live if filling else 1.0
         if not self.rows:
             return self._allocate_pairs(position, act, sizing, sizing_active, cell_capacity, n * cand,
                                         sized_for is not None, extra_capacity, at_least, fill)
         idx, _, over = self._build_jit(sizing, cell_capacity, (cand, 0), sizing_active)
         count = np.sum(np.asarray(idx[0, :n * cand]).reshape(n, cand) < n, 1)
         listed = int(count.sum())
-        mean = listed / max(int(np.sum(np.asarray(sizing_active))), 1)
+        mean = listed / live
         width = max(int(math.ceil(ROW_WIDTH[self.dim] * mean)), 1)
-        spill = (max(int(math.ceil(np.sum(np.maximum(count - width, 0)) * self.capacity_multiplier * fill)),
-                     int(math.ceil(SPILL[self.dim] * listed * fill)), 1) << int(extra_capacity))
+        spill = self._spill(int(np.sum(np.maximum(count - width, 0))), listed, extra_capacity, fill)
         if at_least is not None:
             spill = max(spill, self._row_width(n, at_least.cell_list_capacity, at_least.max_occupancy)[1])
         if sized_for is not None:
@@ -859,7 +859,14 @@ class CellListNeighbors(Builder):
         return self._list(position, jnp.asarray(self._cut_rows(full, width, spill)), jnp.asarray(excess), over,
                           cell_capacity + (width,), n * width + spill)
 
-    def fitted_pair_slots(self, neighbors, active=None, extra_capacity: int = 0, *, filling: bool = False) -> int:
+    def _spill(self, excess: int, listed: int, extra_capacity: int, fill: float) -> int:
+        """The spill list's length (rows layout) for ``excess`` pairs past the row width of
+        ``listed`` pairs: head-room, a floor of SPILL, ``fill`` (allocate's filling), doubled per
+        unit of ``extra_capacity``."""
+        return max(int(math.ceil(excess * self.capacity_multiplier * fill)),
+                   int(math.ceil(SPILL[self.dim] * listed * fill)), 1) << int(extra_capacity)
+
+    def fitted_pair_slots(self, neighbors, active=None, *, filling: bool = False) -> int:
         """Host side: about the pair slots of a list that :meth:`allocate` would size for the
         pairs ``neighbors`` holds (its rows' counts: the same head-room rules, ``filling`` as
         there), without building one. ``active``: (N,) bool, the slots listed (None: all)."""
@@ -869,20 +876,19 @@ class CellListNeighbors(Builder):
         fill = n / live if filling else 1.0
         if not self.rows:
             found = int(np.sum(idx < n))
-            return max(int(found * self.capacity_multiplier * fill) + n * int(extra_capacity), 1)
+            return max(int(found * self.capacity_multiplier * fill), 1)
         width, _ = self._row_width(n, neighbors.cell_list_capacity, neighbors.max_occupancy)
         count = np.sum(idx[:n * width].reshape(n, width) < n, 1)
         spilled = int(np.sum(idx[n * width:] < n))
         listed = int(count.sum()) + spilled
         new_width = max(int(math.ceil(ROW_WIDTH[self.dim] * listed / live)), 1)
         excess = int(np.sum(np.maximum(count - new_width, 0))) + spilled
-        spill = max(int(math.ceil(excess * self.capacity_multiplier * fill)),
-                    int(math.ceil(SPILL[self.dim] * listed * fill)), 1) << int(extra_capacity)
+        spill = self._spill(excess, listed, 0, fill)
         return n * new_width + min(spill, max(n * (int(neighbors.cell_list_capacity[0]) - new_width), 1))
 
-    def refit(self, neighbors, position, active=None, *, remaining_steps: int, extra_capacity: int = 0):
+    def refit(self, neighbors, position, active=None, *, remaining_steps: int):
         """Host side: a list sized for the particles as they are now (:meth:`allocate` at
-        ``position`` (N, D), its ``active`` (N,) slots, ``extra_capacity`` as there) instead of
+        ``position`` (N, D), its ``active`` (N,) slots, with its own head-room) instead of
         ``neighbors``, where its fewer pair slots pay for the compilations over the
         ``remaining_steps`` (:func:`refit_pays`); else None. Estimated from the pairs
         ``neighbors`` holds first (no build where it would not pay), decided on the list built.
@@ -896,10 +902,9 @@ class CellListNeighbors(Builder):
         particles alone is outgrown while they arrive (the excess past the row width grows with
         them: benchmarks/RESULTS.md)."""
         now = self.pair_slots(neighbors)
-        if not refit_pays(now, self.fitted_pair_slots(neighbors, active, extra_capacity, filling=True),
-                          remaining_steps):
+        if not refit_pays(now, self.fitted_pair_slots(neighbors, active, filling=True), remaining_steps):
             return None
-        new = self.allocate(position, extra_capacity, active=active, filling=True)
+        new = self.allocate(position, active=active, filling=True)
         return new if refit_pays(now, self.pair_slots(new), remaining_steps) else None
 
     @staticmethod
