@@ -193,6 +193,24 @@ class JaxMDNeighbors(Builder):
 # even) 2-4 % (3-D: 1.5x the mean still 0.5-1.2 %); the spill has 2-4x that.
 ROW_WIDTH = {2: 1.25, 3: 1.3}
 SPILL = {2: 0.03, 3: 0.1}
+LADDER_STEPS = 128
+"""Sizes per power of two that a list's length-per-particle buffers (the spill list, the
+pairs layout's list) are rounded up to (:func:`on_ladder`)."""
+
+
+def on_ladder(n: int) -> int:
+    """``n`` (slots) rounded up to the next of :data:`LADDER_STEPS` sizes per power of two, at
+    most 1/128 (0.8 %) more. Why: lists sized for nearly the same water (an ensemble's lattice
+    realisations, a run's re-allocations and refits) then have one size and share one compiled
+    step; sized exactly, three seeds of one dam break compiled three programs for 19,970, 19,977
+    and 19,995 pair slots."""
+    n = int(n)
+    if n <= LADDER_STEPS:
+        return n
+    step = 1 << (n.bit_length() - 1 - (LADDER_STEPS.bit_length() - 1))
+    return -(-n // step) * step
+
+
 REFIT_PAIR_SLOT_STEPS = 5e8
 """What a list sized anew must save (pair slots x steps) to be worth its compilations: about two
 compilations of a coupled 3-D step (the late Rajar case 1 chunk at d = 0.039 m: ~0.09 us per pair
@@ -855,7 +873,7 @@ class CellListNeighbors(Builder):
         excess = np.sum(np.maximum(np.sum(full[0] < n, 1) - width, 0))
         if sized_for is not None:  # the list must hold its own pairs, with the same head-room
             spill = max(spill, int(math.ceil(int(excess) * self.capacity_multiplier)))
-        spill = min(spill, max(n * (cand - width), 1))  # never more than the candidates past the width
+        spill = min(on_ladder(spill), max(n * (cand - width), 1))  # never more than the candidates past the width
         return self._list(position, jnp.asarray(self._cut_rows(full, width, spill)), jnp.asarray(excess), over,
                           cell_capacity + (width,), n * width + spill)
 
@@ -863,8 +881,8 @@ class CellListNeighbors(Builder):
         """The spill list's length (rows layout) for ``excess`` pairs past the row width of
         ``listed`` pairs: head-room, a floor of SPILL, ``fill`` (allocate's filling), doubled per
         unit of ``extra_capacity``."""
-        return max(int(math.ceil(excess * self.capacity_multiplier * fill)),
-                   int(math.ceil(SPILL[self.dim] * listed * fill)), 1) << int(extra_capacity)
+        return on_ladder(max(int(math.ceil(excess * self.capacity_multiplier * fill)),
+                             int(math.ceil(SPILL[self.dim] * listed * fill)), 1) << int(extra_capacity))
 
     def fitted_pair_slots(self, neighbors, active=None, *, filling: bool = False) -> int:
         """Host side: about the pair slots of a list that :meth:`allocate` would size for the
@@ -876,7 +894,7 @@ class CellListNeighbors(Builder):
         fill = n / live if filling else 1.0
         if not self.rows:
             found = int(np.sum(idx < n))
-            return max(int(found * self.capacity_multiplier * fill), 1)
+            return on_ladder(max(int(found * self.capacity_multiplier * fill), 1))
         width, _ = self._row_width(n, neighbors.cell_list_capacity, neighbors.max_occupancy)
         count = np.sum(idx[:n * width].reshape(n, width) < n, 1)
         spilled = int(np.sum(idx[n * width:] < n))
@@ -933,6 +951,7 @@ class CellListNeighbors(Builder):
         if hinted:  # the list must hold its own pairs, with the same head-room
             idx, occupancy, over = self._build_jit(position, cell_capacity, cand, act)
             max_occupancy = max(max_occupancy, int(int(occupancy) * self.capacity_multiplier))
+        max_occupancy = on_ladder(max_occupancy)
         idx = np.asarray(idx)[:, :max_occupancy]  # on the host: no compilation per buffer size
         if idx.shape[1] < max_occupancy:
             idx = np.pad(idx, ((0, 0), (0, max_occupancy - idx.shape[1])), constant_values=n)

@@ -351,6 +351,35 @@ def test_a_spill_list_too_short_overflows_and_a_new_allocation_fixes_it():
     assert _pairs(again.idx, 400) == _within(shaken, 0.035, domain)
 
 
+def test_list_lengths_lie_on_a_ladder_so_that_nearly_equal_water_shares_one_length():
+    """on_ladder never shortens, adds at most 1/128, is monotone and idempotent, with 128
+    lengths per power of two; an allocation's spill list (rows) and list (pairs) lie on it and
+    hold every pair, and a list that nearly the same water needs (the three lattice
+    realisations of a dam break, exactly sized at 19,970, 19,977 and 19,995 pair slots) has one
+    length."""
+    n = np.arange(1, 70_000)
+    up = np.array([nb.on_ladder(int(k)) for k in n])
+    assert np.all(up >= n) and np.all(up <= n * (1.0 + 1.0 / nb.LADDER_STEPS))
+    assert np.all(np.diff(up) >= 0)
+    assert all(nb.on_ladder(int(k)) == k for k in np.unique(up))
+    lengths = np.unique(up)
+    assert np.sum((lengths >= 2**14) & (lengths < 2**15)) == nb.LADDER_STEPS
+    assert len({nb.on_ladder(k) for k in (19_970, 19_977, 19_995)}) == 1
+    domain = nb.Domain((0.0, 0.0), (1.0, 1.0), (False, False), "float64")
+    g = (np.arange(40) + 0.5) * 0.02
+    lattice = np.stack(np.meshgrid(g + 0.1, g + 0.1), -1).reshape(-1, 2)
+    x = jnp.asarray(nb.disordered(lattice, 0.02, domain))
+    for layout in ("rows", "pairs"):
+        ours = nb.CellListNeighbors(domain, 0.03, 0.005, layout=layout)
+        b = ours.allocate(x)
+        width, spill = ours._row_width(1600, b.cell_list_capacity, b.max_occupancy) if ours.rows \
+            else (0, int(b.max_occupancy))
+        assert spill > nb.LADDER_STEPS and nb.on_ladder(spill) == spill, (layout, spill)
+        assert not bool(b.did_buffer_overflow)
+        assert _pairs(b.idx, 1600) == _within(x, 0.035, domain)
+        assert ours.fitted_pair_slots(b) == ours.pair_slots(b)  # the estimate rounds alike
+
+
 @pytest.mark.parametrize("row_width", [None, 0.4])
 def test_rates_from_rows_equal_rates_from_the_pair_list(row_width, monkeypatch):
     """forces.rates on the rows layout (with a spill list, most of it at 0.4 of the mean
