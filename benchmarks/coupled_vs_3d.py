@@ -29,18 +29,8 @@ import numpy as np
 
 
 def _with(case, settings):
-    """The case with ``TABLE.KEY=VALUE`` settings (VALUE in TOML) applied to its raw form."""
-    import tomllib
-
-    import jaxsph
-
-    raw = case.raw
-    raw.pop("domain", None)  # the channel's own
-    for item in settings:
-        key, value = item.split("=", 1)
-        table, field = key.split(".")
-        raw.setdefault(table, {})[field] = tomllib.loads(f"v = {value}")["v"]
-    return jaxsph.cases.case_from_dict(raw, path=case.path)
+    """The case with ``TABLE.KEY=VALUE`` settings (VALUE in TOML) applied (``Case.with_settings``)."""
+    return case.with_settings(settings)
 
 
 def report(name, case, dc, d3, tc=None, t3=None):

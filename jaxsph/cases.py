@@ -375,6 +375,28 @@ class Case:
                 raw.setdefault("physics", {})[k] = v
         return case_from_dict(raw, path=self.path)
 
+    def with_settings(self, settings) -> "Case":
+        """A copy with ``TABLE.KEY=VALUE`` settings applied to its TOML and validated as a case
+        file is (an unknown field or a value out of range is a CaseError naming it): VALUE in
+        TOML (``coupling.direction="two-way"``, ``channel.downstream=wall`` -- a bare word is a
+        string --, ``channel.width=[[0, 0.4], [20, 0.4]]``, ``time.output_interval=0.25``). A
+        channel case's domain, where it came from the channel, comes from the new channel again
+        (but for the axes a setting names, ``domain.x=[...]``); one set by hand stays."""
+        raw = self.raw
+        settings = list(settings)
+        keys = [_setting(item) for item in settings]
+        named = {field for table, field, _ in keys if table == "domain"}
+        derived = self.channel_geometry is not None and _domain_is_the_channels(raw)
+        for (table, field, value), item in zip(keys, settings):
+            section = raw.setdefault(table, {})
+            if not isinstance(section, dict):
+                raise CaseError(f"setting {item!r}: '{table}' is a value, not a table")
+            section[field] = value
+        if derived:  # the axes no setting names come from the channel again
+            raw["domain"] = {k: v for k, v in raw.get("domain", {}).items()
+                             if k not in ("x", "y", "z") or k in named}
+        return case_from_dict(raw, path=self.path)
+
     def with_lattice(self, *, jitter: float | None = None, seed: int | None = None) -> "Case":
         """A copy whose initial lattice has another ``jitter`` (fraction of d) or ``seed``
         (validated): another realisation of the same case."""
@@ -456,6 +478,32 @@ def case_from_dict(raw: dict, path: str | None = None) -> Case:
                 table=freeze(raw), **{k: freeze(v) for k, v in sections.items()})
     _check_consistency(case)
     return case
+
+
+def _setting(item: str) -> tuple:
+    """(table, field, value) of a ``TABLE.KEY=VALUE`` setting (:meth:`Case.with_settings`)."""
+    key, sep, value = str(item).partition("=")
+    table, dot, field = key.strip().partition(".")
+    if not (sep and dot and table and field) or "." in field:
+        raise CaseError(f"setting {item!r}: expected TABLE.KEY=VALUE, e.g. coupling.direction=two-way or "
+                        "channel.width=[[0, 0.4], [20, 0.4]]")
+    value = value.strip()
+    try:
+        return table, field, tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        if value and all(c.isalnum() or c in "_-+." for c in value):
+            return table, field, value  # a bare word: a string
+        raise CaseError(f"setting {item!r}: {value!r} is not a TOML value (a number, \"text\", true/false or "
+                        "an array)") from None
+
+
+def _domain_is_the_channels(raw: dict) -> bool:
+    """Whether a channel case's [domain] x, y, z are those its channel gives (not set by hand)."""
+    dom = raw.get("domain", {})
+    base = {**raw, "domain": {k: v for k, v in dom.items() if k not in ("x", "y", "z")}}
+    again = _with_channel_domain(base)["domain"]
+    return all(np.allclose(np.asarray(dom[a], float), np.asarray(again.get(a, np.nan), float))
+               for a in ("x", "y", "z") if a in dom)
 
 
 def _with_channel_domain(raw: dict) -> dict:

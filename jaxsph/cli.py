@@ -32,6 +32,9 @@ def _parser():
     r = sub.add_parser("run", help="run a case and write its result Dataset to netCDF")
     r.add_argument("case", help="built-in case name (see `jaxsph cases`) or path to a TOML file")
     r.add_argument("--out", required=True, help="result file (netCDF4), written atomically")
+    r.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                   help="a case setting, VALUE in TOML (a bare word is text), repeatable: e.g. "
+                        "--set coupling.direction=two-way --set time.output_interval=0.25")
     r.add_argument("--d", type=_positive, metavar="METRES", help="particle size d (m)")
     r.add_argument("--t-end", type=_positive, metavar="SECONDS", help="end time (s)")
     r.add_argument("--avis", type=float, help="eddy viscosity coefficient between particles (Eq. 8)")
@@ -114,6 +117,8 @@ def _run(args) -> int:
     from . import cases, io, simulate
 
     case = cases.load_case(args.case)
+    if args.set:
+        case = case.with_settings(args.set)
     io.check_writable(args.out)  # before the run, not after it
     raw = case.raw
     if args.precision:

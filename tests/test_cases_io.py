@@ -3,6 +3,8 @@ import dataclasses
 import math
 import os
 import pickle
+import re
+import tomllib
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -225,6 +227,45 @@ def test_cli_runs_a_case_and_writes_a_result(tmp_path, capsys):
     assert float(ds.time[-1]) == pytest.approx(0.01, rel=0.05)
     err = capsys.readouterr().err
     assert "particle-steps/s" in err and "ETA" in err
+
+
+def test_settings_change_a_case_as_its_file_would_and_bad_ones_name_the_field():
+    """Case.with_settings: TOML values and bare words; a channel case's derived domain follows
+    a new channel, a domain set by hand or by a setting stays; every bad setting is a CaseError
+    that names the setting or the field and what is accepted."""
+    case = jaxsph.load_case("rajar-case4")
+    two = case.with_settings(["coupling.direction=two-way", 'channel.downstream="wall"', "physics.bvis=0.002"])
+    assert (two.coupling["direction"], two.channel["downstream"], two.physics["bvis"]) == ("two-way", "wall", 0.002)
+    assert case.coupling["direction"] == "one-way"  # the original is unchanged
+    longer = case.with_settings(["channel.width=[[-33.0, 0.4], [40.0, 0.4]]"])
+    assert longer.domain["x"][1] == pytest.approx(40.0) and case.domain["x"][1] == pytest.approx(35.0)
+    by_hand = case.with_settings(["domain.x=[-33.0, 45.0]", "channel.width=[[-33.0, 0.4], [40.0, 0.4]]"])
+    assert by_hand.domain["x"][1] == pytest.approx(45.0)
+    assert by_hand.with_settings(["physics.avis=0.02"]).domain["x"][1] == pytest.approx(45.0)
+    for bad, says in [("coupling.directionx=two-way", "coupling.directionx"),
+                      ("coupling.direction=sideways", "coupling.direction"),
+                      ("time.t_end=-1", "time.t_end"),
+                      ("coupling.direction=one way", "not a TOML value"),
+                      ("direction=two-way", "TABLE.KEY=VALUE"),
+                      ("coupling.x_interface.x=1", "TABLE.KEY=VALUE"),
+                      ("name.x=1", "'name' is a value")]:
+        with pytest.raises(jaxsph.CaseError, match=re.escape(says)):
+            case.with_settings([bad])
+
+
+def test_cli_run_takes_case_settings_and_records_them(tmp_path, capsys):
+    out = tmp_path / "r.nc"
+    rc = cli.main(["run", "hydrostatic", "--out", str(out), "--t-end", "0.01", "--d", "0.02", "--quiet",
+                   "--set", "time.output_interval=0.005", "--set", "physics.avis=0.02"])
+    assert rc == 0
+    ds = jaxsph.read_netcdf(out)
+    np.testing.assert_allclose(ds.time.values, [0.0, 0.005, 0.01], atol=1e-3)
+    recorded = tomllib.loads(ds.attrs["case_toml"])
+    assert recorded["physics"]["avis"] == 0.02 and recorded["time"]["output_interval"] == 0.005
+    assert cli.main(["run", "hydrostatic", "--out", str(tmp_path / "bad.nc"), "--set", "physics.avis=7"]) == 2
+    msg = capsys.readouterr().err
+    assert "physics.avis" in msg and "Traceback" not in msg
+    assert not (tmp_path / "bad.nc").exists()
 
 
 def test_cli_reports_bad_input_without_traceback(tmp_path, capsys):
