@@ -28,9 +28,6 @@ import numpy as np
 
 
 def main():
-    sys.path.insert(0, os.path.dirname(__file__))
-    from coupled_vs_3d import _with
-
     import jaxsph
     from jaxsph import coupled
 
@@ -46,7 +43,7 @@ def main():
           f"python benchmarks/coupled_ensemble.py {' '.join(sys.argv[1:])}")
     case0 = jaxsph.load_case(args.case)
     if args.set:
-        case0 = _with(case0, args.set)
+        case0 = case0.with_settings(args.set)
     case0 = case0.with_overrides(d=args.d, t_end=args.t_end)
     avis = case0.physics["avis"]
     runs = {}

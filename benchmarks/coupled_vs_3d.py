@@ -28,11 +28,6 @@ import time
 import numpy as np
 
 
-def _with(case, settings):
-    """The case with ``TABLE.KEY=VALUE`` settings (VALUE in TOML) applied (``Case.with_settings``)."""
-    return case.with_settings(settings)
-
-
 def report(name, case, dc, d3, tc=None, t3=None):
     """Print the comparison of a coupled result ``dc`` with the full 3-D result ``d3`` of the same
     case (wall times, particles, axis depth per output against each other and against the 1-D
@@ -85,7 +80,7 @@ def compare(name: str, d: float | None, t_end: float | None, x_return: float | N
     case = jaxsph.load_case(name)
     settings = list(settings) + ([] if x_return is None else [f"coupling.x_return={x_return}"])
     if settings:
-        case = _with(case, settings)
+        case = case.with_settings(settings)
     case = case.with_overrides(d=d, t_end=t_end, bvis=bvis)
     print(f"  bvis = {case.physics['bvis']} in both models; the 2-D set's side walls: {case.side_walls}; "
           f"coupling {case.coupling['direction']}")
