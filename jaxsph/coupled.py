@@ -702,18 +702,19 @@ def _program(cs_):
 
 def run_coupled(case: cases_mod.Case | str, params: Params | None = None, *, progress: bool = False,
                 setup_: CoupledSetup | None = None, return_state: bool = False, checkpoint=None,
-                resume: bool = False):
+                resume: bool = False, on_output=None):
     """Run a channel case with the coupled 2-D/3-D model; returns the result Dataset
     (the layout of :func:`jaxsph.simulate.run`'s, plus the interface variables).
 
-    checkpoint, resume: restart files as in :func:`jaxsph.simulate.run` (both sets, both
+    checkpoint, resume, on_output: as in :func:`jaxsph.simulate.run` (restart files: both sets, both
     neighbour lists, the 3-D buffer at its size then); a resumed run is the uninterrupted
     one bit for bit. Raises :class:`SimulationError` on a fault or an interruption, with the
     outputs so far in ``.partial``."""
     if isinstance(case, str):
         case = cases_mod.load_case(case)
     cs_ = setup_ or setup_coupled(case, params)
-    ds, (cs, _, _) = driver.run(program(cs_), progress=progress, checkpoint=checkpoint, resume=resume)
+    ds, (cs, _, _) = driver.run(program(cs_), progress=progress, checkpoint=checkpoint, resume=resume,
+                                on_output=on_output)
     return (ds, cs) if return_state else ds
 
 

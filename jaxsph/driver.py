@@ -191,19 +191,25 @@ class Progress:
         self.stream.flush()
 
 
-def run(program: Program, *, progress: bool = False, checkpoint=None, resume: bool = False):
+def run(program: Program, *, progress: bool = False, checkpoint=None, resume: bool = False,
+        on_output: Callable | None = None):
     """Run ``program`` to its last output; returns (Dataset, final carry).
 
     checkpoint: a :class:`jaxsph.restart.Checkpoint`; with ``resume=True`` the run continues
     from its file when it exists (the program must be :class:`Restartable`).
+    on_output: ``on_output(index, time, record)`` after each output this process records
+    (``index`` 0 is the initial state, ``time`` in s, ``record`` the output's host arrays), in
+    the block where the state and its outputs advance together: a signal it raises, or one
+    that arrives meanwhile, takes effect after that output (e.g. a live plot, a stop
+    criterion that raises KeyboardInterrupt; a resumed run reports its new outputs only).
     Raises :class:`SimulationError` on a fault, on a buffer that keeps overflowing and on an
     interruption (KeyboardInterrupt), with the outputs so far in ``.partial``.
     """
     with precision.scope(program.dtype):
-        return _run(program, progress, checkpoint, resume)
+        return _run(program, progress, checkpoint, resume, on_output)
 
 
-def _run(program, progress, checkpoint, resume):
+def _run(program, progress, checkpoint, resume, on_output):
     p = program
     rs = p.restart
     counters = {"reallocations": 0, **{name: 0 for name in p.counters}}
@@ -215,6 +221,8 @@ def _run(program, progress, checkpoint, resume):
         times.append(step * p.dt)
         if p.snapshot is not None:
             snaps.append(p.snapshot(carry))
+        if on_output is not None:
+            on_output(len(times) - 1, times[-1], records[-1])
 
     if resume and checkpoint is None:
         raise ValueError("resume=True needs checkpoint= (the restart file to continue from)")

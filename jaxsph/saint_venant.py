@@ -393,14 +393,14 @@ def _program(s):
 
 
 def run(case: cases_mod.Case | str, *, dx: float | None = None, progress: bool = False,
-        setup_: Setup | None = None, return_state: bool = False):
+        setup_: Setup | None = None, return_state: bool = False, on_output=None):
     """Run the 1-D model of a case to its end time; the result Dataset has the SPH runs'
     layout (``depth(time, x)``, ``gauge_depth``, ``front_x``, ``depth_section``, masses,
-    energies) with ``model = "1-D Saint-Venant"``. Raises :class:`OneDError` (a
+    energies) with ``model = "1-D Saint-Venant"``; on_output as in :func:`jaxsph.simulate.run`. Raises :class:`OneDError` (a
     :class:`jaxsph.driver.SimulationError`) on a fault, with the outputs so far in ``.partial``."""
     s = setup_ or setup(case, dx=dx)
     try:
-        ds, state = driver.run(program(s), progress=progress)
+        ds, state = driver.run(program(s), progress=progress, on_output=on_output)
     except driver.SimulationError as err:
         raise OneDError(str(err), partial=err.partial, step=err.step, time=err.time) from None
     return (ds, state) if return_state else ds

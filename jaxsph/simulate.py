@@ -211,13 +211,14 @@ def _program(s, snapshots):
 
 def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: bool = False,
         setup_: Setup | None = None, snapshots: bool | None = None, return_state: bool = False,
-        checkpoint=None, resume: bool = False):
+        checkpoint=None, resume: bool = False, on_output=None):
     """Run a case to its end time; returns the result ``xarray.Dataset``
     (and the final :class:`ParticleState` with ``return_state=True``).
 
     checkpoint: a :class:`jaxsph.restart.Checkpoint` (restart file every N outputs and on
     interruption); with ``resume=True`` the run continues from that file when it exists,
-    and gives the uninterrupted run's result bit for bit.
+    and gives the uninterrupted run's result bit for bit. on_output: ``on_output(index,
+    time, record)`` after each output (:func:`jaxsph.driver.run`).
 
     Raises :class:`SimulationError` on a blow-up or an interruption (KeyboardInterrupt), with
     the outputs so far in ``.partial``.
@@ -227,7 +228,7 @@ def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: b
     s = setup_ or setup(case, params)
     snaps = case.output["snapshots"] if snapshots is None else snapshots
     ds, (state, _) = driver.run(program(s, snapshots=bool(snaps)), progress=progress, checkpoint=checkpoint,
-                                resume=resume)
+                                resume=resume, on_output=on_output)
     return (ds, state) if return_state else ds
 
 

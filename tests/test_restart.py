@@ -1,5 +1,7 @@
 """Long runs: restart checkpoints, --resume, and interruption leaving valid output."""
+import contextlib
 import dataclasses
+import signal
 
 import numpy as np
 import pytest
@@ -52,39 +54,67 @@ def test_interrupted_run_resumes_to_the_uninterrupted_result_bit_for_bit(tmp_pat
     assert resumed.attrs["n_steps"] == whole.attrs["n_steps"]
 
 
-def test_a_signal_while_an_output_is_recorded_takes_effect_where_state_and_outputs_agree(tmp_path, monkeypatch):
+@contextlib.contextmanager
+def ctrl_c_raises():
+    """SIGINT raises KeyboardInterrupt inside the block, whatever the disposition the process
+    started with: a process started with SIGINT ignored (``cmd &`` from a non-interactive
+    shell, ``nohup``) keeps it ignored, and Python then installs no handler of its own."""
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def test_a_signal_while_an_output_is_recorded_takes_effect_where_state_and_outputs_agree(tmp_path):
     """Ctrl-C that arrives after a chunk has advanced the state, while its output is being
-    recorded: the partial result, its step count and the restart file all stop after that
-    output, and the resumed run is the uninterrupted one, every output present."""
-    import signal
-
+    recorded (the driver's report of output 3, inside the block where the state and its
+    outputs advance together): the partial result, its step count and the restart file all
+    stop after that output, and the resumed run is the uninterrupted one, every output present."""
     case = jaxsph.load_case("ritter").with_overrides(d=0.02, t_end=0.15)
+    every = simulate.setup(case).output_every
     whole = jaxsph.run(case)
-    real, calls = simulate.make_observe, {"n": 0}
+    assert whole.sizes["time"] > 4  # output 3 is not the last: the signal has a run left to stop
+    reported = []
 
-    def make_observe(s):
-        observe = real(s)
-
-        def interrupted(st, params):
-            calls["n"] += 1
-            if calls["n"] == 4:  # the third output after t = 0
-                signal.raise_signal(signal.SIGINT)
-            return observe(st, params)
-        return interrupted
+    def on_output(index, time, record):
+        reported.append(index)
+        if index == 3:
+            signal.raise_signal(signal.SIGINT)
+            assert reported == [0, 1, 2, 3]  # deferred: the output is recorded whole first
 
     ck = restart.Checkpoint(tmp_path / "r.ckpt.npz", every=100)
-    with monkeypatch.context() as m:
-        m.setattr(simulate, "make_observe", make_observe)
-        with pytest.raises(jaxsph.SimulationError, match="interrupted") as info:
-            jaxsph.run(case, checkpoint=ck)
+    with ctrl_c_raises(), pytest.raises(jaxsph.SimulationError, match="interrupted") as info:
+        jaxsph.run(case, checkpoint=ck, on_output=on_output)
+    assert reported == [0, 1, 2, 3]
     part = info.value.partial
-    every = simulate.setup(case).output_every
     assert part.sizes["time"] == 4 and part.attrs["n_steps"] == 3 * every
     np.testing.assert_array_equal(part.depth.values, whole.depth.values[:4])
-    resumed = jaxsph.run(case, checkpoint=ck, resume=True)
+    resumed = jaxsph.run(case, checkpoint=ck, resume=True, on_output=lambda i, t, r: reported.append(i))
+    assert reported[4:] == list(range(4, whole.sizes["time"]))  # the resumed run reports its new outputs
     assert resumed.sizes["time"] == whole.sizes["time"]
     for name in ("depth", "front_x", "total_mass"):
         np.testing.assert_array_equal(resumed[name].values, whole[name].values, err_msg=name)
+
+
+def test_a_deferred_signal_goes_to_the_disposition_in_place_an_ignored_one_stays_ignored():
+    """A run started with SIGINT ignored (``cmd &`` from a non-interactive shell, ``nohup``)
+    keeps ignoring it: the deferred signal is re-raised to the disposition in place before the
+    block, which is restored; with a handler in place it takes effect at the block's end."""
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with restart.deferred_interrupts():
+            signal.raise_signal(signal.SIGINT)
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        done = []
+        with pytest.raises(KeyboardInterrupt):
+            with restart.deferred_interrupts():
+                signal.raise_signal(signal.SIGINT)
+                done.append("block")  # the signal waits for the block's end
+        assert done == ["block"] and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 def test_restart_file_of_another_case_is_refused(tmp_path):
