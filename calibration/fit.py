@@ -275,6 +275,15 @@ class _Context:
         self.t0 = time.perf_counter()
         self.offset_s = 0.0
         self.offset_sims = 0.0
+        self.replayed = None  # a resumed fit: the count its recorded points had reached
+
+    def resume_count(self, recorded: float):
+        """A resumed fit re-evaluates its start's members and its last recorded point (the runs
+        are deterministic) before any new work: the next evaluation ends that replay, and the
+        count goes on from ``recorded`` (the count stored with that point), not counting the
+        replay twice. Exact for a single start; with several, a start that had not begun
+        when the fit stopped has its first point counted in the replay."""
+        self.replayed = float(recorded)
 
     @property
     def simulations(self):
@@ -318,6 +327,8 @@ class _Context:
                                 np.concatenate([e.members_y for e in ests], axis=1) if same_m
                                 else np.concatenate([e.y for e in ests])[None],
                                 np.concatenate([e.jacobian_se for e in ests]) if jac_ok and se_ok else None))
+        if self.replayed is not None:  # the replay of a resumed fit's recorded points is over
+            self.offset_sims, self.replayed = self.replayed - self.runner.simulations, None
         return out
 
     def loss(self, y):
@@ -533,11 +544,12 @@ def _fit(problems, estimator, optimiser, *, starts, start, noise, runner, callba
          **kw) -> FitResult:
     ctx = _Context(problems, estimator, runner)
     history = resumable(history or [])
-    if history:
-        ctx.offset_s, ctx.offset_sims = history[-1].wall_time_s, history[-1].simulations
     points = multistart_points(ctx.space, starts, start, seed)
     # the noise model is evaluated once, at the first start, and then fixed
     first = ctx.first(points[0], noise)
+    if history:
+        ctx.offset_s = history[-1].wall_time_s
+        ctx.resume_count(history[-1].simulations)
     gens, finals = {}, {}
     for k, p in enumerate(points):
         mine = [it for it in history if it.start == k]

@@ -60,6 +60,20 @@ class JobError(ValueError):
     """A calibration job file is malformed; the message names the field."""
 
 
+class FitInterrupted(KeyboardInterrupt):
+    """A fit stopped by a signal (Ctrl-C, SIGTERM) or a KeyboardInterrupt: its file holds the
+    points evaluated before it (``status`` "interrupted: ..."), and ``--resume`` (``resume=True``)
+    continues it to the uninterrupted fit's result. ``path``: the file (None where nothing
+    had been recorded yet); ``recorded``: its entries; ``signal``: the signal's number or None."""
+
+    def __init__(self, message, path=None, recorded=0, signal=None):
+        super().__init__(message)
+        self.path, self.recorded, self.signal = path, recorded, signal
+
+    def __str__(self):
+        return str(self.args[0])
+
+
 _TOP = {"name", "description", "cases", "parameters", "estimator", "optimizer", "observable", "parallel"}
 _CASE = {"case", "observations", "d", "t_end", "precision", "physics"}
 _EST = {"kind": ("forward", "ensemble-difference", "restarted-tangents"), "members": (1, 256),
@@ -289,12 +303,15 @@ def load_job(path) -> Job:
 
 
 # --- results ----------------------------------------------------------------
-def _history_dataset(job: Job, history: list, result: FitResult | None, first=None) -> xr.Dataset:
+def _history_dataset(job: Job, history: list, result: FitResult | None, first=None, status=None) -> xr.Dataset:
     extra = {} if first is None else {"first_guess_model": "1-D Saint-Venant, Eq. (9) wall-friction law",
                                       "first_guess_bvis": first.bvis, "first_guess_loss_1d": first.loss}
-    return fit_dataset(job.problems, history, result, title=f"jaxsph calibration: {job.name}",
-                       attrs={"job_toml": _dump(job.raw), "estimator": repr(job.estimator),
-                              "optimizer": repr(job.optimizer), "noise_model": repr(job.noise), **extra})
+    ds = fit_dataset(job.problems, history, result, title=f"jaxsph calibration: {job.name}",
+                     attrs={"job_toml": _dump(job.raw), "estimator": repr(job.estimator),
+                            "optimizer": repr(job.optimizer), "noise_model": repr(job.noise), **extra})
+    if status is not None:
+        ds.attrs["status"] = status
+    return ds
 
 
 def _dump(raw):
@@ -429,6 +446,23 @@ def disagreement(ds: xr.Dataset) -> str | None:
             + "; ".join(f"{n} ({levels(n)})" for n in bad) + ": the fitted coefficient still depends on d there")
 
 
+def _interrupted(job: Job, out: Path, log: list, first, err) -> FitInterrupted:
+    """Rewrite ``out`` with the entries recorded before a stop (status "interrupted: ...")
+    and say how to go on."""
+    from jaxsph import interrupts, restart
+
+    signum = getattr(err, "signal", None) or interrupts.received()
+    by = "" if signum is None else f" by {interrupts.name(signum)}"
+    if not log:
+        return FitInterrupted(f"fit interrupted{by} before its first point was recorded: nothing written to {out}",
+                              None, 0, signum)
+    text = (f"fit interrupted{by} after {len(log)} recorded point(s) ({log[-1].simulations:.0f} simulations); "
+            f"continue with --resume")
+    with restart.deferred_interrupts(resend=False):  # a second Ctrl-C does not cut the file short
+        jaxsph.write_netcdf(_history_dataset(job, log, None, first, status="interrupted: " + text), out)
+    return FitInterrupted(f"{text}: {out}", out, len(log), signum)
+
+
 def _run_fit(job: Job, out, *, resume: bool = False, progress: bool = True, start=None) -> FitResult:
     """One fit (one level) of ``job`` to ``out``; ``start``: the start vector (None: the job's)."""
     out = Path(out)
@@ -458,6 +492,7 @@ def _run_fit(job: Job, out, *, resume: bool = False, progress: bool = True, star
     kind = opt.get("kind", "levenberg-marquardt")
     runner = Runner(job.problems, executor_for(job))
     common = dict(noise=job.noise, runner=runner, progress=progress, callback=callback, start=start)
+    stopped = False
     try:
         if kind == "nelder-mead":
             members = getattr(job.estimator, "members", 8)
@@ -473,7 +508,10 @@ def _run_fit(job: Job, out, *, resume: bool = False, progress: bool = True, star
             else:
                 result = lbfgs(job.problems, job.estimator, max_iter=int(opt.get("max_iter", 20)),
                                tol=float(opt.get("tol", 1e-4)), **multi, **common)
+        jaxsph.write_netcdf(_history_dataset(job, result.history, result, first), out)
+    except (KeyboardInterrupt, jaxsph.Interrupted) as err:  # Ctrl-C, SIGTERM (jaxsph.interrupts), a stopped run
+        stopped = True
+        raise _interrupted(job, out, log, first, err) from None
     finally:
-        runner.executor.close()
-    jaxsph.write_netcdf(_history_dataset(job, result.history, result, first), out)
+        runner.executor.close(now=stopped)  # a stop does not wait for the workers' runs
     return result

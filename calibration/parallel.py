@@ -124,6 +124,11 @@ def _execute_remote(problem: Problem, run: Run):
 def _init_worker(enable_x64: bool):
     # the parent's precision mode, so that a worker compiles (and finds in a shared
     # compilation cache) exactly the parent's programs
+    import signal
+
+    # Ctrl-C reaches the terminal's whole process group: the fit (the parent) stops, and
+    # ends its workers, and a worker's own KeyboardInterrupt would only print a traceback
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     import jax
 
     jax.config.update("jax_enable_x64", enable_x64)
@@ -154,7 +159,7 @@ class InProcess(_Executor):
     def _map(self, problems, items):
         return [_execute(problems[it.problem], it) for it in items]
 
-    def close(self):
+    def close(self, now: bool = False):
         pass
 
 
@@ -191,9 +196,16 @@ class LocalProcesses(_Executor):
         futures = [self._pool.submit(_execute_remote, problems[r.problem], r) for r in runs]
         return [f.result() for f in futures]
 
-    def close(self):
+    def close(self, now: bool = False):
+        """Shut the pool down; ``now`` (a stop): end the workers' runs instead of waiting for them."""
         if self._pool is not None:
-            self._pool.shutdown(cancel_futures=True)
+            # the pool's worker processes: concurrent.futures has no public way to end a running task
+            workers = list(getattr(self._pool, "_processes", {}).values()) if now else []
+            self._pool.shutdown(wait=not now, cancel_futures=True)
+            for proc in workers:
+                proc.terminate()
+            for proc in workers:
+                proc.join(10)
             self._pool = None
 
 
@@ -220,7 +232,8 @@ class Dask(_Executor):
         futures = [self._client.submit(_execute_remote, problems[r.problem], r, pure=False) for r in runs]
         return self._client.gather(futures)
 
-    def close(self):
+    def close(self, now: bool = False):
+        """Close the client this executor opened (a stop: the job's futures are released with it)."""
         if not isinstance(self.address, str):
             return
         self._client.close()

@@ -251,6 +251,8 @@ class Problem:
         def run(v=None):
             try:
                 out, _ = jaxsph.run_program(self._program(theta, member, n_outputs, v, restart))
+            except jaxsph.Interrupted:  # a stop (Ctrl-C, SIGTERM), not a run that blew up
+                raise
             except jaxsph.SimulationError as err:
                 raise FaultError(f"run blew up at theta = {np.asarray(theta).tolist()}, member {member}: {err}") \
                     from None
@@ -293,6 +295,8 @@ class Problem:
                                        output_every=self.output_every, n_outputs=self.n_outputs)
         try:
             out, _ = jaxsph.run_program(program)
+        except jaxsph.Interrupted:  # a stop, not a batch that blew up
+            raise
         except jaxsph.SimulationError as err:
             return [FaultError(f"every run of the batch blew up: {err}")] * len(members)
         return [r if isinstance(r, FaultError) else self.to_observations(r["depth"], r["front_x"]) for r in out]

@@ -30,14 +30,14 @@ _EXPORTS = {
     "ParticleState": "state", "Params": "state", "PARAM_RANGES": "state",
     "eddy_viscosity": "friction",
     # the run loop every model shares
-    "Program": "driver", "Redo": "driver", "Fault": "driver", "SimulationError": "driver",
+    "Program": "driver", "Redo": "driver", "Fault": "driver", "SimulationError": "driver", "Interrupted": "driver",
     "run_program": "driver:run",
     "jit": "compiler",
     # results
     "read_netcdf": "io", "write_netcdf": "io", "ResultFileError": "io",
 }
 # modules that are part of the public API as a whole
-MODULES = ("batch", "driver", "observations", "precision", "saint_venant")
+MODULES = ("batch", "driver", "interrupts", "observations", "precision", "saint_venant")
 
 __all__ = ["__version__", *_EXPORTS, *MODULES]
 

@@ -114,7 +114,7 @@ def saint_venant_error():
 
 
 def _run(args) -> int:
-    from . import cases, io, simulate
+    from . import cases, interrupts, io, simulate
 
     case = cases.load_case(args.case)
     if args.set:
@@ -159,28 +159,24 @@ def _run(args) -> int:
             n, what = int(s.initial.active.sum()), f"{case.dimensions}-D"
             runner = lambda: simulate.run(case, setup_=s, progress=not args.quiet, checkpoint=ck,
                                           resume=args.resume)
+    interrupts.check()  # a stop signal during the set-up whose exception Python dropped
     if not args.quiet:
         size = f"{n} cells" if args.model == "1d" else f"{n} particles, d = {case.d:g} m"
         print(f"jaxsph {__version__}: case '{case.name}', {what}, {size}, "
               f"dt = {s.dt:.3g} s, {s.n_steps} steps, {case.time['precision']}", file=sys.stderr)
-    import signal
-    import threading
-
     from .restart import RestartError
 
-    def _terminate(signum, frame):  # SIGTERM (a batch system's stop) ends the run like Ctrl-C
-        raise KeyboardInterrupt
-
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _terminate)
     try:
         ds = runner()
     except RestartError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:  # a model without interruption handling: nothing valid to write
-        print("interrupted", file=sys.stderr)
-        return 130
+    except simulate.Interrupted as err:  # a stop, not a failure: the partial result and restart file
+        where, failed = io.write_or_keep(err.partial, args.out)
+        print(f"{err}; partial result written to {where}" + (f" (could not write {failed})" if failed else "")
+              + ("; continue with --resume" if args.checkpoint_every is not None or args.resume else ""),
+              file=sys.stderr)
+        return interrupts.exit_status(err.signal)
     except (simulate.SimulationError, saint_venant_error()) as err:
         print(f"error: {err}", file=sys.stderr)
         if err.partial is not None:
@@ -267,14 +263,36 @@ def _plot(args) -> int:
 
 
 def main(argv=None) -> int:
+    """The command line; returns the exit status: 0 done, 2 bad input, 3 a run stopped by a
+    fault, 128 + the signal's number for a command that a signal stopped (130 Ctrl-C, 143
+    SIGTERM; its files are consistent and resumable)."""
     args = _parser().parse_args(argv)
-    if args.command in ("run", "calibrate", "gradient-report", "validate"):
-        from . import xla_cache
+    from . import interrupts
 
-        xla_cache.enable()  # the same programs come back: the same case again, a fit's workers
+    with interrupts.stop_on_signals():
+        return _command(args)
+
+
+def _command(args) -> int:
+    from . import interrupts
+
+    try:
+        return _dispatch(args)
+    except KeyboardInterrupt:  # outside a run's own handling (imports, set-up, compilation): nothing was written
+        signum = interrupts.received()
+        print(f"interrupted by {interrupts.name(signum)}: nothing more is written", file=sys.stderr)
+        return interrupts.exit_status(signum)
+
+
+def _dispatch(args) -> int:
+    from . import interrupts
     from .cases import CaseError
     from .io import ResultFileError
     try:
+        if args.command in ("run", "calibrate", "gradient-report", "validate"):
+            from . import xla_cache
+
+            xla_cache.enable()  # the same programs come back: the same case again, a fit's workers
         if args.command == "run":
             return _run(args)
         if args.command == "calibrate":
@@ -289,6 +307,9 @@ def main(argv=None) -> int:
                 if not (args.resume and Path(args.out).is_file()):
                     io.check_writable(args.out)  # before the first iteration, not after it
                 result = job_mod.run_job(job, args.out, resume=args.resume, progress=not args.quiet)
+            except job_mod.FitInterrupted as err:  # a stop, not a failure: the file is resumable
+                print(err, file=sys.stderr)
+                return interrupts.exit_status(err.signal)
             except (job_mod.JobError, ValueError) as err:
                 print(f"error in job: {err}", file=sys.stderr)
                 return 2
@@ -348,11 +369,23 @@ def main(argv=None) -> int:
     except ResultFileError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:  # before a run's own handler is in place (start-up, compilation)
-        print("interrupted (Ctrl-C): nothing more is written", file=sys.stderr)
-        return 130
     return 1
 
 
+def console_main() -> None:
+    """The ``jaxsph`` command: :func:`main`, and a command that a signal stopped exits at once
+    once its files are written and its messages flushed, without waiting for the compiled
+    chunk still running in XLA's threads (up to an output interval's computation, which
+    no signal can cut short) or for the interpreter's shutdown beside them."""
+    status = main()
+    if status >= 128:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        import os
+
+        os._exit(status)
+    sys.exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

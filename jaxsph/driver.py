@@ -29,7 +29,7 @@ from typing import Any, Callable
 import jax
 import numpy as np
 
-from . import precision, restart
+from . import interrupts, precision, restart
 
 MAX_REALLOCATIONS = 8
 
@@ -53,6 +53,17 @@ class SimulationError(RuntimeError):
         self.step = step
         self.time = time
         self.particles = particles
+
+
+class Interrupted(SimulationError):
+    """A run stopped by a signal (Ctrl-C, SIGTERM) or a KeyboardInterrupt: no blow-up. The
+    outputs so far are in ``partial`` (``status`` "interrupted: ..."), the restart file, if
+    one was asked for, is written; ``signal``: the signal's number (None: not known, e.g. a
+    KeyboardInterrupt raised by code; :mod:`jaxsph.interrupts`)."""
+
+    def __init__(self, message, partial=None, step=None, time=None, particles=None, signal=None):
+        super().__init__(message, partial=partial, step=step, time=time, particles=particles)
+        self.signal = signal
 
 
 @dataclasses.dataclass(frozen=True)
@@ -202,10 +213,11 @@ def run(program: Program, *, progress: bool = False, checkpoint=None, resume: bo
     the block where the state and its outputs advance together: a signal it raises, or one
     that arrives meanwhile, takes effect after that output (e.g. a live plot, a stop
     criterion that raises KeyboardInterrupt; a resumed run reports its new outputs only).
-    Raises :class:`SimulationError` on a fault, on a buffer that keeps overflowing and on an
-    interruption (KeyboardInterrupt), with the outputs so far in ``.partial``.
+    Raises :class:`SimulationError` on a fault and on a buffer that keeps overflowing, and
+    :class:`Interrupted` (a SimulationError) on an interruption (KeyboardInterrupt), with the
+    outputs so far in ``.partial``.
     """
-    with precision.scope(program.dtype):
+    with precision.scope(program.dtype), interrupts.watching():
         return _run(program, progress, checkpoint, resume, on_output)
 
 
@@ -253,8 +265,8 @@ def _run(program, progress, checkpoint, resume, on_output):
     def meta(status="complete"):
         return {"wall_time_s": wall, "compile_time_s": compile_s, "n_steps": step, **counters, "status": status}
 
-    def stop(msg, status, **where):
-        return SimulationError(msg, partial=p.dataset(times, records, snaps, meta(status + msg)), **where)
+    def stop(msg, status, error=SimulationError, **where):
+        return error(msg, partial=p.dataset(times, records, snaps, meta(status + msg)), **where)
 
     compile_s = 0.0
 
@@ -265,16 +277,18 @@ def _run(program, progress, checkpoint, resume, on_output):
         compile_s += _time.perf_counter() - t0
         return fn
 
-    chunk_fn = compiled(carry)
     prog = Progress(p.n_steps, p.dt, p.particles, enabled=progress, unit=p.unit, first_step=step)
     try:
+        chunk_fn = compiled(carry)
         for chunk in range(step // p.output_every, p.n_outputs):
             start = carry
             for attempt in range(MAX_REALLOCATIONS + 1):  # an interrupt in here leaves the run as it was
+                interrupts.check()
                 t0 = _time.perf_counter()
                 end, report = chunk_fn(start, step)
                 jax.block_until_ready((end, report))
                 wall += _time.perf_counter() - t0
+                interrupts.check()  # a signal whose KeyboardInterrupt Python dropped stops the run here
                 verdict = p.check(start, end, report, step, attempt, counters)
                 if not isinstance(verdict, Redo):
                     break
@@ -302,9 +316,12 @@ def _run(program, progress, checkpoint, resume, on_output):
                 with restart.deferred_interrupts():
                     save_checkpoint()
     except KeyboardInterrupt:
-        save_checkpoint()
-        msg = restart.interrupted_message(times[-1], step, checkpoint)
-        raise stop(msg, "interrupted: ", step=step, time=step * p.dt) from None
+        with restart.deferred_interrupts(resend=False):  # a second Ctrl-C does not cut the file short
+            save_checkpoint()
+        signum = interrupts.pending() or interrupts.received()
+        interrupts.acted_on()
+        msg = restart.interrupted_message(times[-1], step, checkpoint, signum)
+        raise stop(msg, "interrupted: ", error=Interrupted, step=step, time=step * p.dt, signal=signum) from None
     prog.update(step, final=True)
     ds = p.dataset(times, records, snaps, meta())
     if p.finish is not None:

@@ -34,18 +34,23 @@ class Checkpoint:
             raise ValueError(f"Checkpoint.every = {self.every!r}: accepted an integer >= 1 (output intervals)")
 
 
-def interrupted_message(t_kept: float, step: int, checkpoint) -> str:
-    """What an interrupted run says (and records as its status)."""
-    return (f"interrupted at t = {t_kept:.6g} s (step {step}); results up to there are kept"
+def interrupted_message(t_kept: float, step: int, checkpoint, signum: int | None = None) -> str:
+    """What an interrupted run says (and records as its status); ``signum``: the signal that
+    stopped it (:mod:`jaxsph.interrupts`)."""
+    from .interrupts import name
+
+    by = "" if signum is None else f" by {name(signum)}"
+    return (f"interrupted{by} at t = {t_kept:.6g} s (step {step}); results up to there are kept"
             + (f", restart file {checkpoint.path}" if checkpoint is not None else ""))
 
 
 @contextlib.contextmanager
-def deferred_interrupts():
+def deferred_interrupts(resend: bool = True):
     """SIGINT and SIGTERM that arrive inside the block take effect at its end (each re-raised
     to the handler that was in place), so that a run's state, its recorded outputs and its
-    restart file are updated together or not at all. Outside the main thread (no signal
-    handlers there) the block runs as it is."""
+    restart file are updated together or not at all. ``resend=False``: they are dropped (a
+    run that is already stopping writes its files whole, however often Ctrl-C is pressed).
+    Outside the main thread (no signal handlers there) the block runs as it is."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -57,7 +62,7 @@ def deferred_interrupts():
     finally:
         for sig, handler in old.items():
             signal.signal(sig, handler)
-        for sig in dict.fromkeys(pending):
+        for sig in dict.fromkeys(pending) if resend else ():
             signal.raise_signal(sig)
 
 

@@ -401,6 +401,8 @@ def run(case: cases_mod.Case | str, *, dx: float | None = None, progress: bool =
     s = setup_ or setup(case, dx=dx)
     try:
         ds, state = driver.run(program(s), progress=progress, on_output=on_output)
+    except driver.Interrupted:  # a stop, not a fault of the model
+        raise
     except driver.SimulationError as err:
         raise OneDError(str(err), partial=err.partial, step=err.step, time=err.time) from None
     return (ds, state) if return_state else ds

@@ -25,7 +25,7 @@ import xarray as xr
 from . import cases as cases_mod, compiler, neighbors as nb_mod, obstacles as obstacles_mod, precision
 from . import depth as depth_mod, driver, io, walls as walls_mod, width as width_mod
 from ._version import __version__
-from .driver import MAX_REALLOCATIONS, Progress, SimulationError  # noqa: F401  (the model's interface)
+from .driver import MAX_REALLOCATIONS, Interrupted, Progress, SimulationError  # noqa: F401  (the model's interface)
 from .faults import FAULT_BEHIND_WALL, FAULT_NONFINITE, FAULT_OUTSIDE, fault_check, fault_message  # noqa: F401
 from .outflow import escaped, warn_if_escaped
 from .setups import (DT_TOLERANCE, Setup, grown_wall_capacity, initial_neighbors, params_from_case,  # noqa: F401

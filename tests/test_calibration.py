@@ -213,10 +213,11 @@ def test_job_writes_every_iteration_and_resumes_exactly_where_it_stopped(tmp_pat
     resumed = job_mod.run_job(job_mod.job_from_dict(raw), out, resume=True, progress=False)
     ds = jaxsph.read_netcdf(out)
     assert ds.attrs["status"] == "complete" and ds.sizes["iteration"] == ref.sizes["iteration"]
-    for name in ("theta", "loss", "accepted", "start"):
+    # the simulation count too: the resumed fit's replay of its recorded point is not counted twice
+    for name in ("theta", "loss", "accepted", "start", "simulations"):
         np.testing.assert_array_equal(ds[name].values, ref[name].values, err_msg=name)
     np.testing.assert_array_equal(ds.theta_fit.values, ref.theta_fit.values)
-    assert resumed.loss == whole.loss
+    assert resumed.loss == whole.loss and resumed.simulations == whole.simulations
     assert ds.simulated.attrs["units"] == "m" and ds.sizes["obs"] == ds.observed.size
 
     # a complete fit: returned from the file, nothing run

@@ -138,8 +138,10 @@ def test_cli_checkpoint_and_resume(tmp_path, monkeypatch, capsys):
             "--quiet"]
     with monkeypatch.context() as m:
         _interrupt_after(m, 2)
-        assert cli.main(args) == 3  # interrupted: the partial result is written, and the restart file
-    assert "interrupted" in capsys.readouterr().err
+        # interrupted, no failure: 130 as for Ctrl-C, the partial result and the restart file written
+        assert cli.main(args) == 130
+    err = capsys.readouterr().err
+    assert "interrupted" in err and "error" not in err and "continue with --resume" in err
     part = io.read_netcdf(out)
     assert part.attrs["status"].startswith("interrupted")
     assert (tmp_path / "r.nc.restart.npz").exists()
