@@ -293,6 +293,14 @@ def executor_for(job: Job):
     return InProcess(batch=batch) if workers == 1 else LocalProcesses(workers, batch=batch)
 
 
+def input_files(job: Job) -> list:
+    """The files a job reads besides its job file: its case TOMLs and observation CSVs."""
+    files = {pr.case.path for level in job.levels for pr in level if pr.case.path}
+    files |= {pr.observations.source for level in job.levels for pr in level
+              if pr.observations.source and Path(pr.observations.source).is_file()}
+    return sorted(str(f) for f in files)
+
+
 def load_job(path) -> Job:
     path = Path(path)
     raw = read_toml(path, what="job file", error=JobError)

@@ -119,7 +119,7 @@ def _run(args) -> int:
     case = cases.load_case(args.case)
     if args.set:
         case = case.with_settings(args.set)
-    io.check_writable(args.out)  # before the run, not after it
+    io.check_writable(args.out, inputs=[case.path])  # before the run, not after it
     raw = case.raw
     if args.precision:
         raw.setdefault("time", {})["precision"] = args.precision
@@ -146,6 +146,13 @@ def _run(args) -> int:
         if args.checkpoint_every is not None or args.resume:
             every = 10 if args.checkpoint_every is None else args.checkpoint_every
             ck = restart.Checkpoint(f"{args.out}.restart.npz", every=every)
+            from pathlib import Path
+
+            if args.resume and not Path(ck.path).exists():
+                print(f"note: --resume: no restart file {ck.path}; the run starts from t = 0", file=sys.stderr)
+            elif not args.resume and Path(ck.path).exists():
+                print(f"note: {ck.path} exists from an earlier run; this run's restart files replace it (--resume "
+                      "continues from it instead)", file=sys.stderr)
         if args.model == "coupled":
             from . import coupled
 
@@ -304,17 +311,21 @@ def _dispatch(args) -> int:
 
             try:
                 job = job_mod.load_job(args.job)
+                io.check_not_input(args.out, [args.job, *job_mod.input_files(job)])
                 if not (args.resume and Path(args.out).is_file()):
                     io.check_writable(args.out)  # before the first iteration, not after it
                 result = job_mod.run_job(job, args.out, resume=args.resume, progress=not args.quiet)
             except job_mod.FitInterrupted as err:  # a stop, not a failure: the file is resumable
                 print(err, file=sys.stderr)
                 return interrupts.exit_status(err.signal)
+            except io.ResultFileError as err:  # the --out file, not the job
+                print(f"error: {err}", file=sys.stderr)
+                return 2
             except (job_mod.JobError, ValueError) as err:
                 print(f"error in job: {err}", file=sys.stderr)
                 return 2
             except OSError as err:  # the result file became unwritable during the fit (disk full, permissions)
-                print(f"error: could not write {args.out}: {err.strerror or err}; the iterations written before "
+                print(f"error: could not write {io.describe_write_error(err, args.out)}; the iterations written before "
                       "are in it (continue with --resume once it can be written)", file=sys.stderr)
                 return 2
             print(result.summary(), file=sys.stderr)

@@ -24,6 +24,7 @@ import dataclasses
 import os
 import sys
 import time as _time
+import warnings
 from typing import Any, Callable
 
 import jax
@@ -255,6 +256,14 @@ def _run(program, progress, checkpoint, resume, on_output):
         record(carry)
 
     def save_checkpoint():
+        if checkpoint is not None:
+            try:
+                _save_checkpoint()
+            except OSError as err:  # a full disk: the run itself goes on (the restart file is a safety net)
+                warnings.warn(f"could not write the restart file {checkpoint.path}: {err.strerror or err}; the run "
+                              "goes on without it", RuntimeWarning, stacklevel=2)
+
+    def _save_checkpoint():
         if checkpoint is not None:
             state, lists = rs.split(carry)
             restart.save(checkpoint.path, state=state, lists=lists, step=step, times=times, records=records,

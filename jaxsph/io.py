@@ -5,7 +5,9 @@ The Datasets themselves are each model's (:func:`jaxsph.simulate.make_dataset`,
 from __future__ import annotations
 
 import contextlib
+import glob
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -31,14 +33,53 @@ def pad_snapshots(snapshots):
              for key, v in s.items()} for s in snapshots]
 
 
+class WriteError(OSError):
+    """A file could not be written (a full disk, a folder made read-only, the netCDF library's
+    own "HDF error" for either): an OSError, so that every handler of a failed write sees it."""
+
+
+def _temp_prefix(path: Path) -> str:
+    # the writer's process id in the name: a temporary file a killed writer left is told apart
+    # from one another process is writing now
+    return f".{path.name}.{os.getpid()}."
+
+
+def remove_stale_temporaries(path) -> list:
+    """Remove the temporary files that writers of ``path`` killed mid-write (SIGKILL, a crash)
+    left beside it (``.NAME.PID.XXXX.tmp`` whose process is gone); returns what was removed."""
+    path = Path(path)
+    removed = []
+    for tmp in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+        pid = tmp.name[len(path.name) + 2:].split(".", 1)[0]
+        if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+            try:
+                tmp.unlink()
+                removed.append(tmp)
+            except OSError:
+                pass
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
 @contextlib.contextmanager
 def atomic_path(path):
     """A temporary file beside ``path`` (its folder created) to write to; renamed onto
     ``path`` when the block ends, removed if it raises, so that a crash never leaves a
-    truncated file behind. The file gets the permissions a plain open() would give."""
+    truncated file behind (and one a killed writer left is removed on the next write,
+    :func:`remove_stale_temporaries`). The file gets the permissions a plain open() would give."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    remove_stale_temporaries(path)
+    fd, tmp = tempfile.mkstemp(prefix=_temp_prefix(path), suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
         yield tmp
@@ -54,10 +95,35 @@ def atomic_path(path):
 
 
 def write_netcdf(ds: xr.Dataset, path) -> Path:
-    """Write ``ds`` to ``path`` atomically (:func:`atomic_path`)."""
-    with atomic_path(path) as tmp:
-        ds.to_netcdf(tmp, format="NETCDF4", engine="netcdf4")
+    """Write ``ds`` to ``path`` atomically (:func:`atomic_path`); a write that fails raises
+    :class:`WriteError` (an OSError) naming the file, whatever the netCDF library raised."""
+    try:
+        with atomic_path(path) as tmp:
+            ds.to_netcdf(tmp, format="NETCDF4", engine="netcdf4")
+    except WriteError:
+        raise
+    except OSError as err:
+        raise WriteError(err.errno, f"{path}: {err.strerror or err}") from err
+    except RuntimeError as err:  # netCDF4's "NetCDF: HDF error" for a full disk
+        if "NetCDF" not in str(err) and "HDF" not in str(err):
+            raise
+        free = _free_bytes(Path(path).parent)
+        raise WriteError(None, f"{path}: {err}" + (f" ({free / 1024:.0f} KiB free there: the disk may be full)"
+                                                  if free is not None else "")) from err
     return Path(path)
+
+
+def describe_write_error(err: OSError, path) -> str:
+    """'PATH: why' for a failed write of ``path`` (a :class:`WriteError` names its file already)."""
+    text = err.strerror or str(err)
+    return text if text.startswith(str(path)) else f"{path}: {text}"
+
+
+def _free_bytes(folder: Path):
+    try:
+        return shutil.disk_usage(folder).free
+    except OSError:
+        return None
 
 
 def write_text(path, text: str) -> Path:
@@ -71,10 +137,22 @@ class ResultFileError(ValueError):
     """A file that cannot be read as a netCDF result; the message names it."""
 
 
-def check_writable(path) -> Path:
-    """``path`` if a file can be created there (checked before a run, so that a run's result is
-    not computed for an output that cannot be written); else :class:`ResultFileError` saying why."""
+def check_not_input(path, inputs) -> Path:
+    """``path`` if it is none of a command's ``inputs`` (its case, job or observation files,
+    which the result would overwrite); else :class:`ResultFileError` saying so."""
     path = Path(path)
+    for source in inputs:
+        if source is not None and Path(source).exists() and path.exists() and os.path.samefile(source, path):
+            raise ResultFileError(f"--out {path}: is an input of this command ({source}), which the result would "
+                                  f"overwrite; give another name, e.g. {path.with_name(path.stem + '_result.nc')}")
+    return path
+
+
+def check_writable(path, inputs=()) -> Path:
+    """``path`` if a file can be created there (checked before a run, so that a run's result is
+    not computed for an output that cannot be written) and it is none of ``inputs``
+    (:func:`check_not_input`); else :class:`ResultFileError` saying why."""
+    path = check_not_input(path, inputs)
     if path.is_dir():
         raise ResultFileError(f"{path}: is a folder; give a file name, e.g. {path / 'result.nc'}")
     folder = path.parent
@@ -92,10 +170,14 @@ def write_or_keep(ds: xr.Dataset, path) -> tuple[Path, str | None]:
     write it to a file in the temporary folder instead: (where it is, the failure or None)."""
     try:
         return write_netcdf(ds, path), None
-    except OSError as err:
+    except OSError as err:  # a WriteError too (netCDF's own errors)
         fd, spare = tempfile.mkstemp(prefix=f"jaxsph-{Path(path).stem}-", suffix=".nc")
         os.close(fd)
-        return write_netcdf(ds, spare), f"{path}: {err.strerror or err}"
+        try:
+            return write_netcdf(ds, spare), describe_write_error(err, path)
+        except OSError:
+            os.unlink(spare)
+            raise err from None
 
 
 def read_netcdf(path) -> xr.Dataset:

@@ -12,6 +12,7 @@ import contextlib
 import dataclasses
 import signal
 import threading
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -140,8 +141,39 @@ def load(path, *, state_template, builders: dict, case_toml: str, params: dict):
     path = Path(path)
     try:
         z = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as err:
-        raise RestartError(f"{path}: not a readable restart file ({err})") from None
+    except _UNREADABLE as err:
+        raise unreadable(path, err) from None
+    if not hasattr(z, "files"):  # one .npy array
+        raise RestartError(f"{path}: not a restart file (one array, not a restart archive); remove it to start "
+                           "from t = 0")
+    try:
+        with z:
+            return _load(path, z, state_template, builders, case_toml, params)
+    except RestartError:  # (a ValueError) said already
+        raise
+    except _UNREADABLE as err:  # a member cut short: its data are read here
+        raise unreadable(path, err) from None
+
+
+_UNREADABLE = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
+
+
+def unreadable(path, err) -> RestartError:
+    """The error of a restart file that cannot be read: truncated (a full disk, a copy cut
+    short), or no restart file at all."""
+    if isinstance(err, KeyError):
+        why = f"it lacks {err}: written by another version"
+    elif isinstance(err, ValueError):  # numpy's words for a file that is no archive speak of pickles
+        why = "it is no restart archive"
+    else:
+        why = f"truncated or damaged: {type(err).__name__}: {err}"
+    return RestartError(f"{path}: the restart file is unreadable ({why}); remove it to start from t = 0, or give "
+                        "the run's own file")
+
+
+def _load(path, z, state_template, builders, case_toml, params):
+    if "format" not in z.files:
+        raise RestartError(f"{path}: not a restart file (no format record); remove it to start from t = 0")
     if int(z["format"]) != FORMAT:
         raise RestartError(f"{path}: restart format {int(z['format'])}, this version reads {FORMAT}")
     if str(z["case_toml"]) != case_toml:
@@ -167,5 +199,8 @@ def load(path, *, state_template, builders: dict, case_toml: str, params: dict):
 
 def load_counters(path) -> dict:
     """The ``counters`` a checkpoint was saved with."""
-    with np.load(path, allow_pickle=False) as z:
-        return {k[6:]: int(z[k]) for k in z.files if k.startswith("count_")}
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k[6:]: int(z[k]) for k in z.files if k.startswith("count_")}
+    except _UNREADABLE as err:
+        raise unreadable(path, err) from None
