@@ -82,7 +82,10 @@ def fit_dataset(problems, history: list, result: FitResult | None = None, *, tit
                 ds["member_simulated"] = (("member", "obs"), result.members_y,
                                           {"units": "m", "long_name": "each member's filtered prediction at optimum"})
             ds.attrs["best_start"] = int(result.start)
-            ds = ds.assign_coords(obs_time=("obs", t, {"units": "s"}), obs_x=("obs", x, {"units": "m"}))
+            kind = np.concatenate([np.full(p.observations.size, p.observations.kind, dtype=object) for p in problems])
+            ds = ds.assign_coords(obs_time=("obs", t, {"units": "s"}), obs_x=("obs", x, {"units": "m"}),
+                                  obs_kind=("obs", kind, {"long_name": "observable: depth at (time, x), or the "
+                                                                       "wave-front position at time"}))
     return ds
 
 

@@ -69,6 +69,19 @@ def default_times(results, observations, n=4) -> list:
     return [float(v) for v in t[np.unique(np.linspace(0, t.size - 1, n).round().astype(int))]]
 
 
+def check_times(times, results) -> list:
+    """``times`` (s) if every one lies within every result's outputs (to half an output
+    interval: a panel shows the nearest output); else :class:`PlotError` naming the times and
+    the accepted range."""
+    lo = max(float(ds.time.values[0]) - _half_interval(ds, 0.0) for ds in results)
+    hi = min(float(ds.time.values[-1]) + _half_interval(ds, 0.0) for ds in results)
+    bad = [t for t in times if not (np.isfinite(t) and lo <= t <= hi)]
+    if bad:
+        raise PlotError(f"--times {' '.join(f'{t:g}' for t in bad)}: outside the results' outputs; accepted range "
+                        f"[{max(lo, 0.0):g}, {hi:g}] s")
+    return [float(t) for t in times]
+
+
 def reference_of(results) -> references.Reference | None:
     """The reference of the first result whose case names one (:func:`references.for_result`)."""
     for ds in results:
@@ -133,7 +146,11 @@ def hydrographs(results, observations=(), reference=None):
     a measured ``reference``'s series at a gauge of the same name, their mean RMSE against the
     first result in the title."""
     first = results[0]
-    points = [(str(g), float(x)) for g, x in zip(first.gauge.values, first.gauge_x.values)]
+    points = []  # every result's gauges (a 1-D run and an SPH run need not name the same ones)
+    for ds in results:
+        for g, x in zip(ds.gauge.values, ds.gauge_x.values):
+            if (str(g), float(x)) not in points:
+                points.append((str(g), float(x)))
     for obs in observations:
         if obs.kind == "depth":
             for x in np.unique(obs.x):
@@ -146,10 +163,10 @@ def hydrographs(results, observations=(), reference=None):
     for ax, (name, x) in zip(axes, points):
         for ds in results:
             if name in [str(g) for g in ds.gauge.values]:
-                series = ds.gauge_depth.sel(gauge=name).values
-            else:
-                series = ds.depth.interp(x=x).values
-            ax.plot(ds.time.values, series, label=label(ds))
+                series, where = ds.gauge_depth.sel(gauge=name).values, ""
+            else:  # a result without that gauge: its axis depth there
+                series, where = ds.depth.interp(x=x).values, " (axis depth)" if not name.startswith("x = ") else ""
+            ax.plot(ds.time.values, series, label=label(ds) + where)
         for obs in observations:
             m = (obs.kind == "depth") & (np.abs(obs.x - x) < 1e-9)
             if np.any(m):
@@ -238,26 +255,34 @@ def fit_history(fit: xr.Dataset):
 
 def fit_series(fit: xr.Dataset):
     """A calibration result's observed values against its simulated series at the fit (and at
-    the start), one panel per observation point (up to MAX_PANELS), the RMSE in the title."""
+    the start), one panel per observation point of depth data and one for a front record (up
+    to MAX_PANELS), the RMSE in the title."""
     if "simulated" not in fit:
         raise PlotError("the calibration result has no fitted series (a fit in progress, or one without a result)")
-    xs = np.unique(fit.obs_x.values)[:MAX_PANELS]
-    fig, axes = _figure(len(xs))
-    for ax, x in zip(axes, xs):
-        m = fit.obs_x.values == x
+    x_all = fit.obs_x.values
+    # a file that does not say: a front's rows have no x
+    kind = fit.obs_kind.values.astype(str) if "obs_kind" in fit.coords else np.where(np.isnan(x_all), "front", "depth")
+    panels = ([("front", None)] if np.any(kind == "front") else []) + \
+        [("depth", x) for x in np.unique(x_all[kind == "depth"])]
+    panels = panels[:MAX_PANELS]
+    fig, axes = _figure(len(panels))
+    units = fit.observed.attrs.get("units", "m")
+    for ax, (what, x) in zip(axes, panels):
+        m = (kind == "front") if what == "front" else (kind == "depth") & (x_all == x)
         order = np.argsort(fit.obs_time.values[m])
         t = fit.obs_time.values[m][order]
         obs, sim = fit.observed.values[m][order], fit.simulated.values[m][order]
+        scale, unit = (100.0, "cm") if what == "front" else (1000.0, "mm")
         ax.plot(t, obs, color="k", label="observed (filtered)", **{**MEASURED_STYLE, "marker": "o", "ms": 2})
-        title = f"x = {x:g} m: RMSE"
+        title = ("wave front" if what == "front" else f"x = {x:g} m") + ": RMSE"
         if "simulated_start" in fit:
             start = fit.simulated_start.values[m][order]
             ax.plot(t, start, ls=":", color="C1", label="simulated at the start")
-            title += f" {1000 * np.sqrt(np.mean((start - obs) ** 2)):.1f} mm at the start,"
+            title += f" {scale * np.sqrt(np.mean((start - obs) ** 2)):.1f} {unit} at the start,"
         ax.plot(t, sim, "-", color="C0", label="simulated at the fit")
-        ax.set_title(f"{title} {1000 * np.sqrt(np.mean((sim - obs) ** 2)):.1f} mm at the fit", fontsize="medium")
+        ax.set_title(f"{title} {scale * np.sqrt(np.mean((sim - obs) ** 2)):.1f} {unit} at the fit", fontsize="medium")
         ax.set_xlabel("time (s)")
-        ax.set_ylabel(f"filtered depth ({fit.observed.attrs.get('units', 'm')})")
+        ax.set_ylabel(f"filtered {'front position' if what == 'front' else 'depth'} ({units})")
         ax.legend(fontsize="small")
     return fig
 
@@ -266,9 +291,10 @@ def _name(obs) -> str:
     return os.path.basename(str(obs.source)) or "file"
 
 
-def _half_interval(ds) -> float:
+def _half_interval(ds, single=np.inf) -> float:
+    """Half the shortest output interval (s); ``single`` for a result of one output."""
     t = ds.time.values
-    return 0.5 * float(np.min(np.diff(t))) if t.size > 1 else np.inf
+    return 0.5 * float(np.min(np.diff(t))) if t.size > 1 else single
 
 
 def _sigma(obs, m):
@@ -321,7 +347,7 @@ def plot_files(paths, out_dir, *, times=None, fmt: str = "png", read_observation
     out = Path(out_dir)
     written = {}
     if results:
-        times = default_times(results, observations) if times is None else list(times)
+        times = default_times(results, observations) if times is None else check_times(times, results)
         ref = reference_of(results)
         written["profiles"] = save(profiles(results, observations, times, ref), out / f"profiles.{fmt}")
         try:

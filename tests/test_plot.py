@@ -173,3 +173,46 @@ def test_a_profile_over_an_obstacle_shades_where_depth_is_measured_from_its_top(
     labels = [h.get_label() for h in fig.axes[0].patches]
     assert labels == ["depth from the top of obstacle box"]
     assert plot.datum_spans(ds.drop_vars("datum")) == []
+
+
+def test_a_fit_to_a_front_record_is_drawn_as_a_front_and_a_depth_fit_beside_it(tmp_path):
+    """Front observations have no x: their rows are one "wave front" panel (position against
+    time, its RMSE in cm), not an empty panel titled "x = nan m"; with depth rows beside them
+    (a job of two cases) each depth point keeps its own panel."""
+    t = np.linspace(0.1, 1.0, 10)
+    front_obs = 0.2 + 0.5 * t
+    depth_obs = 0.05 + 0.01 * t
+    kind = np.array(["front"] * 10 + ["depth"] * 10, dtype=object)
+    observed = np.concatenate([front_obs, depth_obs])
+    fit = xr.Dataset({"theta": (("iteration", "parameter"), np.array([[0.002], [0.001]])),
+                      "loss": ("iteration", np.array([3e-4, 6e-5]), {"units": "1"}),
+                      "observed": ("obs", observed, {"units": "m"}),
+                      "simulated": ("obs", observed + 0.01, {"units": "m"})},
+                     coords={"iteration": [0, 1], "parameter": ["bvis"], "obs_time": ("obs", np.tile(t, 2)),
+                             "obs_x": ("obs", np.concatenate([np.full(10, np.nan), np.full(10, 0.3)])),
+                             "obs_kind": ("obs", kind)})
+    fig = plot.fit_series(fit)
+    _axes_have_units(fig)
+    titles = [ax.get_title() for ax in fig.axes]
+    assert titles == ["wave front: RMSE 1.0 cm at the fit", "x = 0.3 m: RMSE 10.0 mm at the fit"]
+    assert np.allclose(_line(fig.axes[0], "observed").get_ydata(), front_obs)
+    assert "front position" in fig.axes[0].get_ylabel() and "nan" not in " ".join(titles)
+    # a file written without obs_kind: its rows without x are the front's
+    old = fit.drop_vars("obs_kind")
+    assert [ax.get_title() for ax in plot.fit_series(old).axes] == titles
+
+
+def test_profile_times_outside_the_results_are_refused_and_every_result_s_gauges_are_drawn(tmp_path, capsys):
+    case = jaxsph.load_case("ritter").with_overrides(t_end=0.4)
+    one_d = sv.run(case, dx=0.008)
+    no_gauges = one_d.isel(gauge=slice(0, 0))  # a result whose case names no gauge, first among the inputs
+    paths = [io.write_netcdf(no_gauges, tmp_path / "a.nc"), io.write_netcdf(one_d, tmp_path / "b.nc")]
+    out = tmp_path / "figs"
+    assert cli.main(["plot", *map(str, paths), "--times", "-5", "99", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--times -5 99: outside the results' outputs; accepted range [0, 0.405] s" in err and not out.exists()
+    assert cli.main(["plot", *map(str, paths), "--times", "0.2", "0.4", "--out", str(out)]) == 0
+    assert (out / "hydrographs.png").exists()  # the second result's gauges, though the first has none
+    fig = plot.hydrographs([no_gauges, one_d])
+    assert len(fig.axes) == one_d.sizes["gauge"]
+    assert any("axis depth" in t.get_text() for t in fig.axes[0].get_legend().get_texts())
