@@ -147,6 +147,9 @@ def load_csv(path) -> Observations:
     if not rows:
         raise ObservationError(f"{path}: empty file")
     header = [h.strip() for h in rows[0]]
+    while header and not header[-1]:  # a trailing comma (spreadsheet exports): an empty last column
+        header.pop()
+        rows = [r[:-1] if len(r) == len(header) + 1 and not r[-1].strip() else r for r in rows]
     if "depth_m" in header:
         kind, required, allowed = "depth", ("time_s", "x_m", "depth_m"), DEPTH_COLUMNS
     elif "front_x_m" in header:

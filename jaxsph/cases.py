@@ -389,6 +389,10 @@ class Case:
         derived = self.channel_geometry is not None and _domain_is_the_channels(raw)
         for (table, field, value), item in zip(keys, settings):
             section = raw.setdefault(table, {})
+            if table in LIST_SCHEMA or isinstance(section, list):
+                raise CaseError(f"setting {item!r}: '{table}' is an array of tables ([[{table}]], one per "
+                                f"{table.rstrip('s')} entry): --set changes the fields of tables; edit the "
+                                "entries in the case file")
             if not isinstance(section, dict):
                 raise CaseError(f"setting {item!r}: '{table}' is a value, not a table")
             section[field] = value
@@ -457,6 +461,12 @@ def case_from_dict(raw: dict, path: str | None = None) -> Case:
         if key in SCHEMA and key != "" and not isinstance(raw[key], dict):
             raise CaseError(f"'{key}' must be a table ([{key}]), got {raw[key]!r}")
     raw = _with_channel_domain(raw)
+    for key, value in top.items():  # an unknown table is named with the tables there are
+        if isinstance(value, (dict, list)) and not (isinstance(value, list) and not all(isinstance(v, dict)
+                                                                                        for v in value)):
+            tables = [f"[{k}]" for k in SCHEMA if k] + [f"[[{k}]]" for k in LIST_SCHEMA]
+            raise CaseError(f"unknown table '{key}': accepted tables are {', '.join(tables)} (top-level keys: "
+                            f"{', '.join(sorted(SCHEMA['']))})")
     base = _check_section("", SCHEMA[""], top)
     for name, schema in SCHEMA.items():
         if name:
@@ -764,7 +774,7 @@ def read_toml(path, *, what: str = "file", error: type = CaseError) -> dict:
     if p.is_dir():
         raise error(f"{p}: is a folder; give a {what} (.toml)")
     try:
-        return tomllib.loads(p.read_text(encoding="utf-8"))
+        return tomllib.loads(p.read_text(encoding="utf-8-sig"))  # a byte-order mark (some editors write one) is no statement
     except tomllib.TOMLDecodeError as err:
         raise error(f"{p}: malformed TOML: {err}") from None
     except UnicodeDecodeError as err:

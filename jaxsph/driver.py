@@ -42,6 +42,10 @@ def schedule(t_end: float, output_interval: float, dt_max: float) -> tuple[float
     n_outputs = max(1, int(np.ceil(t_end / output_interval - 1e-9)))
     interval = t_end / n_outputs
     output_every = max(1, int(np.ceil(interval / dt_max)))
+    if interval < 0.5 * dt_max:  # the outputs, not stability, set the step: say what it costs
+        warnings.warn(f"time.output_interval = {output_interval:g} s is shorter than the stable step {dt_max:.3g} s: "
+                      f"the step is the output interval, {dt_max / interval:.3g} times the steps stability needs "
+                      f"(an output every {dt_max:.3g} s or more costs nothing extra)", RuntimeWarning, stacklevel=3)
     return interval / output_every, output_every, n_outputs
 
 

@@ -271,3 +271,33 @@ def test_a_mutated_observation_csv_is_read_or_refused_with_the_file_named(data, 
         obs_mod.load_csv(f).validate_for(jaxsph.load_case("ritter"))
     except obs_mod.ObservationError as err:
         assert "obs.csv" in str(err), str(err)
+
+
+# --- a user's surprises ---------------------------------------------------------------
+def test_small_surprises_are_said_in_the_users_terms(tmp_path, capsys):
+    """A case file with a byte-order mark is read; an unknown table is named with the tables
+    there are; an array of tables is no --set target, and the message says so; a bad number
+    on the command line names no internal function; a CSV exported with a trailing comma is
+    read; an output interval shorter than the stable step warns of what it costs."""
+    text = jaxsph.load_case("hydrostatic").to_toml()
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes("\ufeff".encode("utf-8") + text.encode("utf-8"))
+    assert cases.load_case(bom).name == jaxsph.load_case("hydrostatic").name
+    raw = jaxsph.load_case("hydrostatic").raw
+    raw["fluids"] = {"x": [0.0, 0.1]}
+    with pytest.raises(cases.CaseError, match=r"unknown table 'fluids': accepted tables are .*\[\[fluid\]\]"):
+        cases.case_from_dict(raw)
+    with pytest.raises(cases.CaseError, match=r"'fluid' is an array of tables \(\[\[fluid\]\]"):
+        jaxsph.load_case("hydrostatic").with_settings(["fluid.x=[0.0, 0.1]"])
+    with pytest.raises(SystemExit):
+        cli.main(["run", "hydrostatic", "--out", str(tmp_path / "r.nc"), "--d", "abc"])
+    err = capsys.readouterr().err
+    assert "expected a positive number, got abc" in err and "_positive" not in err
+    csv = tmp_path / "obs.csv"
+    csv.write_text("time_s,x_m,depth_m,\n0.1,0.05,0.02,\n0.2,0.05,0.03,\n")
+    obs = obs_mod.load_csv(csv)
+    assert obs.value.tolist() == [0.02, 0.03]
+    tiny = jaxsph.load_case("hydrostatic").with_settings(["time.output_interval=1e-6", "time.t_end=1e-5"])
+    with pytest.warns(RuntimeWarning, match=r"output_interval = 1e-06 s is shorter than the stable step"):
+        s = simulate.setup(tiny)
+    assert s.output_every == 1 and s.dt == pytest.approx(1e-6)
