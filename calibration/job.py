@@ -457,7 +457,7 @@ def disagreement(ds: xr.Dataset) -> str | None:
 def _interrupted(job: Job, out: Path, log: list, first, err) -> FitInterrupted:
     """Rewrite ``out`` with the entries recorded before a stop (status "interrupted: ...")
     and say how to go on."""
-    from jaxsph import interrupts, restart
+    from jaxsph import interrupts
 
     signum = getattr(err, "signal", None) or interrupts.received()
     by = "" if signum is None else f" by {interrupts.name(signum)}"
@@ -466,7 +466,7 @@ def _interrupted(job: Job, out: Path, log: list, first, err) -> FitInterrupted:
                               None, 0, signum)
     text = (f"fit interrupted{by} after {len(log)} recorded point(s) ({log[-1].simulations:.0f} simulations); "
             f"continue with --resume")
-    with restart.deferred_interrupts(resend=False):  # a second Ctrl-C does not cut the file short
+    with interrupts.deferred(resend=False):  # a second Ctrl-C does not cut the file short
         jaxsph.write_netcdf(_history_dataset(job, log, None, first, status="interrupted: " + text), out)
     return FitInterrupted(f"{text}: {out}", out, len(log), signum)
 

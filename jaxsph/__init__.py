@@ -37,7 +37,7 @@ _EXPORTS = {
     "read_netcdf": "io", "write_netcdf": "io", "ResultFileError": "io",
 }
 # modules that are part of the public API as a whole
-MODULES = ("batch", "driver", "interrupts", "observations", "precision", "saint_venant")
+MODULES = ("batch", "driver", "interrupts", "memory", "observations", "precision", "saint_venant")
 
 __all__ = ["__version__", *_EXPORTS, *MODULES]
 

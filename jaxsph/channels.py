@@ -230,9 +230,8 @@ class Channel:
         return int(np.floor(b / d + 1e-9)), d
 
     # --- the initial water ----------------------------------------------------------
-    def fill(self, dim: int, d: float, *, rho0: float, c_s: float, gamma: float, g: float):
-        """Positions (n, D), densities (n,) at rest and hydrostatic, and the volume each
-        2-D particle stands for across the width (n,) (m: b(x) per unit d of width)."""
+    def _columns(self, d: float):
+        """The lattice's wet columns: (x, bed z, layers) each (m, m, whole layers)."""
         res, tail = self.surface()
         # columns counted from the gate both ways, so the water's faces lie on the gate
         up = self.gate - (np.arange(int(np.floor((self.gate - self.x_start) / d + 1e-9))) + 0.5) * d
@@ -244,7 +243,6 @@ class Channel:
             cols = cols[cols >= self.reach_lo]
         if self.reach_hi is not None:
             cols = cols[cols < self.reach_hi]
-        pos = []
         for x in cols:
             surf = res if x < self.gate else tail
             if surf is None:
@@ -254,8 +252,20 @@ class Channel:
                 layers = int(np.ceil((surf - zb) / d - 1e-9))
             else:  # the nearest whole layer: the top within d/2 of the level surface
                 layers = int(np.floor((surf - zb) / d + 0.5))
-            if layers <= 0:
-                continue
+            if layers > 0:
+                yield float(x), zb, layers
+
+    def count(self, dim: int, d: float) -> int:
+        """How many particles :meth:`fill` makes, without making them (before a case too large
+        for memory is allocated)."""
+        return sum(layers * (1 if dim == 2 else self.across(x, d)[0]) for x, _, layers in self._columns(d))
+
+    def fill(self, dim: int, d: float, *, rho0: float, c_s: float, gamma: float, g: float):
+        """Positions (n, D), densities (n,) at rest and hydrostatic, and the volume each
+        2-D particle stands for across the width (n,) (m: b(x) per unit d of width)."""
+        res, tail = self.surface()
+        pos = []
+        for x, zb, layers in self._columns(d):
             z = zb + (np.arange(layers) + 0.5) * d
             if dim == 2:
                 pos.append(np.stack([np.full(layers, x), z], -1))

@@ -54,6 +54,8 @@ def _parser():
                    help="write a restart file OUT.restart.npz every N output intervals (and on interruption)")
     r.add_argument("--resume", action="store_true",
                    help="continue from OUT.restart.npz (written by --checkpoint-every or an interruption)")
+    r.add_argument("--no-memory-check", action="store_true",
+                   help="go on with a case whose estimated memory exceeds what this machine has (refused otherwise)")
     r.add_argument("--quiet", action="store_true", help="no progress display")
 
     c = sub.add_parser("calibrate", help="fit avis, bvis, h/d to observations (a calibration job)")
@@ -159,19 +161,25 @@ def _run(args) -> int:
         if args.model == "coupled":
             from . import coupled
 
-            s = coupled.setup_coupled(case)
+            s = coupled.setup_coupled(case, check_memory=not args.no_memory_check)
             n, what = int(s.two.initial.active.sum()) + int(s.three.initial.active.sum()), \
                 f"coupled 2-D/3-D (interface x = {s.iface.x:g} m, {s.iface.rows} rows across)"
             runner = lambda: coupled.run_coupled(case, setup_=s, progress=not args.quiet, checkpoint=ck,
                                                  resume=args.resume)
         else:
-            s = simulate.setup(case)
+            s = simulate.setup(case, check_memory=not args.no_memory_check)
             n, what = int(s.initial.active.sum()), f"{case.dimensions}-D"
             runner = lambda: simulate.run(case, setup_=s, progress=not args.quiet, checkpoint=ck,
                                           resume=args.resume)
     interrupts.check()  # a stop signal during the set-up whose exception Python dropped
     if not args.quiet:
         size = f"{n} cells" if args.model == "1d" else f"{n} particles, d = {case.d:g} m"
+        if args.model != "1d":
+            from . import memory
+
+            est = memory.estimate(case, particles=n)
+            size += f" (about {memory.gib(est.bytes)} of memory" + (
+                f" of {memory.gib(est.available)} available)" if est.available is not None else ")")
         print(f"jaxsph {__version__}: case '{case.name}', {what}, {size}, "
               f"dt = {s.dt:.3g} s, {s.n_steps} steps, {case.time['precision']}", file=sys.stderr)
     from .restart import RestartError

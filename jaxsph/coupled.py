@@ -143,18 +143,19 @@ def grown(cap: int, ceiling: int, remaining_steps: int) -> int:
 
 
 def setup_coupled(case: cases_mod.Case, params: Params | None = None, *,
-                  initial_capacity3: int | None = None) -> CoupledSetup:
+                  initial_capacity3: int | None = None, check_memory: bool = True) -> CoupledSetup:
     """The two sets, the interface and the time step of a coupled run of ``case``.
 
     initial_capacity3: slots of the 3-D buffer at the start (default: what the first
     output interval needs, :func:`slots_wanted`, or the most the run can use where its
     empty slots cost less than a compilation, :func:`grown`); the run resizes it to its content.
+    check_memory: each set's estimated memory is checked (:func:`jaxsph.setup`).
     """
     with precision.scope(case.time["precision"]):
-        return _setup_coupled(case, params, initial_capacity3)
+        return _setup_coupled(case, params, initial_capacity3, check_memory)
 
 
-def _setup_coupled(case, params, initial_capacity3):
+def _setup_coupled(case, params, initial_capacity3, check_memory=True):
     xi = case.coupling["x_interface"]
     if case.obstacles:
         raise cases_mod.CaseError("obstacles: the coupled model does not take obstacles yet; run the 2-D or 3-D "
@@ -215,7 +216,7 @@ def _setup_coupled(case, params, initial_capacity3):
         # back upstream (a handed-over particle's slot is freed: its water comes back into it)
         cap2 = (cap2 or fill(part2, 2).shape[0]) + (back.columns + 2) * back.layers + int(
             math.ceil(n3_init / iface.rows))
-    s2 = simulate.setup(case2, params, channel=part2, capacity=cap2, width_dynamics=False)
+    s2 = simulate.setup(case2, params, channel=part2, capacity=cap2, width_dynamics=False, check_memory=check_memory)
     if ret is not None:  # the 3-D reach's water is the 3-D set's
         x0 = s2.initial.position[:, 0]
         mid = (x0 >= seeded) & (x0 < xr) & s2.initial.active
@@ -239,7 +240,7 @@ def _setup_coupled(case, params, initial_capacity3):
         x0, a0 = np.asarray(s2.initial.position[:, 0]), np.asarray(s2.initial.active)
         n_seed = int(np.sum(a0 & (x0 >= xi) & (x0 < seeded)))  # their copies, made before the first step
         start = max(n3_init + nodes3 + iface.rows * n_seed, int(initial_capacity3))
-    s3 = simulate.setup(case3, params, channel=part3, dt=s2.dt, capacity=min(most, start))
+    s3 = simulate.setup(case3, params, channel=part3, dt=s2.dt, capacity=min(most, start), check_memory=check_memory)
     seed = np.asarray(s3.initial.position[:, 0]) < seeded  # the seeded band's water is the 2-D set's copies
     s3.initial = s3.initial.replace(active=s3.initial.active & ~seed, mass=jnp.where(seed, 0.0, s3.initial.mass))
     s3.model = _with_wall_capacity(s3.model, s3.initial.capacity)

@@ -15,7 +15,7 @@ driver (:func:`run`) owns what every run needs the same way:
   driver raises :class:`SimulationError` with the outputs so far in ``.partial``;
 - restart checkpoints every N outputs and on an interruption, and resuming from them
   bit for bit (:mod:`jaxsph.restart`); the state, its outputs and its restart file advance
-  together or not at all (:func:`jaxsph.restart.deferred_interrupts`);
+  together or not at all (:func:`jaxsph.interrupts.deferred`);
 - the progress line.
 """
 from __future__ import annotations
@@ -314,7 +314,7 @@ def _run(program, progress, checkpoint, resume, on_output):
             if isinstance(verdict, Fault):
                 at = {} if verdict.step is None else {"step": verdict.step, "time": verdict.step * p.dt}
                 raise stop(verdict.message, "stopped: ", particles=verdict.particles, **at)
-            with restart.deferred_interrupts():  # the state and its outputs advance together
+            with interrupts.deferred():  # the state and its outputs advance together
                 carry = end
                 step += p.output_every
                 record(carry)
@@ -326,10 +326,10 @@ def _run(program, progress, checkpoint, resume, on_output):
             stepped = records[-1].get("active_particles") if isinstance(records[-1], dict) else None
             prog.update(step, particles=None if stepped is None else int(np.sum(stepped)))  # a batch's: all members
             if checkpoint is not None and (chunk + 1) % checkpoint.every == 0:
-                with restart.deferred_interrupts():
+                with interrupts.deferred():
                     save_checkpoint()
     except KeyboardInterrupt:
-        with restart.deferred_interrupts(resend=False):  # a second Ctrl-C does not cut the file short
+        with interrupts.deferred(resend=False):  # a second Ctrl-C does not cut the file short
             save_checkpoint()
         signum = interrupts.pending() or interrupts.received()
         interrupts.acted_on()

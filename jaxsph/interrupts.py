@@ -16,7 +16,7 @@ raised where it cannot propagate -- a garbage-collection callback (JAX registers
 a run from Python (a notebook, a script), where Python's own handler is in place.
 
 The blocks where a run's state, its outputs and its restart file advance together hold a
-signal until their end (:func:`jaxsph.restart.deferred_interrupts`).
+signal until their end (:func:`deferred`).
 """
 from __future__ import annotations
 
@@ -119,3 +119,25 @@ def watching():
         yield
     finally:
         signal.signal(signal.SIGINT, old)
+
+
+@contextlib.contextmanager
+def deferred(resend: bool = True):
+    """SIGINT and SIGTERM that arrive inside the block take effect at its end (each re-raised
+    to the handler that was in place), so that a run's state, its recorded outputs and its
+    restart file are updated together or not at all. ``resend=False``: they are dropped (a
+    run that is already stopping writes its files whole, however often Ctrl-C is pressed).
+    Outside the main thread (no signal handlers there) the block runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending = []
+    old = {sig: signal.signal(sig, lambda signum, frame: pending.append(signum))
+           for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+        for sig in dict.fromkeys(pending) if resend else ():
+            signal.raise_signal(sig)

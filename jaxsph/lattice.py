@@ -8,6 +8,18 @@ import numpy as np
 from . import eos
 
 
+def block_shape(lower, upper, d: float) -> np.ndarray:
+    """Particles along each axis of :func:`block_lattice`'s box (its count without its positions)."""
+    return np.maximum(1, np.floor((np.asarray(upper, float) - np.asarray(lower, float)) / d + 1e-6).astype(int))
+
+
+def fluid_count(blocks, dim: int, d: float) -> int:
+    """How many particles :func:`fluid_particles` makes, without making them."""
+    axes = ["x", "y", "z"] if dim == 3 else ["x", "z"]
+    return int(sum(np.prod(block_shape([b[a][0] for a in axes], [b[a][1] for a in axes], d).astype(float))
+                   for b in blocks))
+
+
 def block_lattice(lower, upper, d: float) -> tuple[np.ndarray, np.ndarray]:
     """Cell-centred lattice in the box [lower, upper] (m); returns positions (n, D)
     and the block's top z (the lattice's free surface, whole layers).
@@ -17,8 +29,7 @@ def block_lattice(lower, upper, d: float) -> tuple[np.ndarray, np.ndarray]:
     the last particle closer than d/2 to a wall at the block's upper face.
     """
     lower = np.asarray(lower, float)
-    upper = np.asarray(upper, float)
-    counts = np.maximum(1, np.floor((upper - lower) / d + 1e-6).astype(int))
+    counts = block_shape(lower, upper, d)
     axes = [lower[a] + (np.arange(counts[a]) + 0.5) * d for a in range(len(lower))]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(lower))
     return grid, lower[-1] + counts[-1] * d

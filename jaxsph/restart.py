@@ -8,10 +8,7 @@ summation order grows through the chaotic particle dynamics (see
 """
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import signal
-import threading
 import zipfile
 from pathlib import Path
 
@@ -43,28 +40,6 @@ def interrupted_message(t_kept: float, step: int, checkpoint, signum: int | None
     by = "" if signum is None else f" by {name(signum)}"
     return (f"interrupted{by} at t = {t_kept:.6g} s (step {step}); results up to there are kept"
             + (f", restart file {checkpoint.path}" if checkpoint is not None else ""))
-
-
-@contextlib.contextmanager
-def deferred_interrupts(resend: bool = True):
-    """SIGINT and SIGTERM that arrive inside the block take effect at its end (each re-raised
-    to the handler that was in place), so that a run's state, its recorded outputs and its
-    restart file are updated together or not at all. ``resend=False``: they are dropped (a
-    run that is already stopping writes its files whole, however often Ctrl-C is pressed).
-    Outside the main thread (no signal handlers there) the block runs as it is."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    pending = []
-    old = {sig: signal.signal(sig, lambda signum, frame: pending.append(signum))
-           for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
-        for sig in dict.fromkeys(pending) if resend else ():
-            signal.raise_signal(sig)
 
 
 class RestartError(ValueError):

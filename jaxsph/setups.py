@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import cases as cases_mod, driver, eos, forces, integrator, kernels, lattice, neighbors as nb_mod
-from . import obstacles as obstacles_mod, precision, wall_blocks, walls as walls_mod, width as width_mod
+from . import memory, obstacles as obstacles_mod, precision, wall_blocks, walls as walls_mod, width as width_mod
 from .state import ParticleState, Params, check_params
 
 
@@ -79,7 +79,7 @@ DT_TOLERANCE = 1.0001  # a time step this much above the stability bound is acce
 
 def setup(case: cases_mod.Case, params: Params | None = None, *, h_over_d_max: float | None = None,
           builder_factory: Callable | None = None, dt: float | None = None, channel=None,
-          capacity: int | None = None, width_dynamics: bool = True) -> Setup:
+          capacity: int | None = None, width_dynamics: bool = True, check_memory: bool = True) -> Setup:
     """Build model, domain, neighbour builder, time step and initial state of ``case``.
 
     channel: a part of the case's channel (:meth:`jaxsph.channels.Channel.part`) to
@@ -92,14 +92,15 @@ def setup(case: cases_mod.Case, params: Params | None = None, *, h_over_d_max: f
     parameter values with one dt, that of the most restrictive bound). width_dynamics:
     whether a 2-D model's section width b(x) enters its continuity and momentum (a
     coupled model's 2-D set keeps masses per unit width: False; its side walls still
-    follow b(x)).
+    follow b(x)). check_memory: refuse a case whose estimated memory exceeds what there is
+    (:mod:`jaxsph.memory`) before its lattice is built; False goes on anyway.
     """
     with precision.scope(case.time["precision"]):
         return _setup(case, params, h_over_d_max=h_over_d_max, builder_factory=builder_factory, dt=dt,
-                      channel=channel, capacity=capacity, width_dynamics=width_dynamics)
+                      channel=channel, capacity=capacity, width_dynamics=width_dynamics, check_memory=check_memory)
 
 
-def _setup(case, params, *, h_over_d_max, builder_factory, dt, channel, capacity, width_dynamics):
+def _setup(case, params, *, h_over_d_max, builder_factory, dt, channel, capacity, width_dynamics, check_memory):
     params = params_from_case(case) if params is None else params
     check_params(params)
     dim, d = case.dimensions, case.d
@@ -115,6 +116,9 @@ def _setup(case, params, *, h_over_d_max, builder_factory, dt, channel, capacity
     with cases_mod.channel_errors():
         blocks = chan.blocks() if chan is not None and dim == 3 else ()
         walls = walls_mod.make_walls(_domain_walls(case, dim, chan), dim, dtype, blocks, case_obstacles(case))
+    if check_memory and not memory.env_skips_check():  # before the lattice is built
+        n0 = memory.particles_of(case, dim, channel=chan)
+        memory.check(memory.estimate(case, dim=dim, particles=max(n0, capacity or 0), h_over_d=hd_max))
     axes = ["x", "y", "z"] if dim == 3 else ["x", "z"]
     box = chan.domain(dim) if channel is not None else case.domain
     domain = nb_mod.Domain(lower=tuple(box[a][0] for a in axes),

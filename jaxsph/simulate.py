@@ -34,7 +34,7 @@ from .state import ParticleState, Params
 from .stepping import make_advance, make_step, scan_steps  # noqa: F401
 
 __all__ = ["FAULT_BEHIND_WALL", "FAULT_NONFINITE", "FAULT_OUTSIDE", "DT_TOLERANCE", "MAX_REALLOCATIONS",
-           "Progress", "Setup", "SimulationError", "check_chunk", "fault_check", "fault_message", "make_advance", "make_dataset", "make_observe",
+           "Interrupted", "Progress", "Setup", "SimulationError", "check_chunk", "fault_check", "fault_message", "make_advance", "make_dataset", "make_observe",
            "make_step", "observe_points", "depth_of", "params_from_case", "program", "run", "scan_steps", "section_grid", "section_of", "setup",
            "grown_wall_capacity", "wall_capacity"]
 

@@ -48,6 +48,10 @@ def test_jaxsph_never_imports_calibration():
     assert not bad, "\n".join(bad)
 
 
+# the standard library's public functions whose names begin with an underscore
+DOCUMENTED_UNDERSCORED = {"os._exit"}
+
+
 def test_no_module_uses_another_modules_private_names():
     """``module._name`` across modules (a module's own privates and Python's dunders are its business)."""
     bad = []
@@ -60,7 +64,8 @@ def test_no_module_uses_another_modules_private_names():
             for node in ast.walk(tree):
                 if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
                         and node.value.id in modules and node.attr.startswith("_")
-                        and not node.attr.startswith("__")):
+                        and not node.attr.startswith("__")
+                        and f"{node.value.id}.{node.attr}" not in DOCUMENTED_UNDERSCORED):
                     bad.append(f"{path}:{node.lineno}: {node.value.id}.{node.attr}")
     assert not bad, "\n".join(bad)
 

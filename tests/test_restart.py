@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import jaxsph
-from jaxsph import cli, io, restart, simulate
+from jaxsph import cli, interrupts, io, restart, simulate
 
 
 def _interrupt_after(monkeypatch, n_chunks):
@@ -103,13 +103,13 @@ def test_a_deferred_signal_goes_to_the_disposition_in_place_an_ignored_one_stays
     block, which is restored; with a handler in place it takes effect at the block's end."""
     old = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        with restart.deferred_interrupts():
+        with interrupts.deferred():
             signal.raise_signal(signal.SIGINT)
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
         signal.signal(signal.SIGINT, signal.default_int_handler)
         done = []
         with pytest.raises(KeyboardInterrupt):
-            with restart.deferred_interrupts():
+            with interrupts.deferred():
                 signal.raise_signal(signal.SIGINT)
                 done.append("block")  # the signal waits for the block's end
         assert done == ["block"] and signal.getsignal(signal.SIGINT) is signal.default_int_handler
