@@ -226,6 +226,29 @@ def run(program: Program, *, progress: bool = False, checkpoint=None, resume: bo
         return _run(program, progress, checkpoint, resume, on_output)
 
 
+def _unfit(path, err) -> "restart.RestartError":
+    return restart.RestartError(f"{path}: its arrays do not fit this run's program ({type(err).__name__}: "
+                                f"{str(err).splitlines()[0][:300]}): damaged, or written by another version")
+
+
+def _joined(p: Program, path, state, lists, counters, records):
+    """The carry of a restart file's state and lists, checked to be this program's: its
+    outputs' records have the shapes this program observes."""
+    try:
+        carry = p.restart.join(state, lists, counters)
+        probe = jax.device_get(p.observe(carry))
+    except (TypeError, ValueError, IndexError) as err:
+        raise _unfit(path, err) from None
+    if isinstance(probe, dict):
+        stored = records[0] if records else {}
+        wrong = sorted(set(probe) ^ set(stored)) + [k for k in set(probe) & set(stored)
+                                                     if np.shape(probe[k]) != np.shape(stored[k])]
+        if wrong:
+            raise restart.RestartError(f"{path}: its outputs' records {wrong} are not this run's: damaged, or "
+                                       "written by another version")
+    return carry
+
+
 def _run(program, progress, checkpoint, resume, on_output):
     p = program
     rs = p.restart
@@ -251,10 +274,15 @@ def _run(program, progress, checkpoint, resume, on_output):
         state, lists, step, times[:], records[:], snaps[:], wall, counters["reallocations"] = restart.load(
             checkpoint.path, state_template=rs.template, builders=rs.builders, case_toml=rs.case_toml,
             params=rs.params)
+        if step % p.output_every or not 0 <= step <= p.n_steps or len(times) != step // p.output_every + 1 \
+                or len(records) != len(times):
+            raise restart.RestartError(f"{checkpoint.path}: its step {step} and its {len(times)} outputs do not belong "
+                                       f"to this run (an output every {p.output_every} steps, {p.n_steps} in all): "
+                                       "damaged, or written for another schedule")
         for name, value in restart.load_counters(checkpoint.path).items():
             if name in counters:
                 counters[name] = value
-        carry = rs.join(state, lists, counters)
+        carry = _joined(p, checkpoint.path, state, lists, counters, records)
     else:
         carry = p.init()
         record(carry)
@@ -292,7 +320,12 @@ def _run(program, progress, checkpoint, resume, on_output):
 
     prog = Progress(p.n_steps, p.dt, p.particles, enabled=progress, unit=p.unit, first_step=step)
     try:
-        chunk_fn = compiled(carry)
+        try:
+            chunk_fn = compiled(carry)
+        except (TypeError, ValueError) as err:  # a resumed carry of arrays the program was not written for
+            if not (resume and checkpoint is not None and os.path.exists(checkpoint.path)):
+                raise
+            raise _unfit(checkpoint.path, err) from None
         for chunk in range(step // p.output_every, p.n_outputs):
             start = carry
             for attempt in range(MAX_REALLOCATIONS + 1):  # an interrupt in here leaves the run as it was

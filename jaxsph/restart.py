@@ -65,10 +65,28 @@ def _tree_from(z, prefix: str, template):
     import jax.numpy as jnp
 
     leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
-    try:
-        new = [jnp.asarray(z[prefix + jax.tree_util.keystr(path)], jnp.asarray(leaf).dtype) for path, leaf in leaves]
-    except KeyError as err:
-        raise RestartError(f"restart file lacks {err}: written by another model or version") from None
+    new, slots = [], set()
+    for path, leaf in leaves:
+        key = prefix + jax.tree_util.keystr(path)
+        if key not in z.files:
+            raise RestartError(f"restart file lacks '{key}': written by another model or version")
+        stored, want = z[key], np.shape(leaf)
+        # the leading axis (the buffer's slots) may have been resized; the rest is the model's
+        if np.ndim(stored) != len(want) or np.shape(stored)[1:] != want[1:] or stored.dtype.kind not in "biuf":
+            raise RestartError(f"restart file's '{key}' has shape {np.shape(stored)} ({stored.dtype}), this run's "
+                               f"{want}: written by another model or version")
+        if len(want):
+            slots.add((jax.tree_util.keystr(path[:-1]), np.shape(stored)[0]))
+        new.append(jnp.asarray(stored, jnp.asarray(leaf).dtype))
+    sets = {g for g, _ in slots if f"{prefix}{g}.position" in z.files}  # the particle sets (ParticleStates)
+    groups = {}
+    for group, n in slots:  # one particle set's arrays share its slots
+        if group in sets:
+            groups.setdefault(group, set()).add(n)
+    bad = {g or "state": sorted(n) for g, n in groups.items() if len(n) > 1}
+    if bad:
+        raise RestartError(f"restart file's particle arrays disagree on their slots ({bad}): damaged, or written by "
+                           "another version")
     return jax.tree_util.tree_unflatten(treedef, new)
 
 
@@ -124,13 +142,15 @@ def load(path, *, state_template, builders: dict, case_toml: str, params: dict):
     try:
         with z:
             return _load(path, z, state_template, builders, case_toml, params)
-    except RestartError:  # (a ValueError) said already
-        raise
+    except RestartError as err:  # (a ValueError) said already; named by its file
+        if str(path) in str(err):
+            raise
+        raise RestartError(f"{path}: {err}") from None
     except _UNREADABLE as err:  # a member cut short: its data are read here
         raise unreadable(path, err) from None
 
 
-_UNREADABLE = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
+_UNREADABLE = (OSError, ValueError, TypeError, KeyError, IndexError, EOFError, zipfile.BadZipFile)
 
 
 def unreadable(path, err) -> RestartError:

@@ -9,6 +9,7 @@ import sys
 import numpy as np
 import pytest
 import xarray as xr
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 import jaxsph
 from jaxsph import cli, io
@@ -118,3 +119,60 @@ def test_a_restart_file_that_cannot_be_read_is_named_and_a_missing_or_replaced_o
         err = capsys.readouterr().err
         assert "restart file" in err and ("unreadable" in err or "not a restart file" in err), (what, err)
         assert "Traceback" not in err and "pickled" not in err
+
+
+@pytest.fixture(scope="module")
+def finished_restart_file(tmp_path_factory):
+    """A restart file written at a hydrostatic run's last output (a resume from it runs no step)."""
+    from jaxsph import restart
+
+    folder = tmp_path_factory.mktemp("restart")
+    case = jaxsph.load_case("hydrostatic").with_overrides(t_end=0.2, d=0.02)
+    ck = restart.Checkpoint(folder / "r.npz", every=1)
+    whole = jaxsph.run(case, checkpoint=ck)
+    return case, ck.path.read_bytes(), whole
+
+
+MUTATIONS = ("truncate", "flip", "drop", "reshape", "retype", "step")
+
+
+@settings(max_examples=60, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_a_mutated_restart_file_resumes_or_is_refused_as_a_restart_file(data, finished_restart_file,
+                                                                        tmp_path_factory):
+    """Bytes cut or flipped, a member dropped, an array of another shape or type, a step that is
+    no output's: the resume gives the run's result or a RestartError naming the file, never
+    another exception."""
+    import io as io_
+
+    from jaxsph import restart
+
+    case, good, whole = finished_restart_file
+    path = tmp_path_factory.mktemp("mutant") / "r.npz"
+    kind = data.draw(st.sampled_from(MUTATIONS))
+    if kind == "truncate":
+        path.write_bytes(good[: data.draw(st.integers(0, len(good) - 1))])
+    elif kind == "flip":
+        b = bytearray(good)
+        b[data.draw(st.integers(0, len(b) - 1))] ^= data.draw(st.integers(1, 255))
+        path.write_bytes(bytes(b))
+    else:
+        with np.load(io_.BytesIO(good)) as z:
+            arrays = {k: z[k] for k in z.files}
+        key = data.draw(st.sampled_from(sorted(arrays)))
+        if kind == "drop":
+            del arrays[key]
+        elif kind == "reshape":
+            arrays[key] = np.zeros(np.shape(arrays[key]) + (data.draw(st.integers(1, 3)),))
+        elif kind == "retype":
+            arrays[key] = np.asarray("text")
+        else:
+            arrays["step"] = np.asarray(data.draw(st.integers(-5, 10 ** 6)), np.int64)
+        with open(path, "wb") as f:
+            np.savez(f, **arrays)
+    try:
+        ds = jaxsph.run(case, checkpoint=restart.Checkpoint(path, every=1), resume=True)
+    except restart.RestartError as err:
+        assert str(path) in str(err), str(err)
+    else:
+        assert ds.sizes["time"] == whole.sizes["time"]
