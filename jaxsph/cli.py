@@ -104,7 +104,7 @@ def _parser():
     va.add_argument("--out", default="validation", help="folder for validation.md, validation.nc and one PNG "
                                                         "per case (default: ./validation)")
     va.add_argument("--case", nargs="+", dest="only", metavar="NAME",
-                    help="only these cases (lobovsky2014, martin-moyce, ritter, stoker)")
+                    help="only these cases (lobovsky2014, bellos1992, martin-moyce, ritter, stoker)")
     va.add_argument("--quiet", action="store_true")
 
     sub.add_parser("cases", help="list the built-in cases")

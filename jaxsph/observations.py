@@ -93,6 +93,46 @@ def lobovsky2014(H: float = 0.3) -> xr.Dataset:
     )
 
 
+def bellos1992() -> xr.Dataset:
+    """Bellos, Soulis & Sakkas (1992) depth hydrographs at gauges 1-6 on the flume's axis
+    (data/bellos1992, digitised from the paper by Martin & Gorelick 2005).
+
+    Returns a Dataset with dims (series, sample), one series per gauge: ``depth`` (m) and
+    ``time`` (s, after the gate is removed), NaN-padded; ``gauge`` ("G1" ... "G6"), ``gauge_x``
+    (m from the gate, positive downstream) and ``inserted`` (1 where the source's point is a
+    hand-added zero depth before the wave arrives, not a digitised one).
+    """
+    path = data_dir() / "bellos1992" / "hydrographs.csv"
+    rows = _read_csv(path, ["gauge", "x_rel_gate_m", "t_s", "h_m", "origin"])
+    series: dict[str, dict] = {}
+    for k, r in enumerate(rows, start=2):
+        s = series.setdefault(f"G{r['gauge'].strip()}", {"x": _float(path, k, "x_rel_gate_m", r["x_rel_gate_m"]),
+                                                           "t": [], "h": [], "inserted": []})
+        s["t"].append(_float(path, k, "t_s", r["t_s"]))
+        s["h"].append(_float(path, k, "h_m", r["h_m"]))
+        if r["origin"] not in ("digitised", "inserted_zero_depth"):
+            raise DataFileError(f"{path}, row {k}: origin {r['origin']!r}: accepted digitised, inserted_zero_depth")
+        s["inserted"].append(r["origin"] == "inserted_zero_depth")
+    names = sorted(series, key=lambda g: int(g[1:]))
+    n = max(len(series[g]["t"]) for g in names)
+    t, h, ins = (np.full((len(names), n), np.nan) for _ in range(3))
+    for i, g in enumerate(names):
+        m = len(series[g]["t"])
+        t[i, :m], h[i, :m], ins[i, :m] = series[g]["t"], series[g]["h"], series[g]["inserted"]
+    return xr.Dataset(
+        {"depth": (("series", "sample"), h, {"units": "m", "long_name": "measured water depth on the axis"}),
+         "time": (("series", "sample"), t, {"units": "s", "long_name": "time after the gate is removed"}),
+         "inserted": (("series", "sample"), ins, {"long_name": "1: a zero depth added by hand in the source, "
+                                                                "before the wave arrives; 0: digitised"})},
+        coords={"series": ("series", np.arange(len(names))),
+                "gauge": ("series", np.asarray(names, dtype=object), {"long_name": "gauge name"}),
+                "gauge_x": ("series", np.asarray([series[g]["x"] for g in names]),
+                            {"units": "m", "long_name": "gauge position from the gate, positive downstream"})},
+        attrs={"title": "Bellos, Soulis & Sakkas (1992) dam break in a converging-diverging flume, dry bed",
+               "source_file": str(path.relative_to(data_dir())), "provenance": _source(path.parent)},
+    )
+
+
 def martin_moyce1952(series: str = "pysph_mm_data_2", a: float = 0.05715) -> xr.Dataset:
     """Martin & Moyce (1952) surge-front position of a column of width a, height 2a.
 

@@ -82,6 +82,14 @@ def for_case(case: cases_mod.Case) -> Reference | None:
             gauges.setdefault(str(obs.gauge.values[k]), []).append(
                 Measured(t[ok], h[ok], f"Lobovsky et al. (2014), {obs.series.values[k]}"))
         return Reference("Lobovsky et al. (2014), measured", gauges=gauges, scale=float(obs.attrs["H_m"]))
+    if folder == "bellos1992":
+        obs = observations.bellos1992()
+        gauges = {}
+        for k in range(obs.sizes["series"]):
+            t, h = obs.time.values[k], obs.depth.values[k]
+            ok = np.isfinite(t) & np.isfinite(h)
+            gauges[str(obs.gauge.values[k])] = [Measured(t[ok], h[ok], "Bellos et al. (1992), digitised")]
+        return Reference("Bellos et al. (1992), measured", gauges=gauges, scale=case.channel["reservoir_depth"])
     if folder == "martin_moyce1952":
         col = case.fluid[0]
         a = col["x"][1] - col["x"][0]

@@ -7,6 +7,9 @@ Cases and scores:
   (% of H, the whole record and the first wave, unfiltered), next to the measurement's own
   scatter (the RMSE between the repeated series of H2-H4); arrival times of the front at H2-H4 (the first
   time the level exceeds ARRIVAL_FRACTION of H).
+- ``bellos1992``: per-gauge depth RMSE (% of H at the gate) against the digitised hydrographs of
+  G1-G6, and the front's arrival at the gauges that start dry, scored against the bracket of
+  digitised points it falls between (:func:`bellos_scores`).
 - ``martin-moyce``: the surge front Z = z/a against Martin & Moyce's points: the largest
   relative error for 2 <= T <= 5 and the RMS relative error over all points.
 - ``ritter``: the depth RMSE (% of H) within the rarefaction and the front position over
@@ -43,8 +46,11 @@ class Run:
     d_quick: float
 
 
+BELLOS_ARRIVAL_M = 0.005  # Bellos: the front has arrived at a gauge when its depth exceeds 5 mm
+
 CASES = (
     Run("lobovsky2014", d_full=0.005, d_quick=0.02),      # H/d = 60, 15
+    Run("bellos1992", d_full=0.015, d_quick=0.03),        # H/d = 10, 5 at the gate
     Run("martin-moyce", d_full=0.05715 / 40, d_quick=0.05715 / 10),  # a/d = 40, 10
     Run("ritter", d_full=0.005, d_quick=0.01),            # H/d = 20, 10
     Run("stoker", d_full=0.1 / 17, d_quick=0.1 / 17),     # H/d = 17: the tailwater is 3 whole layers
@@ -92,6 +98,35 @@ def _lobovsky_scores(ds, ref):
             measured = float(np.mean([first(m.time, m.value) for m in series]))
             arrival = first(t_model, model)
             rows.append(_row("lobovsky2014", "arrival time", gauge, arrival, measured, arrival - measured, "s", "s"))
+    return rows
+
+
+def bellos_scores(ds: xr.Dataset, ref: references.Reference, level: float = BELLOS_ARRIVAL_M) -> list[dict]:
+    """Rows for a run of the Bellos flume (any model: its gauge depths) against the digitised
+    hydrographs: per gauge the depth RMSE (% of H at the gate) over the measured samples in the
+    run's span, and at each gauge that starts dry the front's arrival (depth > ``level``, m)
+    against the measured one, which lies between the last digitised point below the level and
+    the first above it: the error is 0 inside that bracket, else the distance to it (s)."""
+    H, t_model = ref.scale, ds.time.values
+    rows = []
+    for gauge in sorted(ref.gauges, key=lambda g: int(g[1:])):
+        [m] = ref.gauges[gauge]
+        model = ds.gauge_depth.sel(gauge=gauge).values
+        rmse = references.series_rmse(t_model, model, m)
+        rows.append(_row("bellos1992", "depth RMSE", gauge, 100 * rmse / H, 0.0, 100 * rmse / H, "% of H", "% of H"))
+        span = m.time <= t_model[-1]
+        t, h = m.time[span], m.value[span]
+        if h.size == 0 or h[0] > level or not np.any(h > level):
+            continue  # a gauge in the reservoir, or no arrival in the run's span
+        k = int(np.argmax(h > level))
+        lo, hi = (float(t[k - 1]) if k > 0 else 0.0), float(t[k])
+        wet = np.flatnonzero(model > level)
+        arrival = float("nan") if wet.size == 0 else float(
+            np.interp(level, model[wet[0] - 1: wet[0] + 1], t_model[wet[0] - 1: wet[0] + 1]) if wet[0] > 0
+            else t_model[0])
+        error = 0.0 if lo <= arrival <= hi else (arrival - hi if arrival > hi else arrival - lo)
+        rows.append(_row("bellos1992", f"arrival (depth > {1000 * level:g} mm)",
+                         f"{gauge} (measured between {lo:.2f} and {hi:.2f} s)", arrival, hi, error, "s", "s"))
     return rows
 
 
@@ -173,6 +208,8 @@ def score(name: str, case, ds) -> tuple[list[dict], object]:
     ref = references.for_case(case)
     if name == "lobovsky2014":
         return lobovsky_scores(ds, ref), plot.hydrographs([ds], reference=ref)
+    if name == "bellos1992":
+        return bellos_scores(ds, ref), plot.hydrographs([ds], reference=ref)
     if name == "martin-moyce":
         return martin_moyce_scores(ds, ref), plot.front([ds], reference=ref)
     if name == "ritter":

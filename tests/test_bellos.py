@@ -1,0 +1,88 @@
+"""The Bellos et al. (1992) flume as a case: its geometry against the source's grid, its
+measurements read with their provenance, its three models set up."""
+import csv
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import jaxsph
+from jaxsph import coupled, observations, references, saint_venant as sv, setups
+
+
+def _grid():
+    with open(jaxsph.data_dir() / "bellos1992" / "geometry_modfreesurf2d_grid.csv") as f:
+        rows = list(csv.DictReader(f))
+    col = lambda k: np.array([float(r[k]) for r in rows])
+    return col("x_rel_gate_m"), col("width_m"), col("initial_depth_m"), col("bed_elev_m_model_datum")
+
+
+def test_the_case_s_width_and_reservoir_are_the_source_grid_s():
+    """Width within 0.05 m (the grid's own cell) at every grid row; the level reservoir's
+    volume within 1 % of the grid's initial water; bed slope and length as the grid's."""
+    x, b, h0, z = _grid()
+    case = jaxsph.load_case("bellos1992")
+    ch = case.channel_geometry
+    assert np.max(np.abs(np.asarray(ch.width_at(x)) - b)) <= 0.05
+    assert ch.x_start == pytest.approx(x[0] - 0.0625) and ch.x_end == pytest.approx(x[-1] + 0.0625)
+    assert ch.slope == pytest.approx((z[0] - z[-1]) / (x[-1] - x[0]), rel=0.01)
+    xx = np.linspace(ch.x_start, ch.gate, 100_001)
+    surface = float(ch.bed(ch.gate)) + case.channel["reservoir_depth"]
+    volume = np.trapezoid(np.asarray(ch.width_at(xx)) * (surface - ch.bed(xx)), xx)
+    grid_volume = np.sum(b * h0 * 0.125)  # 0.125 m rows
+    assert volume == pytest.approx(grid_volume, rel=0.01)
+    # the reservoir's depth at the upstream wall is the grid's
+    assert surface - float(ch.bed(ch.x_start)) == pytest.approx(h0[0], abs=0.001)
+
+
+def test_the_measured_hydrographs_are_read_at_the_case_s_gauges():
+    obs = observations.bellos1992()
+    assert list(obs.gauge.values) == ["G1", "G2", "G3", "G4", "G5", "G6"]
+    assert int(np.isfinite(obs.depth.values).sum()) == 281 and int(np.nansum(obs.inserted.values)) == 2  # G6 at t = 0.01, 1.0 s
+    case = jaxsph.load_case("bellos1992")
+    gauges = dict(zip(*jaxsph.cases.gauge_positions(case)))
+    for g, x in zip(obs.gauge.values, obs.gauge_x.values):
+        assert abs(gauges[str(g)][0] - x) <= 0.0625 + 1e-9  # the grid row the source averaged
+    ref = references.for_case(case)
+    assert ref.scale == 0.15 and set(ref.gauges) == set(obs.gauge.values)
+    assert "Bellos" in obs.attrs["provenance"]
+
+
+def test_the_2d_3d_coupled_and_1d_models_set_up_from_the_one_case():
+    case = jaxsph.load_case("bellos1992").with_overrides(d=0.03)
+    assert int(setups.setup(case).initial.active.sum()) == 1382
+    cs = coupled.setup_coupled(case)
+    assert cs.iface.x == pytest.approx(1.062) and int(cs.two.initial.active.sum()) == 1382
+    ds = sv.run(case.with_overrides(t_end=2.0))
+    # at 2 s the 1-D front has passed G4 and not G6: the wave runs downstream through the throat
+    g = ds.gauge_depth.sel(time=2.0, method="nearest")
+    assert float(g.sel(gauge="G4")) > 0.03 and float(g.sel(gauge="G6")) == 0.0
+
+
+def test_validation_scores_every_gauge_and_the_arrivals_against_their_digitised_brackets():
+    """The scores of a 1-D run (seconds; the SPH runs are scored the same way from their
+    gauge depths): an RMSE per gauge G1-G6 in % of H, and arrivals at the gauges that start
+    dry (G4-G6) within or at a distance from the measured bracket; the same run moved later by
+    2 s arrives later by the same 2 s at every gauge."""
+    from jaxsph import validation
+
+    case = jaxsph.load_case("bellos1992").with_overrides(t_end=12.0)
+    ds = sv.run(case)
+    ref = references.for_case(case)
+    rows = validation.bellos_scores(ds, ref)
+    rmse = {r["location"]: r for r in rows if r["quantity"] == "depth RMSE"}
+    assert sorted(rmse) == ["G1", "G2", "G3", "G4", "G5", "G6"]
+    # the 1-D model's RMSE at the reservoir's far end (G1) against the record: a few % of H
+    assert 0.0 < rmse["G1"]["error"] < 10.0
+    arrivals = [r for r in rows if r["quantity"].startswith("arrival")]
+    assert [r["location"][:2] for r in arrivals] == ["G4", "G5", "G6"]
+    for r in arrivals:  # the error is the distance to the bracket of digitised points around 5 mm
+        [m] = ref.gauges[r["location"][:2]]
+        k = int(np.argmax(m.value > validation.BELLOS_ARRIVAL_M))
+        lo, hi, t = m.time[k - 1], m.time[k], r["model"]
+        assert r["reference"] == hi and f"between {lo:.2f} and {hi:.2f} s" in r["location"]
+        assert r["error"] == pytest.approx(0.0 if lo <= t <= hi else (t - hi if t > hi else t - lo), abs=1e-12)
+    late = xr.concat([ds.isel(time=[0]), ds.assign_coords(time=ds.time + 2.0)], "time")  # dry 2 s longer
+    moved = [r for r in validation.bellos_scores(late, ref) if r["quantity"].startswith("arrival")]
+    for a, b in zip(arrivals, moved):
+        assert b["model"] - a["model"] == pytest.approx(2.0, abs=0.05)
