@@ -43,6 +43,39 @@ def write_derived_files() -> None:
     write_csv(_martin_moyce_from_source(), data_dir() / MARTIN_MOYCE_FILE)
 
 
+BELLOS_FITTED = ("G1", "G2", "G3", "G4", "G5")
+"""The Bellos gauges a calibration fits; G6 is the one it is judged on (the gauge further
+downstream is kept outside the project)."""
+
+
+def bellos1992_depths(gauges=BELLOS_FITTED) -> Observations:
+    """Depths at the named gauges of the Bellos flume (default G1-G5), depth format, at the
+    ``bellos1992`` case's gauge positions on the axis: the digitised points at t >= 0 only
+    (the source's hand-added zero depths and its digitising artefacts before the gate opens
+    are not measurements to fit)."""
+    import jaxsph
+
+    ds = raw_obs.bellos1992()
+    known = [str(g) for g in ds.gauge.values]
+    bad = [g for g in gauges if g not in known]
+    if bad:
+        raise ValueError(f"gauges {bad}: accepted {known}")
+    at = dict(zip(*jaxsph.cases.gauge_positions(jaxsph.load_case("bellos1992"))))
+    t, x, h = [], [], []
+    for k, g in enumerate(known):
+        if g not in gauges:
+            continue
+        s = ds.isel(series=k)
+        ok = np.isfinite(s.time.values) & (s.time.values >= 0) & (s.inserted.values == 0)
+        t.append(s.time.values[ok])
+        h.append(s.depth.values[ok])
+        x.append(np.full(ok.sum(), float(at[g][0])))
+    t, x, h = (np.concatenate(a) for a in (t, x, h))
+    return Observations("depth", t, x, np.full(t.size, np.nan), h, np.full(t.size, np.nan),
+                        source=f"Bellos et al. (1992), digitised, gauges {', '.join(gauges)}: "
+                               "data/bellos1992/hydrographs.csv")
+
+
 def lobovsky2014_depths() -> Observations:
     """Water levels at gauges H1-H4 (all 7 measured series, 300 Hz), depth format."""
     return load_csv(data_dir() / LOBOVSKY_FILE)

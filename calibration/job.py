@@ -7,7 +7,8 @@ Job file::
     name = "lobovsky-bvis"
     [[cases]]
     case = "lobovsky2014"            # built-in name or TOML path
-    observations = "lobovsky2014"    # built-in dataset (lobovsky2014, martin-moyce) or CSV path
+    observations = "lobovsky2014"    # built-in dataset (lobovsky2014, martin-moyce, bellos1992 = G1-G5,
+                                     # bellos1992-g6) or CSV path
     d = 0.02                         # optional overrides of the case; d = [0.02, 0.01]: a fit across resolutions
     t_end = 1.0
     physics = { side_walls = "off" } # optional: keys of the case's [physics] table
@@ -83,7 +84,9 @@ _OPT = {"kind": ("levenberg-marquardt", "adam", "lbfgs", "nelder-mead"), "max_it
         "seed": (0, 2 ** 31)}
 _OBS = {"tau": (0.0, 10.0), "noise": ("ensemble", "fixed"), "noise_floor": (1e-6, 10.0), "jitter": (0.0, 0.5)}
 _PAR = {"workers": (1, 1024), "batch": (1, 4096), "scheduler": None}
-BUILTIN_OBSERVATIONS = {"lobovsky2014": datasets.lobovsky2014_depths, "martin-moyce": datasets.martin_moyce_front}
+BUILTIN_OBSERVATIONS = {"lobovsky2014": datasets.lobovsky2014_depths, "martin-moyce": datasets.martin_moyce_front,
+                        "bellos1992": datasets.bellos1992_depths,  # G1-G5: what a fit sees
+                        "bellos1992-g6": lambda: datasets.bellos1992_depths(("G6",))}  # what it is judged on
 
 
 def _check_table(prefix, table, spec):

@@ -86,3 +86,23 @@ def test_validation_scores_every_gauge_and_the_arrivals_against_their_digitised_
     moved = [r for r in validation.bellos_scores(late, ref) if r["quantity"].startswith("arrival")]
     for a, b in zip(arrivals, moved):
         assert b["model"] - a["model"] == pytest.approx(2.0, abs=0.05)
+
+
+def test_a_job_fits_gauges_1_to_5_and_is_judged_on_gauge_6():
+    """The built-in observations of a Bellos calibration: G1-G5 (digitised points at t >= 0,
+    at the case's gauges), and G6 apart; a job on the case reads them, validated."""
+    from calibration import datasets, job as job_mod
+
+    fitted, judged = datasets.bellos1992_depths(), datasets.bellos1992_depths(("G6",))
+    case = jaxsph.load_case("bellos1992")
+    gauges = dict(zip(*jaxsph.cases.gauge_positions(case)))
+    assert set(np.unique(fitted.x)) == {gauges[g][0] for g in ("G1", "G2", "G3", "G4", "G5")}
+    assert set(np.unique(judged.x)) == {gauges["G6"][0]} and fitted.time.min() >= 0
+    raw = observations.bellos1992()
+    digitised = lambda k: int(((raw.time.values[k] >= 0) & (raw.inserted.values[k] == 0)).sum())
+    assert fitted.size == sum(digitised(k) for k in range(5)) and judged.size == digitised(5) == 47
+    job = job_mod.job_from_dict({"cases": [{"case": "bellos1992", "observations": "bellos1992", "t_end": 20.0}],
+                                 "parameters": {"bvis": {"lower": 1e-5, "upper": 0.01, "start": "1d"}}})
+    assert job.first_guess and job.problems[0].observations.size == int((fitted.time <= 20.0).sum())  # within t_end
+    with pytest.raises(ValueError, match="gauges \\['G7'\\]"):
+        datasets.bellos1992_depths(("G7",))
