@@ -60,7 +60,7 @@ def bellos1992_depths(gauges=BELLOS_FITTED) -> Observations:
     bad = [g for g in gauges if g not in known]
     if bad:
         raise ValueError(f"gauges {bad}: accepted {known}")
-    at = dict(zip(*jaxsph.cases.gauge_positions(jaxsph.load_case("bellos1992"))))
+    at = dict(zip(*jaxsph.gauge_positions(jaxsph.load_case("bellos1992"))))
     t, x, h = [], [], []
     for k, g in enumerate(known):
         if g not in gauges:

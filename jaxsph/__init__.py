@@ -22,6 +22,7 @@ _EXPORTS = {
     # the case
     "Case": "cases", "CaseError": "cases", "builtin_cases": "cases", "load_case": "cases",
     "case_from_dict": "cases", "read_toml": "cases", "dump_toml": "cases", "data_dir": "cases",
+    "gauge_positions": "cases",
     # the SPH model: set-up, step, observe, run
     "Setup": "setups", "setup": "setups", "params_from_case": "setups",
     "make_step": "stepping", "make_advance": "stepping",
