@@ -119,6 +119,8 @@ def watching():
         yield
     finally:
         signal.signal(signal.SIGINT, old)
+        _received.clear()  # the run's own: a later interrupt is not named by this one
+        _pending.clear()
 
 
 @contextlib.contextmanager
