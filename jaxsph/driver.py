@@ -268,7 +268,8 @@ def _run(program, progress, checkpoint, resume, on_output):
         raise ValueError("resume=True needs checkpoint= (the restart file to continue from)")
     if checkpoint is not None and rs is None:
         raise ValueError("checkpoint: this model's runs cannot be written to a restart file")
-    if resume and os.path.exists(checkpoint.path):
+    resumed = resume and os.path.exists(checkpoint.path)
+    if resumed:
         if not all(getattr(b, "restorable", False) for b in rs.builders.values()):
             raise ValueError("resume: only the 'cells' neighbour builder can be restored from a restart file")
         state, lists, step, times[:], records[:], snaps[:], wall, counters["reallocations"] = restart.load(
@@ -288,20 +289,17 @@ def _run(program, progress, checkpoint, resume, on_output):
         record(carry)
 
     def save_checkpoint():
-        if checkpoint is not None:
-            try:
-                _save_checkpoint()
-            except OSError as err:  # a full disk: the run itself goes on (the restart file is a safety net)
-                warnings.warn(f"could not write the restart file {checkpoint.path}: {err.strerror or err}; the run "
-                              "goes on without it", RuntimeWarning, stacklevel=2)
-
-    def _save_checkpoint():
-        if checkpoint is not None:
-            state, lists = rs.split(carry)
+        if checkpoint is None:
+            return
+        state, lists = rs.split(carry)
+        try:
             restart.save(checkpoint.path, state=state, lists=lists, step=step, times=times, records=records,
                          snapshots=snaps, wall=wall, reallocations=counters["reallocations"],
                          case_toml=rs.case_toml, params=rs.params,
                          counters={k: v for k, v in counters.items() if k != "reallocations"})
+        except OSError as err:  # a full disk: the run itself goes on (the restart file is a safety net)
+            warnings.warn(f"could not write the restart file {checkpoint.path}: {err.strerror or err}; the run "
+                          "goes on without it", RuntimeWarning, stacklevel=2)
 
     def meta(status="complete"):
         return {"wall_time_s": wall, "compile_time_s": compile_s, "n_steps": step, **counters, "status": status}
@@ -323,7 +321,7 @@ def _run(program, progress, checkpoint, resume, on_output):
         try:
             chunk_fn = compiled(carry)
         except (TypeError, ValueError) as err:  # a resumed carry of arrays the program was not written for
-            if not (resume and checkpoint is not None and os.path.exists(checkpoint.path)):
+            if not resumed:
                 raise
             raise _unfit(checkpoint.path, err) from None
         for chunk in range(step // p.output_every, p.n_outputs):

@@ -65,7 +65,7 @@ def _tree_from(z, prefix: str, template):
     import jax.numpy as jnp
 
     leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
-    new, slots = [], set()
+    new, slots = [], {}
     for path, leaf in leaves:
         key = prefix + jax.tree_util.keystr(path)
         if key not in z.files:
@@ -76,14 +76,10 @@ def _tree_from(z, prefix: str, template):
             raise RestartError(f"restart file's '{key}' has shape {np.shape(stored)} ({stored.dtype}), this run's "
                                f"{want}: written by another model or version")
         if len(want):
-            slots.add((jax.tree_util.keystr(path[:-1]), np.shape(stored)[0]))
+            slots.setdefault(jax.tree_util.keystr(path[:-1]), set()).add(np.shape(stored)[0])
         new.append(jnp.asarray(stored, jnp.asarray(leaf).dtype))
-    sets = {g for g, _ in slots if f"{prefix}{g}.position" in z.files}  # the particle sets (ParticleStates)
-    groups = {}
-    for group, n in slots:  # one particle set's arrays share its slots
-        if group in sets:
-            groups.setdefault(group, set()).add(n)
-    bad = {g or "state": sorted(n) for g, n in groups.items() if len(n) > 1}
+    # one particle set's arrays (a ParticleState: the leaves beside a "position") share its slots
+    bad = {g or "state": sorted(n) for g, n in slots.items() if len(n) > 1 and f"{prefix}{g}.position" in z.files}
     if bad:
         raise RestartError(f"restart file's particle arrays disagree on their slots ({bad}): damaged, or written by "
                            "another version")
