@@ -128,7 +128,7 @@ def _setup(case, params, *, h_over_d_max, builder_factory, dt, channel, capacity
     h = float(params.h_over_d) * d
     v_ref = np.sqrt(2.0 * g * h_max_fluid) + float(np.linalg.norm(body)) * case.time["t_end"]
     nu_max = float(params.nu_laminar) + 4.0 * float(params.avis) * d * v_ref \
-        + float(params.bvis) * d * v_ref / walls_mod.L_MIN_FRACTION
+        + float(params.bvis) * d * v_ref / walls_mod.EDDY_GAP_FRACTION
     accel_max = g + float(np.linalg.norm(body))
     dt_cfl = float(integrator.time_step(h=h, c_s=c_s, nu_max=nu_max, accel_max=accel_max, cfl=case.time["cfl"]))
     # evenly spaced outputs, the last at t_end (driver.schedule), dt the largest stable step that

@@ -20,7 +20,8 @@ Wall terms, for each wall within 2h of particle i:
     friction    a_i += -kappa nu_w / l [ beta1 v_i + (gamma1 v_n n + gamma1_t v_t) / 3 ]
 
 with gamma1_t = (beta1 - gamma1)/(D - 1), nu_w = nu_laminar + nu_b and nu_b from
-Eq. (9). For pressure and continuity the continuum behind the wall is the mirror
+Eq. (9); the eddy part's wall gap l_b (in nu_b and in the operator's 1/l) is at least d/2,
+a particle's own half-size (:func:`friction_rate`). For pressure and continuity the continuum behind the wall is the mirror
 image of the particle (pressure p_i continued along n with rho g.n, normal
 velocity reflected): then the wall does no net work on the fluid (the factor 2
 of the continuity term; with a factor 1 the measured closed-box runs gained
@@ -48,7 +49,25 @@ from . import collective, obstacles as obstacles_mod, smallmat, wall_blocks
 from .plane_integrals import (WallIntegrals, approach_limit, corner_volume_and_gradient, corner_volume_gradient,
                               wall_integrals)
 
-L_MIN_FRACTION = 0.1  # nu_b uses l_b >= 0.1 d: Eq. (9) is singular at l_b -> 0
+L_MIN_FRACTION = 0.1  # the laminar wall term uses l >= 0.1 d: it is singular at l -> 0
+EDDY_GAP_FRACTION = 0.5  # Eq. (9)'s eddy friction uses l_b >= d/2: a particle's own half-size (docs/physics.md)
+
+
+def friction_rate(l, speed, *, d, bvis, nu_laminar):
+    """nu_w / l (m/s) of the wall friction term: the laminar part at the distance l (floored
+    at 0.1 d) and Eq. (9)'s eddy part, nu_b / l_b = bvis d^2 |v| / l_b^2, at l_b = max(l, d/2).
+
+    Why d/2 for the eddy part: a particle stands for the water within d/2 of its centre, so the
+    shear across its wall gap that Eq. (9) estimates (|v| / l_b, in nu_b and again in the
+    viscous operator) is at most |v| / (d/2); the lattice law (jaxsph.friction) puts the
+    first layer there. Particles of a film thinner than d settle closer to the bed (to the
+    contact distance 0.1 d, jaxsph.walls.contact_velocity): with l_b = l their friction grew
+    like 1/l^2, up to 36 times the first layer's, and a coarse lattice's front lagged.
+    l: (...) distances (m); speed: broadcastable to l (m/s).
+    """
+    l_lam = jnp.maximum(l, L_MIN_FRACTION * d)
+    l_b = jnp.maximum(l, EDDY_GAP_FRACTION * d)
+    return nu_laminar / l_lam + bvis * d**2 * speed / l_b**2
 
 
 class Walls(NamedTuple):
@@ -395,12 +414,11 @@ def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, 
     # Friction: Eq. (4)'s viscous term over the wall continuum, nu_b from Eq. (9).
     v_n = smallmat.matmul(velocity, n.T)  # (N, W)
     speed = safe_norm(velocity, velocity_eps)[:, None]
-    l_b = jnp.maximum(l, L_MIN_FRACTION * d)
-    nu_w = (nu_laminar + bvis * d**2 * speed / l_b) * walls.friction
-    beta, gamma = wi.beta1 / l_b, wi.gamma1 / l_b
+    rate = friction_rate(l, speed, d=d, bvis=bvis, nu_laminar=nu_laminar) * walls.friction  # nu_w / l_b
+    beta, gamma = wi.beta1, wi.gamma1
     gamma_t = (beta - gamma) / (dim - 1)
-    c_v = jnp.sum(nu_w * tangential_factor(beta, gamma, dim), -1)  # multiplies v
-    c_n = nu_w * (gamma - gamma_t) / 3.0 * v_n  # extra along n
+    c_v = jnp.sum(rate * tangential_factor(beta, gamma, dim), -1)  # multiplies v
+    c_n = rate * (gamma - gamma_t) / 3.0 * v_n  # extra along n
     accel = accel - kappa * (c_v[:, None] * velocity + smallmat.matmul(c_n, n))
     if geom.faces is not None:  # the blocks' and obstacles' faces: as a plane's terms, weighted by omega
         fn, fl, fw, fi, ff = geom.faces
@@ -412,12 +430,11 @@ def wall_acceleration(geom: WallGeometry, velocity, rho, p, walls: Walls, *, d, 
             g_fn = smallmat.matmul(fn[flat], gravity)  # (F',)
             cont = fw[:, flat] * (fi.volume[:, flat] + jnp.maximum(fl[:, flat], 0.0) * fi.plane[:, flat]) * g_fn
             accel = accel - smallmat.matmul(cont, fn[flat])
-        l_b = jnp.maximum(fl, L_MIN_FRACTION * d)
-        nu_f = (nu_laminar + bvis * d**2 * speed / l_b) * fw * jnp.asarray(ff, velocity.dtype)
-        beta, gamma = fi.beta1 / l_b, fi.gamma1 / l_b
+        rate = friction_rate(fl, speed, d=d, bvis=bvis, nu_laminar=nu_laminar) * fw * jnp.asarray(ff, velocity.dtype)
+        beta, gamma = fi.beta1, fi.gamma1
         gamma_t = (beta - gamma) / (dim - 1)
-        c_v = jnp.sum(nu_f * tangential_factor(beta, gamma, dim), -1)
-        c_n = nu_f * (gamma - gamma_t) / 3.0 * smallmat.matmul(velocity, fn.T)
+        c_v = jnp.sum(rate * tangential_factor(beta, gamma, dim), -1)
+        c_n = rate * (gamma - gamma_t) / 3.0 * smallmat.matmul(velocity, fn.T)
         accel = accel - kappa * (c_v[:, None] * velocity + smallmat.matmul(c_n, fn))
     return accel
 
@@ -493,9 +510,8 @@ def side_wall_friction(velocity, *, h, d, bvis, nu_laminar, kappa3, velocity_eps
     l_b = 0.5 * d
     wi = wall_integrals(jnp.asarray(l_b, velocity.dtype), h, 3)
     speed = safe_norm(velocity, velocity_eps)
-    nu_w = nu_laminar + bvis * d**2 * speed / l_b
-    beta, gamma = wi.beta1 / l_b, wi.gamma1 / l_b
-    return -2.0 * kappa3 * (nu_w * tangential_factor(beta, gamma, 3))[:, None] * velocity
+    rate = friction_rate(jnp.asarray(l_b, velocity.dtype), speed, d=d, bvis=bvis, nu_laminar=nu_laminar)
+    return -2.0 * kappa3 * (rate * tangential_factor(wi.beta1, wi.gamma1, 3))[:, None] * velocity
 
 
 # Corners of two orthogonal walls: the quadrant behind both is counted once

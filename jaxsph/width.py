@@ -152,7 +152,8 @@ def side_wall_friction(velocity, b, *, mode: str, h, d, h_over_d_max, bvis, nu_l
     for lk in _layers(h_over_d_max):
         l_b = float(lk) * d
         wi = plane_integrals.wall_integrals(jnp.asarray(l_b, velocity.dtype), h, 3)
-        f = walls_mod.tangential_factor(wi.beta1 / l_b, wi.gamma1 / l_b, 3)
-        nu_w = nu_laminar + bvis * d**2 * speed / l_b
-        total = total + jnp.where(b > l_b, nu_w * f, 0.0)
+        f = walls_mod.tangential_factor(wi.beta1, wi.gamma1, 3)
+        rate = walls_mod.friction_rate(jnp.asarray(l_b, velocity.dtype), speed, d=d, bvis=bvis,
+                                       nu_laminar=nu_laminar)
+        total = total + jnp.where(b > l_b, rate * f, 0.0)
     return (-2.0 * kappa3 * d / b * total)[:, None] * velocity

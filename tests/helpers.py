@@ -1,4 +1,7 @@
 """Shared helpers for the physics tests."""
+import contextlib
+import signal
+
 import numpy as np
 
 import jax.numpy as jnp
@@ -132,3 +135,15 @@ def three_models(path):
     full = jaxsph.run(case.with_overrides(dimensions=3))
     flat = jaxsph.run(case.with_overrides(dimensions=2))
     return case, ds, full, flat
+
+
+@contextlib.contextmanager
+def ctrl_c_raises():
+    """SIGINT raises KeyboardInterrupt inside the block, whatever the disposition the process
+    started with: a process started with SIGINT ignored (``cmd &`` from a non-interactive
+    shell, ``nohup``) keeps it ignored, and Python then installs no handler of its own."""
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)

@@ -17,6 +17,8 @@ import pytest
 import jaxsph
 from jaxsph import cli
 
+from helpers import ctrl_c_raises
+
 JOB = """
 name = "interrupted-fit"
 [[cases]]
@@ -89,7 +91,8 @@ def test_ctrl_c_in_a_fit_stops_it_resumably_and_the_resumed_fit_is_the_uninterru
     args = ["calibrate", str(job), "--out", str(out), "--quiet"]
     with monkeypatch.context() as m:
         seen = signal_at_run(m, out, moment, signal.SIGINT)
-        assert cli.main(args) == 130
+        with ctrl_c_raises():  # whatever the disposition the test process started with
+            assert cli.main(args) == 130
     assert seen["n"] == moment  # the fit stopped in that run: none after it
     err = capsys.readouterr().err
     assert "fit interrupted by SIGINT (Ctrl-C)" in err and "--resume" in err

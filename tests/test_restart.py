@@ -1,5 +1,4 @@
 """Long runs: restart checkpoints, --resume, and interruption leaving valid output."""
-import contextlib
 import dataclasses
 import signal
 
@@ -8,6 +7,8 @@ import pytest
 
 import jaxsph
 from jaxsph import cli, interrupts, io, restart, simulate
+
+from helpers import ctrl_c_raises
 
 
 def _interrupt_after(monkeypatch, n_chunks):
@@ -52,18 +53,6 @@ def test_interrupted_run_resumes_to_the_uninterrupted_result_bit_for_bit(tmp_pat
         np.testing.assert_array_equal(resumed[name].values, whole[name].values, err_msg=name)
     np.testing.assert_array_equal(resumed.time.values, whole.time.values)
     assert resumed.attrs["n_steps"] == whole.attrs["n_steps"]
-
-
-@contextlib.contextmanager
-def ctrl_c_raises():
-    """SIGINT raises KeyboardInterrupt inside the block, whatever the disposition the process
-    started with: a process started with SIGINT ignored (``cmd &`` from a non-interactive
-    shell, ``nohup``) keeps it ignored, and Python then installs no handler of its own."""
-    old = signal.signal(signal.SIGINT, signal.default_int_handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, old)
 
 
 def test_a_signal_while_an_output_is_recorded_takes_effect_where_state_and_outputs_agree(tmp_path):

@@ -478,3 +478,40 @@ def test_tapered_blocks_match_quadrature_and_the_gradient_is_their_derivative():
     g = jax.jit(jax.grad(vol))(jnp.asarray(pts))
     np.testing.assert_allclose(np.asarray(geo.extra_gradient), -np.asarray(g), rtol=1e-6, atol=1e-6 / h)
     assert np.abs(np.asarray(g)[2]).max() > 1.0  # the taper's face pushes there
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_eq9_eddy_friction_of_a_particle_nearer_than_d_over_2_is_the_first_layer_s(dim):
+    """Eq. (9)'s wall gap l_b is at least d/2, a particle's own half-size: a particle sliding
+    along a plane bed at any l between the contact distance (0.1 d) and d/2 is rubbed as the
+    first lattice layer is, times only the kernel's own continuum factor tangential_factor(l)
+    / tangential_factor(d/2) (<= 1.44 at 0.1 d; with l_b = l it was 36 times); beyond d/2
+    the term is Eq. (9)'s bvis d^2 |v| / l^2 exactly, and the laminar term keeps its 1/l down
+    to 0.1 d (Poiseuille's wall stress)."""
+    d = 0.02
+    w = walls.make_walls([walls.plane_wall([0.0] * dim, [0.0] * (dim - 1) + [1.0])], dim, jnp.float64)
+    fractions = np.array([0.1, 0.2, 0.3, 0.4, 0.5, 0.75, 1.0, 1.5])
+    pos = np.zeros((fractions.size, dim))
+    pos[:, -1] = fractions * d
+    vel = np.zeros_like(pos)
+    vel[:, 0] = 1.5
+    pos, vel = jnp.asarray(pos), jnp.asarray(vel)
+
+    def friction(bvis, nu_laminar):
+        geom = walls.wall_geometry(pos, w, d, dim)
+        a = walls.wall_acceleration(geom, vel, jnp.full(len(pos), 1000.0), jnp.zeros(len(pos)), w, d=d, dim=dim,
+                                    gravity=jnp.zeros(dim), bvis=bvis, nu_laminar=nu_laminar, kappa=1.0,
+                                    velocity_eps=1e-12)
+        return -np.asarray(a[:, 0])
+
+    f = np.array([float(walls.tangential_factor(*(lambda wi: (wi.beta1, wi.gamma1))(
+        walls.wall_integrals(jnp.asarray(fr * d), d, dim)), dim)) for fr in fractions])
+    eddy = friction(1e-3, 0.0)
+    first = eddy[fractions == 0.5][0]
+    near = fractions <= 0.5
+    np.testing.assert_allclose(eddy[near] / first, f[near] / f[fractions == 0.5][0], rtol=1e-10)
+    assert np.all(eddy[near] <= 1.45 * first)
+    np.testing.assert_allclose(eddy[~near], 1e-3 * d**2 * 1.5 / (fractions[~near] * d) ** 2 * f[~near] * 1.5,
+                               rtol=1e-10)
+    laminar = friction(0.0, 1e-3)
+    np.testing.assert_allclose(laminar, 1e-3 / (fractions * d) * f * 1.5, rtol=1e-10)
