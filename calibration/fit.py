@@ -404,6 +404,7 @@ def negligible_step(ctx, theta, est, r, th_new) -> bool:
 
 
 # --- optimisers as generators ---------------------------------------------------------
+MAX_STEP = 2.0  # LM's longest step in unconstrained coordinates: a factor ~e^2 in the sigmoid's odds
 def _levenberg_marquardt(ctx, theta, *, start_index, max_iter, tol, damping, history, n_done, callback,
                          progress, recorded=False):
     """recorded: the first iterate is already in ``history`` (a resumed iteration)."""
@@ -420,9 +421,10 @@ def _levenberg_marquardt(ctx, theta, *, start_index, max_iter, tol, damping, his
             ctx.record(history, callback, theta, loss, g, est.jacobian, True, lam, start_index)
         _progress(progress, start_index, it, loss, theta, ctx, max_iter=max_iter)
         improved = converged = False
+        limit = MAX_STEP
         for _ in range(6):
             step = -np.linalg.solve(a + lam * np.diag(np.diag(a) + 1e-12), g)
-            step = np.clip(step, -2.0, 2.0)  # at most a factor ~e^2 in the sigmoid's odds per step
+            step = np.clip(step, -limit, limit)
             th_new = sp.from_unconstrained(u + step)
             if negligible_step(ctx, theta, est, r, th_new):  # no trial: it could not be told from theta
                 converged = True
@@ -443,6 +445,9 @@ def _levenberg_marquardt(ctx, theta, *, start_index, max_iter, tol, damping, his
                 break
             ctx.record(history, callback, th_new, loss_new, None, None, False, lam, start_index)
             lam *= 4
+            # the next trial at most a quarter of this one's length: where the damped step is still
+            # beyond the limit, more damping alone would try the same clipped point again
+            limit = 0.25 * float(np.max(np.abs(step)))
         if converged or not improved or rel < tol:
             break
     _record_final(ctx, history, callback, theta, loss, est, r, lam, start_index)

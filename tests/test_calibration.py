@@ -654,3 +654,45 @@ def test_levels_of_a_fit_across_resolutions_agree_only_where_their_intervals_ove
     lines = dataclasses.replace(unknown, levels=ds, y=np.zeros(1), y_obs=np.zeros(1)).summary()
     assert "untested (not identifiable at some level: its interval is its bounds) in avis" in lines
     assert "DISAGREE beyond their 95 % intervals in bvis" in lines
+
+
+class _WavyProblem(_CurveProblem):
+    """One parameter (avis, in [0.05, 0.4]) and a prediction y = 10 sin(20 a) exp(-t): where the
+    sensitivity is weak the Gauss-Newton step is long, and the sine makes a long step land
+    higher."""
+
+    def __init__(self, truth):
+        super().__init__((truth, 1.0))
+        self.space = ParameterSpace((Parameter("avis", 0.05, 0.4, 0.1),))
+
+    def _curve(self, theta, member):
+        return 10 * np.sin(20 * theta[0]) * np.exp(-self.t) + 0.01 * np.sin(7.0 * self.t + 1.3 * member)
+
+    def predict_and_jacobian(self, theta, member=0):
+        return self.predict(theta, member), (200 * np.cos(20 * theta[0]) * np.exp(-self.t))[:, None]
+
+
+def test_levenberg_marquardt_never_tries_a_rejected_point_again():
+    """A step longer than LM's limit is clipped to it; when that trial is rejected, more damping
+    alone left the damped step beyond the limit and tried the same point again (measured here:
+    four trials at avis = 0.2208, each a set of runs wasted; in the Bellos fit at d = 0.015 m a
+    4.5-minute trial repeated). Each retry is now at most a quarter of the rejected step."""
+    from calibration.estimators import ForwardMode
+    from calibration.fit import MAX_STEP, FixedNoise, levenberg_marquardt
+
+    pr = _WavyProblem(truth=0.15)
+    res = levenberg_marquardt(pr, ForwardMode(members=2), start=np.array([0.09]), noise=FixedNoise(0.01),
+                              max_iter=2, progress=False)
+    u = lambda theta: float(pr.space.to_unconstrained(np.asarray(theta))[0])
+    base, steps, retried = None, [], 0
+    for it in res.history:  # an iterate, then its rejected trials, then the next iterate (the accepted trial)
+        if base is not None:
+            steps.append(abs(u(it.theta) - base))
+            assert steps[0] <= MAX_STEP + 1e-12
+            if len(steps) > 1:
+                assert steps[-1] <= 0.25 * steps[-2] + 1e-12
+                retried += 1
+        if it.accepted:
+            base, steps = u(it.theta), []
+    rejected = [float(it.theta[0]) for it in res.history if not it.accepted]
+    assert retried >= 1 and len(set(rejected)) == len(rejected)
