@@ -1,6 +1,7 @@
 """The Bellos et al. (1992) flume as a case: its geometry against the source's grid, its
 measurements read with their provenance, its three models set up."""
 import csv
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -106,6 +107,11 @@ def test_a_job_fits_gauges_1_to_5_and_is_judged_on_gauge_6():
     assert job.first_guess and job.problems[0].observations.size == int((fitted.time <= 20.0).sum())  # within t_end
     with pytest.raises(ValueError, match="gauges \\['G7'\\]"):
         datasets.bellos1992_depths(("G7",))
+    shipped = job_mod.load_job(Path(__file__).parents[1] / "examples" / "jobs" / "bellos1992.toml")
+    assert shipped.first_guess and [lv[0].case.d for lv in shipped.levels] == [0.03, 0.015]
+    [pr] = shipped.problems
+    assert pr.case.time["t_end"] == 10.0 and pr.observations.size == int((fitted.time <= 10.0).sum())
+    assert set(np.unique(pr.observations.x)) == {gauges[g][0] for g in ("G1", "G2", "G3", "G4", "G5")}
 
 
 def test_a_quick_fit_at_coarse_d_moves_bvis_towards_the_data():

@@ -31,7 +31,7 @@ def test_a_bore_reflected_back_through_the_interface_is_the_full_3d_runs(bore_ru
     unjittered run) differ pointwise by up to 0.94 d downstream (3-D) and 0.68 d upstream
     (2-D) over 1.2-1.4 s, the surface behind the bore standing a particle higher or lower, so a
     pointwise bound of d (the issue's) sits at the reference's own noise; 1.5 d is that
-    noise, ~d, with the RMSE's d/2 beside it. Measured: <= 1.13 d downstream, <= 1.20 d
+    noise, ~d, with the RMSE's d/2 beside it. Measured: <= 1.28 d downstream, <= 1.20 d
     upstream (with Eq. 9's wall gap l_b = l instead of max(l, d/2): 0.75 d, 0.72 d)."""
     case, ds, full, flat = bore_runs
     d, x_c = case.d, ds.attrs["interface_x_m"]
