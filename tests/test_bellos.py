@@ -140,3 +140,20 @@ def test_a_quick_fit_at_coarse_d_moves_bvis_towards_the_data():
     first = res.history[0]
     assert first.theta[0] == pytest.approx(start) and res.loss < first.loss
     assert res.theta[0] < start / 2
+
+
+def test_the_reservoir_gauges_follow_the_measured_drawdown_at_coarse_d():
+    """G1 and G2 stand in the reservoir, where the flow is slow and the depth is the lattice's: at
+    d = 0.03 m the reservoir is 4-5 whole layers whose top layer stands within d/2 of the level
+    surface (fill "level"), so the axis depth there reads the water's to within d/2 = 10 % of H
+    (G1 starts at 0.12 m for the grid's 0.133 m). The 2-D model at the defaults over the first
+    10 s must follow the measured drawdown within that: depth RMSE < d/2 at G1 and G2 (measured
+    7.2 and 4.1 % of H over 0-8 s, the 1-D model 0.7 and 1.6 %)."""
+    from jaxsph import validation
+
+    case = jaxsph.load_case("bellos1992").with_overrides(d=0.03, t_end=10.0)
+    ds = jaxsph.run(case)
+    rows = validation.bellos_scores(ds, references.for_case(case))
+    rmse = {r["location"]: r["error"] for r in rows if r["quantity"] == "depth RMSE"}
+    half_d = 100 * 0.5 * case.d / case.channel["reservoir_depth"]  # % of H
+    assert 0.0 < rmse["G1"] < half_d and 0.0 < rmse["G2"] < half_d
