@@ -116,6 +116,13 @@ def row(variant, case, ds, wall):
     return "| " + " | ".join(cells) + " |"
 
 
+def record(summary, line):
+    """Print a row and append it to the summary table."""
+    print(line, flush=True)
+    with open(summary, "a") as f:
+        f.write(line + "\n")
+
+
 HEADER = ("| variant | G5 arrival (s) | G6 arrival (s) | front x at 1 s | 2 s | 3 s | 4 s "
           "| RMSE G1 | G2 | G3 | G4 | G5 | G6 (% of H) | particles | run (s) |\n"
           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
@@ -139,23 +146,18 @@ def main():
     out.mkdir(parents=True, exist_ok=True)
     summary = out / "summary.md"
     if not summary.exists():
-        summary.write_text(f"machine {platform.node()} ({os.cpu_count()} cores), jax {jax.__version__}, jaxsph {jaxsph.__version__}, "
+        summary.write_text(f"machine {platform.node()} ({os.cpu_count()} cores), jax {jax.__version__}, "
+                           f"jaxsph {jaxsph.__version__}, "
                            f"t_end {a.t_end} s; measured arrivals (depth > 5 mm) between the digitised points: "
                            "G5 0.00-1.69 s, G6 2.73-4.38 s\n\n" + HEADER + "\n")
     for v in a.variants:
         try:
             case, ds, wall = run(v, a.t_end)
         except jaxsph.SimulationError as err:  # a blow-up is a result of the variant: its row says so
-            line = f"| {v} | stopped: {str(err).splitlines()[0][:160]} |"
-            print(line, flush=True)
-            with open(summary, "a") as f:
-                f.write(line + "\n")
+            record(summary, f"| {v} | stopped: {str(err).splitlines()[0][:160]} |")
             continue
         jaxsph.io.write_netcdf(ds, out / file_name(v))
-        line = row(v, case, ds, wall)
-        print(line, flush=True)
-        with open(summary, "a") as f:
-            f.write(line + "\n")
+        record(summary, row(v, case, ds, wall))
 
 
 if __name__ == "__main__":

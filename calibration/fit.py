@@ -404,7 +404,9 @@ def negligible_step(ctx, theta, est, r, th_new) -> bool:
 
 
 # --- optimisers as generators ---------------------------------------------------------
-MAX_STEP = 2.0  # LM's longest step in unconstrained coordinates: a factor ~e^2 in the sigmoid's odds
+MAX_STEP = 2.0  # the longest step in unconstrained coordinates: a factor ~e^2 in the sigmoid's odds
+
+
 def _levenberg_marquardt(ctx, theta, *, start_index, max_iter, tol, damping, history, n_done, callback,
                          progress, recorded=False):
     """recorded: the first iterate is already in ``history`` (a resumed iteration)."""
@@ -480,7 +482,7 @@ def _first_order(ctx, theta, transform, *, start_index, max_iter, tol, history, 
             ctx.record(history, callback, theta, loss, g, est.jacobian, True, 1.0, start_index)
         _progress(progress, start_index, it, loss, theta, ctx, max_iter=max_iter)
         updates, state = transform.update(jnp.asarray(g), state, u)
-        step = np.clip(np.asarray(updates, float), -2.0, 2.0)
+        step = np.clip(np.asarray(updates, float), -MAX_STEP, MAX_STEP)
         if line_search:
             step = -step
             alpha = 1.0

@@ -21,8 +21,8 @@ Wall terms, for each wall within 2h of particle i:
 
 with gamma1_t = (beta1 - gamma1)/(D - 1), nu_w = nu_laminar + nu_b and nu_b from
 Eq. (9); the eddy part's wall gap l_b (in nu_b and in the operator's 1/l) is at least d/2,
-a particle's own half-size (:func:`friction_rate`). For pressure and continuity the continuum behind the wall is the mirror
-image of the particle (pressure p_i continued along n with rho g.n, normal
+a particle's own half-size (:func:`friction_rate`). For pressure and continuity the
+continuum behind the wall is the mirror image of the particle (pressure p_i continued along n with rho g.n, normal
 velocity reflected): then the wall does no net work on the fluid (the factor 2
 of the continuity term; with a factor 1 the measured closed-box runs gained
 energy and blew up). The friction term is Eq. (4)'s viscous pair term integrated
