@@ -228,7 +228,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "width": (_points, None, "m", "[[x, b], ...]: width b(x), piecewise linear, a repeated x is a sudden step "
                   "(none, with channel.bed: a channel per unit width, no side walls, the 1-D and 2-D models)"),
         "bed": (_points, None, "m", "[[x, z], ...]: the bed's elevation, piecewise linear in increasing x and constant "
-                "beyond (instead of slope; the 1-D model; the SPH models take a plane bed)"),
+                "beyond (instead of slope; the 2-D, 3-D and 1-D models, not the coupled one)"),
         "slope": (_number(-0.1, 0.1), 0.0, "1", "bed drop per metre: z_bed = -slope (x - x_gate)"),
         "x_gate": (_number(), None, "m", "the dam's x, the bed's datum (required with a reservoir; default: the "
                    "channel's start)"),
@@ -405,12 +405,10 @@ class Case:
     @property
     def model(self) -> str:
         """The model the case runs by default (``jaxsph run`` without ``--model``): ``"coupled"`` where
-        it has a coupling interface (``[coupling] x_interface``), ``"1d"`` for a channel whose bed is
-        a profile (the SPH models take a plane bed), else ``"2d"`` or ``"3d"`` by its dimensions."""
+        it has a coupling interface (``[coupling] x_interface``), else ``"2d"`` or ``"3d"`` by its
+        dimensions."""
         if self.coupling.get("x_interface") is not None:
             return "coupled"
-        if self.channel.get("bed") is not None:
-            return "1d"
         return f"{self.dimensions}d"
 
     @property
@@ -706,6 +704,9 @@ def _check_channel(case: Case) -> None:
         if case.fluid:
             raise CaseError("a channel case fills its water from [channel] (reservoir_depth, tailwater_depth); "
                             "remove the [[fluid]] blocks")
+        if xi is not None and not chan.planar:
+            raise CaseError("channel.bed: the coupled model takes a plane bed (channel.slope) so far (its exchange "
+                            "stacks layers on that plane); a profiled bed runs in the 2-D, 3-D and 1-D models")
         if dim == 3:
             with channel_errors():
                 if xi is None:

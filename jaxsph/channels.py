@@ -4,8 +4,13 @@ a dam gate, and a downstream end that is a wall or an open outflow (paper sectio
 Coordinates: x along the channel (m), z up (m), y across (3-D, m, axis at y = 0).
 The bed is the plane z_bed(x) = -slope (x - x_gate) (the bed is at z = 0 under the
 gate, and falls downstream for slope > 0), or a piecewise-linear profile ``bed`` of
-(x, z) points (a sill, a hump, reaches of different slope; the 1-D model runs it, the SPH
-models take a plane bed). The width table is a list of (x, b) points, piecewise linear in
+(x, z) points (a sill, a hump, reaches of different slope). In the SPH models a profiled bed is
+the horizontal plane through its lowest point (the *cap*) and, above it, one solid block per
+segment between the segment's plane and the cap (:mod:`jaxsph.wall_blocks`, the blocks of a
+width step turned into the x-z plane; :meth:`Channel.bed_blocks`): the kernel volume behind
+the bed, its convex and concave kinks included, is then exact, and friction and the tangential
+support act on each segment's face weighted by the part of the block the particle sees. The
+width table is a list of (x, b) points, piecewise linear in
 between; a repeated x is a sudden step (an expansion or a contraction at that x). A
 channel given by its bed alone has no width: it is per unit width, without side walls
 (the 1-D and 2-D models).
@@ -113,8 +118,48 @@ class Channel:
 
     @property
     def planar(self) -> bool:
-        """Whether the bed is one plane (what the SPH models' walls take)."""
+        """Whether the bed is one plane (no blocks on the bed in the SPH models)."""
         return self.bed_points is None
+
+    def bed_blocks(self, dim: int) -> list:
+        """The SPH models' solid blocks of a profiled bed (:mod:`jaxsph.wall_blocks`; empty for a
+        plane bed): for each segment of the profile that stands above the cap (the horizontal
+        plane z = the lowest bed, the bed plane :meth:`walls` makes), the block between the
+        segment's plane (its face, normal up into the water) and the cap over the segment's x
+        range. Beyond the profile's first and last points the bed is level at their heights. A
+        block that reaches an end wall ends at the wall's plane, so that no region is behind
+        both (the wall's half-space and the block are disjoint: no corner between them is
+        counted, :func:`jaxsph.walls.wall_geometry`); where the box ends at a coupled model's cut
+        the block runs on along its face. Consecutive segments meet without end faces (the bed is
+        continuous), so a kink's convex or concave corner is the two blocks' exact volumes."""
+        from .wall_blocks import Block
+
+        if self.bed_points is None:
+            return []
+        z_cap = self.bed_range()[0]
+        lo, hi = self.box_x
+        wall_lo = self.reach_lo is None  # the upstream end wall
+        wall_hi = self.reach_hi is None and self.downstream == "wall"
+        pts = [(-np.inf, self.bed_points[0][1])] + list(self.bed_points) + [(np.inf, self.bed_points[-1][1])]
+        along = lambda v: tuple([v] + [0.0] * (dim - 1))
+        out = []
+        for (x0, z0), (x1, z1) in zip(pts[:-1], pts[1:]):
+            if x1 <= lo or x0 >= hi or max(z0, z1) <= z_cap + 1e-12:
+                continue  # outside the box, or the cap itself
+            if np.isinf(x0) or np.isinf(x1):  # a level extension: the face is z = z0 (z1)
+                slope, z_ref, x_ref = 0.0, (z1 if np.isinf(x0) else z0), 0.0
+            else:
+                slope, z_ref, x_ref = (z1 - z0) / (x1 - x0), z0, x0
+            norm = float(np.hypot(1.0, slope))
+            normal = [-slope / norm] + [0.0] * (dim - 2) + [1.0 / norm]  # up, into the water
+            face = (tuple(normal), float((z_ref - slope * x_ref) / norm))  # n . r = c on the segment's line
+            cap = (tuple([0.0] * (dim - 1) + [1.0]), float(z_cap))
+            start = lo if (x0 <= lo and wall_lo) else (None if x0 <= lo else x0)
+            end = hi if (x1 >= hi and wall_hi) else (None if x1 >= hi else x1)
+            out.append(Block(face=face, lo=None if start is None else (along(1.0), float(start)),
+                             hi=None if end is None else (along(1.0), float(end)), cap=cap,
+                             lo_face=False, hi_face=False))
+        return out
 
     def bed_range(self) -> tuple:
         """(lowest, highest) bed elevation over the channel (m)."""
@@ -174,15 +219,18 @@ class Channel:
         if dim == 3 and self.per_unit_width:
             raise ChannelError("channel.width: the 3-D model needs the channel's width; without it the channel "
                                "runs per unit width in the 2-D and 1-D models")
-        if not self.planar:
-            raise ChannelError("channel.bed: the SPH models take a plane bed (channel.slope) so far; a profiled "
-                               "bed runs in the 1-D model (jaxsph run CASE --model 1d)")
+        if not self.planar and dim == 3 and not self.constant_width:
+            raise ChannelError("channel.bed with a width that changes (channel.width): in 3-D the bed's blocks and "
+                               "the width's would meet in corners the model does not count; give a constant width, "
+                               "or use the 2-D model (--model 2d) or the 1-D model (--model 1d)")
         planes = []
         zero = [0.0] * dim
-        bed_n = list(zero)
-        bed_n[0], bed_n[-1] = self.slope, 1.0
-        bed_p = list(zero)
-        bed_p[0] = self.gate
+        bed_n, bed_p = list(zero), list(zero)
+        if self.planar:
+            bed_n[0], bed_n[-1] = self.slope, 1.0
+            bed_p[0] = self.gate
+        else:  # a profiled bed: the cap through its lowest point, its segments blocks (bed_blocks)
+            bed_n[-1], bed_p[-1] = 1.0, self.bed_range()[0]
         planes.append(("bed", bed_p, bed_n))
         if self.reach_lo is None:
             up_p, up_n = list(zero), list(zero)

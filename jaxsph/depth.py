@@ -186,7 +186,7 @@ def _block_volume(points, block, h, d):
 
 
 def _plan_blocks(blocks, normals, offsets):
-    """The blocks in the horizontal plane, a block that runs to -inf / +inf cut at the
+    """The width-step blocks (vertical faces) in the horizontal plane, a block that runs to -inf / +inf cut at the
     upstream / downstream end wall where there is one (that region is the wall's)."""
     from .wall_blocks import Block
 
@@ -195,6 +195,8 @@ def _plan_blocks(blocks, normals, offsets):
     down = [-c for n, c in zip(normals, offsets) if np.allclose(n, (-1.0, 0.0))]
     out = []
     for b in blocks:
+        if abs(float(np.asarray(b.face[0], float)[-1])) >= VERTICAL_TOL:
+            continue  # a block of a profiled bed: under the column, as the bed (module docstring)
         lo, hi = flat(b.lo), flat(b.hi)
         if lo is None and up:
             lo = (np.array([1.0, 0.0]), max(up))

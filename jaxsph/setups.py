@@ -117,8 +117,10 @@ def _setup(case, params, *, h_over_d_max, builder_factory, dt, channel, capacity
     if case.side_walls_note and (ph["bvis"] > 0 or ph["nu_laminar"] > 0):
         warnings.warn(case.side_walls_note, UserWarning, stacklevel=3)
     with cases_mod.channel_errors():
-        blocks = chan.blocks() if chan is not None and dim == 3 else ()
-        walls = walls_mod.make_walls(_domain_walls(case, dim, chan), dim, dtype, blocks, case_obstacles(case))
+        planes = _domain_walls(case, dim, chan)  # refuses what the model cannot do, with the reason
+        width_blocks = tuple(chan.blocks()) if chan is not None and dim == 3 else ()
+        bed_blocks = tuple(chan.bed_blocks(dim)) if chan is not None else ()
+        walls = walls_mod.make_walls(planes, dim, dtype, width_blocks + bed_blocks, case_obstacles(case))
     if check_memory and not memory.env_skips_check():  # before the lattice is built
         n0 = memory.particles_of(case, dim, channel=chan)
         memory.check(memory.estimate(case, dim=dim, particles=max(n0, capacity or 0), h_over_d=hd_max))

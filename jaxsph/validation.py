@@ -10,8 +10,8 @@ Cases and scores:
 - ``bellos1992``: per-gauge depth RMSE (% of H at the gate) against the digitised hydrographs of
   G1-G6, and the front's arrival at the gauges that start dry, scored against the bracket of
   digitised points it falls between (:func:`bellos_scores`).
-- ``cadam-hump``: the dam break over a triangular hump in the 1-D model (its bed is a profile,
-  which the SPH models do not take yet; cells of d / 2): per-gauge depth RMSE (% of the 0.75 m
+- ``cadam-hump``: the dam break over a triangular hump (its bed a profile) in the 2-D SPH model and,
+  as ``cadam-hump-1d``, in the 1-D model (cells of d / 2): per-gauge depth RMSE (% of the 0.75 m
   reservoir) against the digitised hydrographs of G4-G20, and the front's arrival at G4 and G10
   scored as Bellos's (:func:`gauge_scores`).
 - ``martin-moyce``: the surge front Z = z/a against Martin & Moyce's points: the largest
@@ -43,11 +43,19 @@ FIRST_WAVE_S = 0.8  # Lobovsky: before the wave reflected from the far wall retu
 
 @dataclasses.dataclass(frozen=True)
 class Run:
-    """One validation case: the built-in case and its particle size (m) per level."""
+    """One validation run: the built-in case, its particle size (m) per level, and the model
+    (None: the case's own, :attr:`jaxsph.cases.Case.model`; another one names the run
+    ``<case>-<model>``)."""
 
     case: str
     d_full: float
     d_quick: float
+    model: str | None = None
+
+    @property
+    def name(self) -> str:
+        """The run's name in the report and its figure's file name."""
+        return self.case if self.model is None else f"{self.case}-{self.model}"
 
 
 BELLOS_ARRIVAL_M = 0.005  # Bellos: the front has arrived at a gauge when its depth exceeds 5 mm
@@ -58,7 +66,8 @@ CASES = (
     Run("martin-moyce", d_full=0.05715 / 40, d_quick=0.05715 / 10),  # a/d = 40, 10
     Run("ritter", d_full=0.005, d_quick=0.01),            # H/d = 20, 10
     Run("stoker", d_full=0.1 / 17, d_quick=0.1 / 17),     # H/d = 17: the tailwater is 3 whole layers
-    Run("cadam-hump", d_full=0.0375, d_quick=0.1),        # the 1-D model's cells d / 2: 0.019, 0.05 m
+    Run("cadam-hump", d_full=0.05, d_quick=0.1),          # 2-D SPH, H/d = 15, 7.5
+    Run("cadam-hump", d_full=0.0375, d_quick=0.1, model="1d"),  # the 1-D model's cells d / 2: 0.019, 0.05 m
 )
 
 
@@ -202,12 +211,12 @@ def stoker_scores(case: cases_mod.Case, ds: xr.Dataset) -> tuple[float, float]:
 
 # --- the runner -----------------------------------------------------------------------
 
-def _run_case(name, d, progress):
+def _run_case(name, d, progress, model=None):
     from . import simulate
 
     case = cases_mod.load_case(name).with_overrides(d=d)
     t0 = _time.perf_counter()
-    if case.model == "1d":  # a profiled bed: the 1-D model (cells of d / 2)
+    if (model or case.model) == "1d":  # the 1-D model (cells of d / 2)
         from . import saint_venant
 
         ds = saint_venant.run(case, progress=progress)
@@ -298,10 +307,11 @@ def validate(*, quick: bool = False, out=None, only=None, progress: bool = False
     with ``out`` (a folder), write ``validation.nc``, ``validation.md`` and one PNG per case."""
     from . import plot
 
-    names = [c.case for c in CASES]
-    chosen = [c for c in CASES if only is None or c.case in only]
-    if only is not None and len(chosen) != len(set(only)):
-        raise ValueError(f"validate: unknown case(s) {sorted(set(only) - set(names))}; accepted {names}")
+    names = sorted({c.case for c in CASES} | {c.name for c in CASES})
+    chosen = [c for c in CASES if only is None or c.case in only or c.name in only]
+    unknown = set(only or ()) - set(names)
+    if unknown:
+        raise ValueError(f"validate: unknown case(s) {sorted(unknown)}; accepted {names}")
     out = None if out is None else Path(out)
     if out is not None:
         if out.exists() and not out.is_dir():
@@ -310,12 +320,12 @@ def validate(*, quick: bool = False, out=None, only=None, progress: bool = False
     rows, runs = [], {}
     for c in chosen:
         d = c.d_quick if quick else c.d_full
-        case, ds, wall = _run_case(c.case, d, progress)
+        case, ds, wall = _run_case(c.case, d, progress, c.model)
         r, fig = score(c.case, case, ds)
-        rows += r
-        runs[c.case] = (d, wall)
+        rows += [{**row, "case": c.name} for row in r]
+        runs[c.name] = (d, wall)
         if out is not None:
-            plot.save(fig, out / f"{c.case}.png")
+            plot.save(fig, out / f"{c.name}.png")
     rep = report(rows, runs, quick)
     if out is not None:
         io.write_netcdf(rep, out / "validation.nc")

@@ -1,4 +1,6 @@
-"""Solid blocks beside a channel whose width steps (3-D expansions and contractions).
+"""Solid blocks beside a channel whose width steps (3-D expansions and contractions), and
+under a profiled bed (2-D and 3-D: the same blocks in the x-z plane, with the bed's lowest
+plane as their cap; :meth:`jaxsph.channels.Channel.bed_blocks`).
 
 A channel of piecewise-constant width b_k on reaches x_k < x < x_{k+1} has, on each side,
 the solid {y > b_k/2} beside reach k. It is built from one full plane wall, the *cap*
@@ -32,7 +34,9 @@ bed-plane corner table weighted by the same omega (exact away from the face's en
 approximation within 2h of an edge, where three planes meet), and its gradient is the
 product's, grad omega included (:class:`BlockGeometry`): omega changes past a block's end,
 and without that term the wall force would be no gradient there (water at rest circulates).
-Faces are vertical, so the hydrostatic pressure continuation (g.n = 0) adds nothing.
+A width step's faces are vertical, so the hydrostatic pressure continuation (g.n = 0) adds
+nothing there; a bed's faces take it as a plane bed does, weighted by omega
+(:func:`jaxsph.walls.wall_acceleration`).
 """
 from __future__ import annotations
 
@@ -72,6 +76,21 @@ class Block:
         if self.lo is not None and self.lo_face:  # the end face at x_k looks upstream: the plane reversed
             out.append((-np.asarray(self.lo[0], float), -float(self.lo[1])))
         return out
+
+
+def bounded_against(blocks) -> list:
+    """For each face the blocks' faces list (in :func:`block_geometry`'s order), the normals of
+    the plane walls its block does not reach behind: a block that ends at a plane (its lo or hi)
+    lies on the fluid side of every wall parallel to that plane beyond it, so the wall's
+    half-space and the block do not overlap and no corner between them is counted
+    (:func:`jaxsph.walls.wall_geometry`). A wall whose solid lies at lower x than a block
+    bounded at lo has the normal lo's normal (+x); beyond hi, minus hi's."""
+    out = []
+    for b in blocks:
+        ends = ([np.asarray(b.lo[0], float)] if b.lo is not None else []) + \
+               ([-np.asarray(b.hi[0], float)] if b.hi is not None else [])
+        out += [tuple(ends)] * len(b.faces())
+    return out
 
 
 def _dist(position, plane):
@@ -268,16 +287,19 @@ CAPACITY_MARGIN = 1.5  # particles the region can hold beyond its volume / d^D (
 
 def capacity(blocks, d: float, h_max: float, lower, upper, height: float | None = None) -> int:
     """Slots for the particles :func:`within_reach` of the blocks (static), from the
-    region's volume inside the domain box (``lower``, ``upper``, m): per block, a 2h layer
-    in front of its face over its x range widened by 2h at each end, and at each end a 2h
-    band across the block's own width (face to cap) plus 2h, up to ``height`` (m) above the
-    box's floor (None: the box's height); in particles of d^D, times CAPACITY_MARGIN. More
-    particles than this fall back to evaluating the blocks for every particle passed
-    (exact, slower). Blocks are 3-D (a channel's width steps)."""
+    region's volume inside the domain box (``lower``, ``upper``, m), in particles of d^D,
+    times CAPACITY_MARGIN. More particles than this fall back to evaluating the blocks for
+    every particle passed (exact, slower).
+
+    A block beside a width step (3-D, its face vertical): a 2h layer in front of its face
+    over its x range widened by 2h at each end, and at each end a 2h band across the block's
+    own width (face to cap) plus 2h, up to ``height`` (m) above the box's floor (None: the
+    box's height). A block of a profiled bed (its face not vertical, 2-D or 3-D): a 2h layer
+    above its face over its x range widened by 2h at each end (its ends are the neighbouring
+    blocks' or a wall's: no band across it), across the box's width in 3-D."""
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)
     size = upper - lower
-    if size.size != 3:
-        raise ValueError(f"wall_blocks.capacity: a box of {size.size} dimensions; blocks are 3-D")
+    dim = size.size
     height = size[-1] if height is None else min(float(height), size[-1])
     two_h = 2.0 * h_max
     total = 0.0
@@ -285,6 +307,12 @@ def capacity(blocks, d: float, h_max: float, lower, upper, height: float | None 
         x0 = lower[0] if b.lo is None else max(lower[0], float(b.lo[1]) - two_h)
         x1 = upper[0] if b.hi is None else min(upper[0], float(b.hi[1]) + two_h)
         nf, cf = np.asarray(b.face[0], float), float(b.face[1])
+        if abs(nf[-1]) > 1e-12:  # a bed's block: its face rises along x
+            across = size[1] if dim == 3 else 1.0
+            total += across * max(x1 - x0, 0.0) / abs(nf[-1]) * two_h  # the face's length over x1 - x0
+            continue
+        if dim != 3:
+            raise ValueError(f"wall_blocks.capacity: a width step's block in a box of {dim} dimensions; they are 3-D")
         along = abs(nf[0]) / max(abs(nf[1]), 1e-12)  # a tapered face is longer than its x range
         total += height * max(x1 - x0, 0.0) * float(np.sqrt(1.0 + along ** 2)) * two_h
         nc, cc = np.asarray(b.cap[0], float), float(b.cap[1])
@@ -294,7 +322,7 @@ def capacity(blocks, d: float, h_max: float, lower, upper, height: float | None 
             y_face = (cf - nf[0] * x_e) / nf[1] if abs(nf[1]) > 1e-12 else 0.0
             width = abs(nc[0] * x_e + nc[1] * y_face - cc)  # face to cap at that end
             total += height * two_h * (width + two_h)
-    return int(np.ceil(CAPACITY_MARGIN * total / d ** 3)) + 1
+    return int(np.ceil(CAPACITY_MARGIN * total / d ** dim)) + 1
 
 
 def contact_velocity(position, velocity, blocks, *, l_contact, dt):

@@ -81,7 +81,7 @@ class Walls(NamedTuple):
     normals: jnp.ndarray
     offsets: jnp.ndarray
     friction: jnp.ndarray
-    blocks: tuple = ()  # static jaxsph.wall_blocks.Block's: the solid beside a stepped channel (3-D)
+    blocks: tuple = ()  # static jaxsph.wall_blocks.Block's: beside a stepped channel (3-D), under a profiled bed
     obstacles: tuple = ()  # static jaxsph.obstacles.Obstacle's: solid boxes in the flow
 
     @property
@@ -230,8 +230,11 @@ def _block_terms_of(position, l, walls: Walls, h, dim: int):
     grad = bg.extra_gradient
     fn = bg.face_normals
     wn = np.asarray(walls.normals)
-    # the corner of a plane wall (the bed, an end wall) with a face: weighted by omega
-    pairs = [(a, f) for a in range(len(wn)) for f in range(len(fn)) if abs(float(wn[a] @ fn[f])) < ORTHOGONAL_TOL]
+    # the corner of a plane wall (the bed, an end wall) with a face: weighted by omega; none
+    # where the face's block ends before the wall (a bed's block at an end wall: no overlap)
+    ends = wall_blocks.bounded_against(walls.blocks)
+    pairs = [(a, f) for a in range(len(wn)) for f in range(len(fn)) if abs(float(wn[a] @ fn[f])) < ORTHOGONAL_TOL
+             and not any(np.allclose(wn[a], e, atol=1e-9) for e in ends[f])]
     if pairs:  # all in one evaluation (N, P), as in _tabulated
         ia, jf = (np.array(v) for v in zip(*pairs))
         lf = jnp.maximum(bg.face_distance[:, jf], 0.0)

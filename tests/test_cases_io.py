@@ -244,7 +244,7 @@ def test_a_particle_through_an_open_face_leaves_and_is_counted():
 
 def test_cases_lists_each_case_with_the_model_it_runs(capsys):
     """`jaxsph cases`: one aligned line per built-in case with its default model (coupled where the
-    case has a coupling interface, 1-D where its bed is a profile)."""
+    case has a coupling interface, else 2-D or 3-D by its dimensions, a profiled bed too)."""
     assert cli.main(["cases"]) == 0
     lines = capsys.readouterr().out.splitlines()
     names = jaxsph.builtin_cases()
@@ -256,7 +256,7 @@ def test_cases_lists_each_case_with_the_model_it_runs(capsys):
               for n in names}
     assert listed == expect
     assert listed["rajar-case1"] == "coupled" and listed["ritter"] == "2-D" and listed["dambreak-3d"] == "3-D"
-    assert listed["cadam-hump"] == "1-D"  # a profiled bed: the 1-D model
+    assert listed["cadam-hump"] == "2-D"  # a profiled bed: the SPH models take it
 
 
 def test_cli_runs_a_case_and_writes_a_result(tmp_path, capsys):

@@ -12,7 +12,7 @@ import jaxsph
 from jaxsph import cli, observations, references, validation
 
 
-MEASURED = ("lobovsky2014", "martin-moyce", "cadam-hump")
+MEASURED = ("lobovsky2014", "martin-moyce", "cadam-hump-1d")  # the hump in 2-D SPH: tests/test_bed.py
 
 
 @pytest.fixture(scope="module")
@@ -35,8 +35,8 @@ def test_the_report_is_complete(quick):
     assert set(rep.case.values.tolist()) == set(names)
     assert rep.attrs["level"] == "quick" and rep.attrs["jaxsph_version"] == jaxsph.__version__
     assert rep.attrs["paper_doi"] == jaxsph.provenance()["paper_doi"]
-    for c in (c for c in validation.CASES if c.case in MEASURED):  # at its quick size, its run time recorded
-        rows = rep.case.values == c.case
+    for c in (c for c in validation.CASES if c.name in MEASURED):  # at its quick size, its run time recorded
+        rows = rep.case.values == c.name
         assert np.all(rep.d_m.values[rows] == c.d_quick) and np.all(rep.wall_time_s.values[rows] > 0)
     md = (out / "validation.md").read_text()
     assert md.count("\n| ") == rep.sizes["row"] + 1  # a header and one line per score
@@ -112,7 +112,7 @@ def test_the_readme_shows_the_quick_validation_this_code_writes(quick):
     _, rep = quick
     version, rows = _readme_table()
     assert rows[:2] == validation.table(rep).splitlines()[:2]
-    assert {r.split("|")[1].strip() for r in rows[2:]} == {c.case for c in validation.CASES}
+    assert {r.split("|")[1].strip() for r in rows[2:]} == {c.name for c in validation.CASES}
     ours = validation.table(rep).splitlines()[2:]
     shown = [r for r in rows[2:] if r.split("|")[1].strip() in MEASURED]
     assert [r.split("|")[1:5] for r in shown] == [r.split("|")[1:5] for r in ours]  # case, d, quantity, location
