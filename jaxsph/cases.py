@@ -704,9 +704,6 @@ def _check_channel(case: Case) -> None:
         if case.fluid:
             raise CaseError("a channel case fills its water from [channel] (reservoir_depth, tailwater_depth); "
                             "remove the [[fluid]] blocks")
-        if xi is not None and not chan.planar:
-            raise CaseError("channel.bed: the coupled model takes a plane bed (channel.slope) so far (its exchange "
-                            "stacks layers on that plane); a profiled bed runs in the 2-D, 3-D and 1-D models")
         if dim == 3:
             with channel_errors():
                 if xi is None:

@@ -219,10 +219,11 @@ class Channel:
         if dim == 3 and self.per_unit_width:
             raise ChannelError("channel.width: the 3-D model needs the channel's width; without it the channel "
                                "runs per unit width in the 2-D and 1-D models")
-        if not self.planar and dim == 3 and not self.constant_width:
+        if not self.planar and dim == 3 and len({b for r in self.reaches() for b in r[2:]}) > 1:
             raise ChannelError("channel.bed with a width that changes (channel.width): in 3-D the bed's blocks and "
-                               "the width's would meet in corners the model does not count; give a constant width, "
-                               "or use the 2-D model (--model 2d) or the 1-D model (--model 1d)")
+                               "the width's would meet in corners the model does not count; give a constant width "
+                               "(in a coupled case: over its 3-D part), or use the 2-D model (--model 2d) or the "
+                               "1-D model (--model 1d)")
         planes = []
         zero = [0.0] * dim
         bed_n, bed_p = list(zero), list(zero)

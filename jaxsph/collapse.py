@@ -66,7 +66,9 @@ class Return:
 
     x: x_r.  width: b at x_r (constant downstream of it).  rows: n = round(b/d) node rows.
     layers: transit layers L and node layers.  columns: node columns C on either side.
-    slope: bed slope, bed_x0: x where the bed is at z = 0.  split: 2-D particles upstream
+    slope: bed slope, bed_x0: x where the bed is at z = 0; or bed_points: a profiled bed's
+    ((x, z), ...) (piecewise linear, level beyond; :mod:`jaxsph.channels`), which the layers
+    and nodes then stand on.  split: 2-D particles upstream
     of it belong to the upstream 2-D reach (width b_c), the others to this one (b).
     band2, band3: most particles of either set near x_r (compacted work arrays).
     """
@@ -88,6 +90,7 @@ class Return:
     side: int = 1  # +1: the 3-D set upstream of x (a return x_r); -1: downstream of it (x_c, two-way)
     two_way: bool = False  # 2-D water going back upstream of x_r is multiplied across the width (side +1)
     entry: int = 0  # most 2-D particles that go back into the 3-D reach in one step (two-way)
+    bed_points: tuple | None = None  # a profiled bed's ((x, z), ...); None: the plane of slope
 
     @property
     def spacing(self) -> float:
@@ -108,7 +111,13 @@ class Return:
         return (np.arange(self.rows) - 0.5 * (self.rows - 1)) * self.spacing
 
     def bed(self, x):
-        return -self.slope * (x - self.bed_x0)
+        """The bed's elevation (m) at ``x`` (numpy on the host, jax in a step)."""
+        if self.bed_points is None:
+            return -self.slope * (x - self.bed_x0)
+        xs, zs = (np.asarray(v, float) for v in zip(*self.bed_points))
+        if isinstance(x, (np.ndarray, float, int)):
+            return np.interp(x, xs, zs)
+        return jnp.interp(x, jnp.asarray(xs, x.dtype), jnp.asarray(zs, x.dtype))
 
     @property
     def node_xz2(self) -> np.ndarray:
@@ -139,7 +148,7 @@ class Return:
 
 def make_return(x: float, width: float, d: float, rho0: float, window: float, cutoff: float, max_depth: float,
                 slope: float, bed_x0: float, split: float, upstream_width: float, x_end: float, *,
-                side: int = 1, two_way: bool = False) -> Return:
+                side: int = 1, two_way: bool = False, bed_points: tuple | None = None) -> Return:
     """A return x_r (side +1) or the 3-D -> 2-D half of a two-way interface x_c (side -1)."""
     rows = max(1, int(round(width / d)))
     layers = int(math.ceil(max_depth / d)) + 2
@@ -149,7 +158,8 @@ def make_return(x: float, width: float, d: float, rho0: float, window: float, cu
                   rho0=float(rho0), slope=float(slope), bed_x0=float(bed_x0), split=float(split),
                   upstream_width=float(upstream_width),
                   band2=int(2 * span * (layers + 2)), band3=int(2 * span * (layers + 2) * rows), x_end=float(x_end),
-                  side=int(side), two_way=bool(two_way), entry=2 * layers)
+                  side=int(side), two_way=bool(two_way), entry=2 * layers,
+                  bed_points=None if bed_points is None else tuple((float(a), float(z)) for a, z in bed_points))
 
 
 @jax.tree_util.register_dataclass

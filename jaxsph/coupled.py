@@ -207,13 +207,14 @@ def _setup_coupled(case, params, initial_capacity3, check_memory=True):
     rho0 = case.physics["rho0"]
     if xr is not None:
         ret = collapse.make_return(xr, b_r, d, rho0, iface.window, cutoff, case.max_fluid_height, chan.slope,
-                                   chan.gate, xi + iface.window, b, chan.x_end, two_way=two_way)
+                                   chan.gate, xi + iface.window, b, chan.x_end, two_way=two_way,
+                                   bed_points=chan.bed_points)
         n_up = fill(chan.part(None, xi, margin2), 2).shape[0]
         # nodes, nurseries, the initial water and the 2-D particles the return can make
         cap2 = fill(chan, 2).shape[0] + (ret.columns + 2) * ret.layers + int(math.ceil(n_up * b / b_r))
     if two_way:
         back = collapse.make_return(xi, b, d, rho0, iface.window, cutoff, case.max_fluid_height, chan.slope,
-                                    chan.gate, xi, b, chan.x_end, side=-1)
+                                    chan.gate, xi, b, chan.x_end, side=-1, bed_points=chan.bed_points)
         # its nodes and nurseries, and the 2-D particles the initial 3-D water can make going
         # back upstream (a handed-over particle's slot is freed: its water comes back into it)
         cap2 = (cap2 or fill(part2, 2).shape[0]) + (back.columns + 2) * back.layers + int(

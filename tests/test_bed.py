@@ -70,18 +70,41 @@ def test_a_bed_that_cannot_be_used_is_refused_naming_its_field(change, match):
 
 
 def test_what_the_sph_models_cannot_do_with_a_profiled_bed_is_refused_naming_the_field():
-    """3-D needs the channel's width; the coupled model's exchange stacks its layers on a plane bed;
-    in 3-D a bed's blocks beside a width that changes would meet in corners nobody counts."""
+    """3-D needs the channel's width; in 3-D a bed's blocks beside a width that changes (over the
+    3-D part of a coupled case) would meet in corners nobody counts."""
     raw = jaxsph.load_case("cadam-hump").raw
     raw.pop("domain", None)
     with pytest.raises(cases.CaseError, match="channel.width: the 3-D model needs"):
         cases.case_from_dict({**raw, "dimensions": 3})
-    with pytest.raises(cases.CaseError, match="channel.bed: the coupled model takes a plane bed"):
-        cases.case_from_dict({**raw, "coupling": {"x_interface": 20.0}})
     with pytest.raises(cases.CaseError, match="channel.bed with a width that changes"):
         cases.case_from_dict({**raw, "dimensions": 3, "channel": {**raw["channel"],
-                                                                  "width": [[0.0, 1.0], [20.0, 1.0], [38.0, 0.5]]},
+                                                                  "width": [[0.0, 1.0], [20.0, 1.0], [20.0, 0.5], [38.0, 0.5]]},
                               "output": {**raw["output"], "gauges": {"G4": [19.5, 0.0]}}})
+
+
+def test_the_coupled_model_stands_its_sets_and_its_interface_layers_on_the_profile():
+    """A two-way coupled case over a hump (benchmarks/coupled_bed.py): the 3-D set's walls hold the
+    hump's blocks, the 2-D set's (upstream of x_c, where the bed is level) none; the interface's
+    layers and nodes stand on the profile (host and traced), and its 2-D ghost nodes' lowest layer
+    d/2 above the local bed."""
+    from jaxsph import coupled
+
+    raw = {"name": "hump-coupled", "dimensions": 3, "particles": {"d": 0.05},
+           "time": {"t_end": 0.1, "output_interval": 0.05},
+           "channel": {"width": [[0.0, 0.3], [4.0, 0.3]],
+                       "bed": [[0.0, 0.0], [1.4, 0.0], [2.3, 0.05], [2.6, 0.0], [4.0, 0.0]],
+                       "x_gate": 1.0, "reservoir_depth": 0.15, "downstream": "wall"},
+           "coupling": {"x_interface": 1.5, "direction": "two-way"}}
+    case = cases.case_from_dict(raw)
+    cs = coupled.setup_coupled(case)
+    assert len(cs.three.model.walls.blocks) == 2 and len(cs.two.model.walls.blocks) == 1  # the rise from 1.4 m
+    chan, back = case.channel_geometry, cs.back
+    x = np.array([1.2, 1.5, 1.9, 2.3, 3.0])
+    np.testing.assert_allclose(back.bed(x), chan.bed(x), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(jax.jit(back.bed)(jnp.asarray(x))), chan.bed(x), rtol=0, atol=1e-12)
+    xz = back.node_xz2
+    lowest = xz[np.isclose(xz[:, 1] - chan.bed(xz[:, 0]), 0.5 * back.d)]
+    assert lowest.shape[0] == back.columns
 
 
 def test_the_dam_break_over_the_hump_against_its_measured_hydrographs():
@@ -265,7 +288,7 @@ def test_the_dam_break_over_the_hump_in_the_2d_sph_model_at_coarse_d():
     1-D model, which misses it there on this window (its reflected bore: 19 %, measured beside),
     so the SPH model must also beat the 1-D model at G10. Measured: 5.3, 12.8, 8.0, 11.4 %; at
     d = 0.05 m over the 40 s record 5.2, 5.6, 4.1, 4.6 % (benchmarks/RESULTS.md). The mass of a
-    closed channel is conserved exactly (particles)."""
+    closed channel is conserved exactly (particles); the depth is read from the local bed."""
     case = jaxsph.load_case("cadam-hump").with_overrides(d=0.1, t_end=12.0)
     ds = jaxsph.run(case)
     ref = references.for_case(case)
@@ -276,3 +299,7 @@ def test_the_dam_break_over_the_hump_in_the_2d_sph_model_at_coarse_d():
     assert sph["G4"] < 0.10 and sph["G10"] < 0.15 and sph["G13"] < 0.15 and sph["G20"] < 0.15, sph
     assert sph["G10"] < rmse(sv.run(case, dx=0.05), "G10")
     assert float(ds.total_mass[-1]) == float(ds.total_mass[0])
+    # depths from the local bed: the surface elevation beside them stands on the apex at G13, 0.4 m up
+    wet = ds.gauge_depth.sel(gauge="G13").values > 0
+    np.testing.assert_allclose(ds.gauge_surface_elevation.sel(gauge="G13").values[wet],
+                               0.4 + ds.gauge_depth.sel(gauge="G13").values[wet], rtol=1e-6)
