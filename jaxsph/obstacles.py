@@ -292,8 +292,9 @@ def datum(points, obstacles, bed_z):
     top, so the depth there is measured from the top (the highest obstacle's, where
     several stand under a point); elsewhere from the bed at ``bed_z`` (M,)."""
     z = np.asarray(bed_z, float).reshape(-1).copy()
-    dims = len(obstacles[0].lower) - 1 if obstacles else 1
-    pts = np.asarray(points, float).reshape(len(z), dims)  # (0, D-1) where there are no gauges
+    pts = np.asarray(points, float)
+    dims = len(obstacles[0].lower) - 1 if obstacles else (pts.shape[-1] if pts.ndim == 2 else 1)
+    pts = pts.reshape(len(z), dims)  # (0, D-1) where there are no gauges
     labels = ["bed"] * len(z)
     for k, ob in enumerate(obstacles):
         over = np.all((pts > np.asarray(ob.lower[:-1])) & (pts < np.asarray(ob.upper[:-1])), -1)

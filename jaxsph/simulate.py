@@ -322,8 +322,9 @@ def make_dataset(setup_: Setup, times, records, snapshots, meta, user=()) -> xr.
                            io.cf_attrs("m", "cross-section position along the channel"))
     coords["y"] = ("y", np.asarray(setup_.section_y, float), io.cf_attrs("m", "distance across the channel from its axis",
                                                                   axis="Y"))
-    if model.walls.obstacles:  # the depth over an obstacle is measured from its top
-        coords.update(_datum_coords(setup_))
+    chan = setup_.case.channel_geometry
+    if model.walls.obstacles or (chan is not None and not chan.planar):
+        coords.update(_datum_coords(setup_))  # over an obstacle from its top, over a profiled bed from the local bed
     if dim == 3:
         coords["gauge_y"] = ("gauge", setup_.gauge_xy[:, 1] if len(setup_.gauge_names) else np.zeros(0),
                              io.cf_attrs("m", "gauge position across the channel"))

@@ -299,7 +299,9 @@ def test_the_dam_break_over_the_hump_in_the_2d_sph_model_at_coarse_d():
     assert sph["G4"] < 0.10 and sph["G10"] < 0.15 and sph["G13"] < 0.15 and sph["G20"] < 0.15, sph
     assert sph["G10"] < rmse(sv.run(case, dx=0.05), "G10")
     assert float(ds.total_mass[-1]) == float(ds.total_mass[0])
-    # depths from the local bed: the surface elevation beside them stands on the apex at G13, 0.4 m up
+    # depths from the local bed (the apex at G13 is 0.4 m up), the surface elevation beside them
+    np.testing.assert_allclose(ds.gauge_datum_z.sel(gauge=["G4", "G13"]).values, [0.0, 0.4])
+    assert list(ds.gauge_datum.sel(gauge=["G4", "G13"]).values) == ["bed", "bed"]
     wet = ds.gauge_depth.sel(gauge="G13").values > 0
     np.testing.assert_allclose(ds.gauge_surface_elevation.sel(gauge="G13").values[wet],
                                0.4 + ds.gauge_depth.sel(gauge="G13").values[wet], rtol=1e-6)
