@@ -120,12 +120,15 @@ def test_a_quick_fit_at_coarse_d_moves_bvis_towards_the_data():
     a second after the measured bracket's 1.69 s). The 1-D model's first guess on the same
     window lies below the start by far more than its search tolerance (measured 0.00014), and
     one Levenberg-Marquardt step of the SPH fit goes more than half the way down (measured
-    0.008 -> 0.0024, loss 5.76 -> 4.94; a second step 0.0027, 4.83: these 14 points do not
-    identify bvis, the job's 0-10 s window with its level at d = 0.015 m does)."""
+    0.008 -> 0.0023, loss 10.9 -> 8.8: these 14 points do not identify bvis, the job's 0-10 s
+    window with its level at d = 0.015 m does). One lattice realisation and a fixed sigma of 3 mm
+    (the digitised record gives none): the start's front is a second late, a
+    signal no realisation's noise hides, so one member shows the step's direction (the job's
+    ensemble and its noise model are tested in tests/test_calibration.py)."""
     from calibration import Problem, datasets, space_from_dict
     from calibration.estimators import EnsembleDifference
     from calibration.first_guess import oned_first_guess
-    from calibration.fit import EnsembleNoise, levenberg_marquardt
+    from calibration.fit import FixedNoise, levenberg_marquardt
     from calibration.observations import select
 
     case = jaxsph.load_case("bellos1992").with_overrides(d=0.03, t_end=4.0)
@@ -135,7 +138,7 @@ def test_a_quick_fit_at_coarse_d_moves_bvis_towards_the_data():
     pr = Problem(case, space_from_dict({"bvis": {"lower": 1e-5, "upper": 0.02, "start": start}}), obs, tau=0.25)
     fg = oned_first_guess(pr, lower=1e-5, upper=0.02, sigma_floor=0.003)
     assert fg.bvis < start / 4 and not fg.on_bound
-    res = levenberg_marquardt(pr, EnsembleDifference(members=2, rel_step=0.2), noise=EnsembleNoise(0.003),
+    res = levenberg_marquardt(pr, EnsembleDifference(members=1, rel_step=0.2), noise=FixedNoise(0.003),
                               max_iter=1, progress=False)
     first = res.history[0]
     assert first.theta[0] == pytest.approx(start) and res.loss < first.loss
