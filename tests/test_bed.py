@@ -249,8 +249,8 @@ def test_a_lake_at_rest_over_the_hump_stays_at_rest_and_level_in_the_sph_models(
     2-D at d = 0.01 m over 2 s, a level bed 0.032; 0.045 in 3-D at d = 0.02 m over 0.5 s, bound
     0.070) and the surface stays level within d/2, the lattice's depth reading (measured 0.19 d
     after 2 s in 2-D, level bed 0.12 d; 0.32 d in 3-D). The largest particle drift, 1.5 d in both,
-    is the level bed's (1.8 d in 2-D over 2 s): the lattice's own settling, not the bed's
-    (benchmarks/RESULTS.md). A lake 2.5 layers deep over the apex in 3-D rose there by 0.9 d."""
+    is the level bed's (1.8 d in 2-D over 2 s): the cubic lattice's own instability, not the bed's
+    (benchmarks/lattice_stability.py, benchmarks/RESULTS.md). A lake 2.5 layers deep over the apex in 3-D rose there by 0.9 d."""
     case = _small_hump_lake(dim, d, t_end, level)
     ds = jaxsph.run(case)
     assert ds.attrs["status"] == "complete"
