@@ -30,6 +30,6 @@ timeout 240 python3 benchmarks/bellos_diagnosis.py coupled:0.015 2d:0.0075 3d:0.
 sed -e 's/^d = \[0.03, 0.015\]/d = [0.015, 0.0075]/' -e 's/^members = 4/members = 8/' \
     examples/jobs/bellos1992.toml > "$OUT/bellos1992_fine.toml"
 printf '\n[parallel]\nworkers = 1   # one GPU: the members batched in one program\nbatch = 8\n' >> "$OUT/bellos1992_fine.toml"
-timeout 300 python3 -m jaxsph.cli calibrate "$OUT/bellos1992_fine.toml" --out "$OUT/bellos1992_fine_fit.nc" > "$OUT/fit.log" 2>&1
+timeout 300 python3 -m jaxsph.io.cli calibrate "$OUT/bellos1992_fine.toml" --out "$OUT/bellos1992_fine_fit.nc" > "$OUT/fit.log" 2>&1
 tail -3 "$OUT/diagnosis.log" "$OUT/fit.log"
 cat "$OUT/diagnosis/summary.md" 2>/dev/null

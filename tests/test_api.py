@@ -12,8 +12,32 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _trees(package):
-    for path in sorted((ROOT / package).glob("*.py")):
+    paths = sorted((ROOT / package).rglob("*.py"))
+    assert len(paths) > 3, f"{package}: no modules found"
+    for path in paths:
         yield path.relative_to(ROOT), ast.parse(path.read_text())
+
+
+def _module_name(path: Path) -> str:
+    """jaxsph/physics/walls.py -> jaxsph.physics.walls (a package's __init__.py: the package)."""
+    parts = list(path.with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imported_modules(path: Path, tree) -> set:
+    """The package's own modules ``path`` imports (relative imports resolved; ``from . import a``
+    names the module a where it is one, else the package)."""
+    own = {_module_name(p.relative_to(ROOT)) for p in (ROOT / path.parts[0]).rglob("*.py")}
+    here = _module_name(path).split(".")
+    package = here if path.name == "__init__.py" else here[:-1]
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.level:
+            base = ".".join(package[:len(package) - node.level + 1])
+            module = f"{base}.{node.module}" if node.module else base
+            for a in node.names:
+                found.add(f"{module}.{a.name}" if f"{module}.{a.name}" in own else module)
+    return found & own
 
 
 def test_every_public_name_resolves():
@@ -75,13 +99,8 @@ def test_no_module_uses_another_modules_private_names():
 
 def test_no_import_circles():
     """Module-level or inside a function, an import circle is a layer that knows its user."""
-    deps = {}
-    for path, tree in _trees("jaxsph"):
-        found = set()
-        for node in ast.walk(tree):
-            if isinstance(node, ast.ImportFrom) and node.level == 1:
-                found |= {node.module.split(".")[0]} if node.module else {a.name for a in node.names}
-        deps[path.stem] = found
+    deps = {_module_name(path): _imported_modules(path, tree) for path, tree in _trees("jaxsph")}
+    assert sum(map(len, deps.values())) > 100, "the package's own imports were not found"
 
     def reach(start):
         seen, todo = set(), [start]
@@ -141,7 +160,7 @@ def test_the_results_record_names_its_provenance_and_what_the_docs_cite():
     assert "/tmp/" not in text and not re.search(r"\bsessions?\b", text)
     headings = [ln.lstrip("#").strip() for ln in text.splitlines() if ln.startswith("#")]
     cited = set()
-    for path in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "jaxsph").glob("*.py")),
+    for path in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "jaxsph").rglob("*.py")),
                  *sorted((ROOT / "calibration").glob("*.py"))]:
         cited |= set(re.findall(r'RESULTS\.md, "([^"]+)"', path.read_text()))
     assert cited, "the docs cite sections by name"
@@ -172,3 +191,30 @@ def test_the_coefficients_are_defined_once():
     assert parameters.CALIBRATABLE == coefficients.CALIBRATABLE == ("avis", "bvis", "h_over_d")
     run = next(a for a in cli._parser()._actions if a.dest == "command").choices["run"]
     assert set(coefficients.CALIBRATABLE) <= {a.dest for a in run._actions}
+
+
+def test_the_layers_are_folders_and_a_module_answers_by_its_own_name():
+    """README's layers are jaxsph's folders, every module in one of them; ``jaxsph.walls`` (attribute,
+    ``import`` and ``from ... import``) is the very module ``jaxsph.physics.walls``."""
+    import importlib
+
+    on_disk = {p.parent.name: set() for p in (ROOT / "jaxsph").glob("*/__init__.py")}
+    for p in (ROOT / "jaxsph").glob("*/*.py"):
+        if p.name != "__init__.py":
+            on_disk[p.parent.name].add(p.stem)
+    assert on_disk == {layer: set(modules) for layer, modules in jaxsph.LAYERS.items()}
+    assert sorted(p.name for p in (ROOT / "jaxsph").glob("*.py")) == ["__init__.py", "_version.py"]
+    readme = (ROOT / "README.md").read_text()
+    for layer in jaxsph.LAYERS:
+        assert f"`jaxsph/{layer}/`" in readme, layer
+    for name, where in jaxsph.SHORTCUTS.items():
+        module = importlib.import_module(f"jaxsph.{where}")
+        assert getattr(jaxsph, name) is module
+        assert importlib.import_module(f"jaxsph.{name}") is module
+        assert module.__spec__.name == f"jaxsph.{where}"  # the shortcut does not rename it
+    from jaxsph.walls import Walls
+    from jaxsph.physics.walls import Walls as walls_from_its_layer
+    assert Walls is walls_from_its_layer
+    assert jaxsph.io.write_netcdf is jaxsph.write_netcdf is jaxsph.io.files.write_netcdf
+    with pytest.raises(AttributeError):
+        jaxsph.io._no_such_name

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 import jaxsph
-from jaxsph import cases, cli, io, observations
+from jaxsph import cases, cli, observations
+from jaxsph.io import files as io
 
 
 def _base():

@@ -12,7 +12,8 @@ import xarray as xr
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import jaxsph
-from jaxsph import cli, io
+from jaxsph import cli
+from jaxsph.io import files as io
 
 RUN = ["--t-end", "0.2", "--d", "0.02", "--quiet"]  # the restart tests' hydrostatic run (compiled once)
 

@@ -173,7 +173,7 @@ def test_sigterm_ends_jaxsph_run_within_a_chunk_whatever_its_output_interval(tmp
     out.unlink()
     # at start-up: the signal as the command begins (set-up, compilation)
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "jaxsph.cli", *args[:-1]], stderr=subprocess.PIPE, text=True,
+    proc = subprocess.Popen([sys.executable, "-m", "jaxsph.io.cli", *args[:-1]], stderr=subprocess.PIPE, text=True,
                             env=env)
     time.sleep(1.0)
     proc.send_signal(signal.SIGTERM)
