@@ -8,8 +8,8 @@ particles within reach of a block against for every particle near a wall, interl
 "step-pool": water at rest, 0.06 m deep, in a channel widening from 0.1 to 0.3 m at x = 0.2 m
 with a 1 m long wide reach (most of the water away from the steps, as below an expansion
 late in a dam break); otherwise a built-in case or a TOML file, run in 3-D.
-The same case and particles, two compiled steps: the model as set up (``block_capacity``
-from :func:`jaxsph.wall_blocks.capacity`) and the same with ``block_capacity = None``. Each
+The same case and particles, two compiled steps: the model as set up (the blocks' ``capacity``
+from :func:`jaxsph.wall_blocks.capacity`) and the same with ``capacity = None``. Each
 round runs one chunk of each (compacted, full, compacted, full, ...) from the same state
 (the full run's), so that every round compares the same phase of the flow; re-allocations
 and near-wall buffer growth happen outside the timed chunks (``obstacle_cost.Runner``).
@@ -91,6 +91,7 @@ def main():
     if args.one:
         return coupled_run(args.case, args.d, args.t_end, args.full)
     import jaxsph
+    from jaxsph import wall_blocks
     from obstacle_cost import Runner
 
     print(f"machine: {platform.node()} ({os.cpu_count()} cores), load {os.getloadavg()}; jaxsph {jaxsph.__version__}")
@@ -99,12 +100,14 @@ def main():
     case = load(args.case, args.d)
     compact = Runner(case, args.chunk)
     full = copy.copy(compact)  # the same set-up and neighbour builder; its own model and step
-    full.model = dataclasses.replace(full.model, block_capacity=None)
+    unsized = tuple(dataclasses.replace(s, capacity=None) for s in full.model.walls.solids)
+    full.model = dataclasses.replace(full.model, walls=full.model.walls._replace(solids=unsized))
     full._compile()
     full._advance()  # its compilation, outside the timing (the result is not kept)
     n = int(np.sum(np.asarray(full.s.initial.active)))
-    print(f"{args.case}, 3-D, d = {args.d} m: {n} particles, {len(full.model.walls.blocks)} blocks, block buffer "
-          f"{compact.model.block_capacity} slots, dt = {full.s.dt:.3g} s, chunks of {args.chunk} steps")
+    blocks = compact.model.walls.members(wall_blocks.Blocks)
+    print(f"{args.case}, 3-D, d = {args.d} m: {n} particles, {len(blocks.blocks)} blocks, block buffer "
+          f"{blocks.capacity} slots, dt = {full.s.dt:.3g} s, chunks of {args.chunk} steps")
     print("| round | steps | blocks within reach (ms/step) | blocks for all near walls (ms/step) | ratio |\n|---|---|---|---|---|")
     ratios = []
     for r in range(args.rounds):

@@ -6,7 +6,9 @@ another, and compare every variable of their results exactly.
 
 The set: Ritter 2-D with snapshots; Lobovsky at d = 20 mm with capacity_multiplier = 1 (its
 neighbour buffer re-allocates); straight-coupled (a 3-D buffer resize); straight-chain (the
-return interface); the 1-D model of Ritter; hydrostatic 3-D.
+return interface); the 1-D model of Ritter; hydrostatic 3-D; and the solids: the hump's
+profiled bed (2-D, its blocks), the expansion's width step (coupled, 3-D blocks), the
+obstacle in a 3-D dam break, the tapered 3-D flume.
 """
 from __future__ import annotations
 
@@ -36,6 +38,10 @@ def run(out: str) -> None:
         "chain": lambda: coupled.run_coupled(case("straight-chain", t_end=0.3)),
         "oned": lambda: saint_venant.run(case("ritter", t_end=0.3)),
         "hydro3d": lambda: simulate.run(case("hydrostatic-3d", t_end=0.05)),
+        "hump": lambda: simulate.run(case("cadam-hump", d=0.1, t_end=1.0), snapshots=True),
+        "expansion": lambda: coupled.run_coupled(case("expansion-coupled", t_end=0.3)),
+        "obstacle3d": lambda: simulate.run(case("dambreak-obstacle-3d", t_end=0.2)),
+        "taper3d": lambda: simulate.run(case("flume-converging-diverging-3d", t_end=0.2)),
     }
     for name, job in jobs.items():
         ds = job()
@@ -52,7 +58,7 @@ def compare(a: str, b: str) -> None:
     for f in sorted(glob.glob(os.path.join(a, "*.nc"))):
         x, y = xr.open_dataset(f), xr.open_dataset(os.path.join(b, os.path.basename(f)))
         diff = []
-        for v in x.data_vars:
+        for v in [*x.data_vars, *x.coords]:
             if v not in y or x[v].shape != y[v].shape:
                 diff.append((v, "missing or reshaped"))
             elif x[v].dtype.kind in "fiub" and not np.array_equal(x[v].values, y[v].values, equal_nan=True):

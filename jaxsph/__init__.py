@@ -23,7 +23,7 @@ from ._version import __version__
 #: The package's layers, from the equations up (README.md, "Layout"): each a folder of modules.
 LAYERS = {
     "physics": ("kernels", "eos", "plane_integrals", "walls", "wall_blocks", "obstacles", "friction", "width",
-                "forces", "integrator", "depth", "smallmat", "coefficients", "analytic"),
+                "solids", "forces", "integrator", "depth", "smallmat", "coefficients", "analytic"),
     "particles": ("state", "lattice", "neighbors"),
     "models": ("setups", "stepping", "faults", "outflow", "simulate", "batch", "collective", "observables",
                "coupling", "collapse", "coupled", "saint_venant"),

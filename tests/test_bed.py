@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import jaxsph
-from jaxsph import cases, references, saint_venant as sv, walls
+from jaxsph import cases, references, saint_venant as sv, wall_blocks, walls
 
 HUMP = [[0.0, 0.0], [25.5, 0.0], [28.5, 0.4], [31.5, 0.0], [38.0, 0.0]]
 
@@ -97,7 +97,8 @@ def test_the_coupled_model_stands_its_sets_and_its_interface_layers_on_the_profi
            "coupling": {"x_interface": 1.5, "direction": "two-way"}}
     case = cases.case_from_dict(raw)
     cs = coupled.setup_coupled(case)
-    assert len(cs.three.model.walls.blocks) == 2 and len(cs.two.model.walls.blocks) == 1  # the rise from 1.4 m
+    blocks = lambda s: s.model.walls.members(wall_blocks.Blocks).blocks
+    assert len(blocks(cs.three)) == 2 and len(blocks(cs.two)) == 1  # the rise from 1.4 m
     chan, back = case.channel_geometry, cs.back
     x = np.array([1.2, 1.5, 1.9, 2.3, 3.0])
     np.testing.assert_allclose(back.bed(x), chan.bed(x), rtol=0, atol=1e-12)
@@ -162,7 +163,7 @@ def _bed_walls(dim, bed=HUMP, width=None, **channel):
     chan = Channel(width=((bed[0][0], b), (bed[-1][0], b)), bed_points=tuple(map(tuple, bed)),
                    per_unit_width=width is None, **channel)
     planes = [walls.plane_wall(p, n) for _, p, n in chan.walls(dim)]
-    return walls.make_walls(planes, dim, jnp.float64, blocks=chan.bed_blocks(dim))
+    return walls.make_walls(planes, dim, jnp.float64, (wall_blocks.Blocks(tuple(chan.bed_blocks(dim))),))
 
 
 
@@ -178,16 +179,17 @@ def test_the_bed_s_blocks_cut_off_the_kernel_volume_below_the_profile(dim):
 
     h = 0.065  # d = 0.05 m at h/d = 1.3
     w = _bed_walls(dim) if dim == 2 else _bed_walls(3, width=1.0)
-    assert len(w.blocks) == 2 and all(not b.faces()[1:] for b in w.blocks)  # side faces only: the bed runs on
+    blocks = w.members(wall_blocks.Blocks).blocks
+    assert len(blocks) == 2 and all(not b.faces()[1:] for b in blocks)  # side faces only: the bed runs on
     pts2 = np.array([[20.0, 0.05], [25.5, 0.04], [25.45, 0.03], [27.0, 0.28], [27.0, 0.21], [28.5, 0.43],
                      [28.6, 0.41], [28.45, 0.45], [30.0, 0.24], [31.5, 0.03], [31.6, 0.06]])
     pts = pts2 if dim == 2 else np.insert(pts2, 1, 0.1, axis=1)  # 3-D: off the axis, far from the side walls
     terms = jax.jit(lambda x: (lambda g: (g.volume, g.extra_gradient))(
-        wall_blocks.block_geometry(x, w.blocks, h, dim)))
+        wall_blocks.block_geometry(x, blocks, h, dim)))
     vol, grad = terms(jnp.asarray(pts))
     cap = np.asarray(wall_integrals(jnp.asarray(pts[:, -1]), h, dim).volume)  # the cap z = 0
     np.testing.assert_allclose(np.asarray(vol) + cap, _kernel_volume_below(HUMP, pts, h, dim), rtol=0, atol=2e-5)
-    g = jax.jit(jax.grad(lambda x: jnp.sum(wall_blocks.block_geometry(x, w.blocks, h, dim).volume)))(jnp.asarray(pts))
+    g = jax.jit(jax.grad(lambda x: jnp.sum(wall_blocks.block_geometry(x, blocks, h, dim).volume)))(jnp.asarray(pts))
     np.testing.assert_allclose(np.asarray(grad), -np.asarray(g), rtol=1e-6, atol=1e-6 / h)
     assert np.abs(np.asarray(g)[4]).max() > 0.5 / h  # the face pushes a particle 0.15 h above it
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import jaxsph
-from jaxsph import cases, simulate
+from jaxsph import cases, simulate, wall_blocks
 from jaxsph.cases import CaseError
 
 
@@ -180,7 +180,7 @@ def test_3d_pool_across_a_sudden_expansion_stays_at_rest_and_level():
     case = cases.case_from_dict(raw)
     d, H = case.d, 0.1
     s = simulate.setup(case)
-    assert len(s.model.walls.blocks) == 2
+    assert len(s.model.walls.members(wall_blocks.Blocks).blocks) == 2
     ds = simulate.run(case, setup_=s, progress=False)  # a particle inside a block would stop it
     v_rms = np.sqrt(2.0 * ds.kinetic_energy.values.max() / float(ds.total_mass[0]))
     assert v_rms < 0.05 * np.sqrt(9.81 * H)
@@ -250,7 +250,7 @@ def test_a_lake_at_rest_in_a_tapered_3d_channel_stays_at_rest_and_level():
            "output": {"gauges": {"wide": [0.03, 0.0], "taper": [0.1, 0.0], "narrow": [0.17, 0.0]}}}
     case = cases.case_from_dict(raw)
     s = jaxsph.setup(case)
-    assert sum(abs(b.face[0][0]) > 0.1 for b in s.model.walls.blocks) == 2  # the oblique faces
+    assert sum(abs(b.face[0][0]) > 0.1 for b in s.model.walls.members(wall_blocks.Blocks).blocks) == 2  # the oblique faces
     ds, state = jaxsph.run(case, setup_=s, return_state=True, snapshots=True)
     mass = float(ds.total_mass[0])
     assert np.sqrt(2.0 * float(ds.kinetic_energy.max()) / mass) < 0.05 * math.sqrt(9.81 * H)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import jaxsph
-from jaxsph import cases, depth, simulate
+from jaxsph import cases, depth, simulate, wall_blocks
 
 # A resting lattice's kernel sum ripples in the interior by < 0.4 % of a layer in the
 # x-y plane (2-D kernel) and 0.35 % on the x line at h/d in [1, 2]: 0.04 d at H/d = 10.
@@ -50,7 +50,7 @@ def test_resting_water_reads_its_depth_beside_a_sudden_expansion_3d():
            "channel": {"width": [[-0.3, 0.1], [0.2, 0.1], [0.2, 0.3], [0.6, 0.3]], "x_gate": 0.0,
                        "reservoir_depth": 0.1, "tailwater_depth": 0.1}}
     s = simulate.setup(cases.case_from_dict(raw))
-    assert len(s.model.walls.blocks) == 2
+    assert len(s.model.walls.members(wall_blocks.Blocks).blocks) == 2
     H, d = 0.1, s.case.d
     x, y = np.linspace(-0.3, 0.6, 91), np.linspace(-0.15, 0.15, 31)
     pts = np.stack(np.meshgrid(x, y, indexing="ij"), -1).reshape(-1, 2)

@@ -83,7 +83,7 @@ def test_box_volume_along_a_face_is_the_plane_wall_and_far_away_zero():
 def _walls_with_box(dim, dtype=jnp.float64):
     box = obstacles.Obstacle(*(((0.4, 0.0), (0.6, 0.1)) if dim == 2 else ((0.4, -0.1, 0.0), (0.6, 0.1, 0.1))))
     planes = [walls.plane_wall([0.0] * dim, [0.0] * (dim - 1) + [1.0])]
-    return walls.make_walls(planes, dim, dtype, obstacles=(box,)), box
+    return walls.make_walls(planes, dim, dtype, (obstacles.Obstacles((box,)),)), box
 
 
 def test_near_wall_compaction_with_obstacles_equals_full_evaluation():
@@ -111,7 +111,8 @@ def test_near_wall_compaction_with_obstacles_equals_full_evaluation():
     weighted = lambda g: np.asarray(g.faces[2]) * np.asarray(g.faces[3].volume)
     # both buffers; the obstacles' too small (falls back)
     for cap, ob_cap in ((near + 5, near_box + 3), (near + 5, near_box - 1)):
-        got = jax.jit(lambda x: walls.wall_geometry(x, ws, h, dim, cap, obstacle_capacity=ob_cap))(x)
+        sized = ws._replace(solids=(obstacles.Obstacles((box,), capacity=ob_cap),))
+        got = jax.jit(lambda x: walls.wall_geometry(x, sized, h, dim, cap))(x)
         np.testing.assert_allclose(got.corner_gradient, full.corner_gradient, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(weighted(got), weighted(full), rtol=1e-12, atol=1e-12)
     assert np.abs(np.asarray(full.corner_gradient)).max() > 1.0  # the box's push is in it
@@ -196,7 +197,7 @@ def test_water_at_rest_around_an_obstacle_stays_at_rest_2d():
     disp = np.linalg.norm(ds.particle_position.values[-1] - ds.particle_position.values[0], axis=-1)
     assert np.median(disp) < 0.5 * d and disp.max() < 2.0 * d
     assert layer_mean_pressure_error(ds, case, n_last=5) < 0.03
-    assert not bool(obstacles.inside_any(state.position, s.model.walls.obstacles).any())
+    assert not bool(obstacles.inside_any(state.position, s.model.walls.members(obstacles.Obstacles).obstacles).any())
     assert float(ds.total_mass[-1]) == mass
     np.testing.assert_allclose(ds.gauge_depth.values[-1], [H, H - 0.05], atol=0.5 * d)
     assert list(ds.gauge_datum.values) == ["bed", "top of obstacle step"]
@@ -270,10 +271,10 @@ def test_an_obstacle_in_a_channel_starts_dry_and_is_refused_outside_its_width(di
     case = jaxsph.case_from_dict(raw)
     s = jaxsph.setup(case)
     x = s.initial.position[np.asarray(s.initial.active)]
-    assert not bool(obstacles.inside_any(x, s.model.walls.obstacles).any())
+    assert not bool(obstacles.inside_any(x, s.model.walls.members(obstacles.Obstacles).obstacles).any())
     over = np.asarray((x[:, 0] > -0.4) & (x[:, 0] < -0.3))
     assert int(over.sum()) > 0 and float(np.min(np.asarray(x[over, -1]))) == pytest.approx(0.06 + 0.5 * d)
-    assert s.model.walls.obstacles[0].name == "sill"
+    assert s.model.walls.members(obstacles.Obstacles).obstacles[0].name == "sill"
     if dim == 3:
         wide = dict(raw, obstacles=[dict(sill, y=[-0.06, 0.05])])
         with pytest.raises(jaxsph.CaseError, match=r"obstacles\[0\] \('sill'\)\.y .* outside the channel"):

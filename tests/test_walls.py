@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsph import kernels, plane_integrals, walls
+from jaxsph import kernels, plane_integrals, wall_blocks, walls
 
 
 def _brute(dim, lam, n=241):
@@ -234,7 +234,8 @@ def test_a_tapered_channels_wall_gradient_is_the_gradient_of_the_volume_it_count
     from jaxsph.channels import Channel
 
     chan = Channel(width=((0.0, 0.16), (0.06, 0.16), (0.14, 0.10), (0.2, 0.10)))
-    ws = walls.make_walls([walls.plane_wall(p, n) for _, p, n in chan.walls(3)], 3, jnp.float64, chan.blocks())
+    planes = [walls.plane_wall(p, n) for _, p, n in chan.walls(3)]
+    ws = walls.make_walls(planes, 3, jnp.float64, (wall_blocks.Blocks(tuple(chan.blocks())),))
     h = 0.013
     x = np.concatenate([np.linspace(0.035, 0.09, 12), [0.12, 0.135, 0.145, 0.16]])
     y = np.asarray(chan.width_at(x)) / 2 - 0.006  # 0.006 m from the side wall (in y)
@@ -245,7 +246,7 @@ def test_a_tapered_channels_wall_gradient_is_the_gradient_of_the_volume_it_count
 
     def counted(r):
         l = walls.wall_distances(r, ws)
-        bg = wall_blocks.block_geometry(r, ws.blocks, h, 3)
+        bg = wall_blocks.block_geometry(r, ws.members(wall_blocks.Blocks).blocks, h, 3)
         total = sum(plane_integrals.corner_volume(l[:, a], l[:, b], h, 3) for a, b in corners)
         total = total - bg.volume
         for a in range(len(wn)):
@@ -257,7 +258,8 @@ def test_a_tapered_channels_wall_gradient_is_the_gradient_of_the_volume_it_count
 
     want = np.asarray(jax.jit(jax.grad(counted))(pts))
     got = np.asarray(jax.jit(lambda r: walls.wall_geometry(r, ws, h, 3).corner_gradient)(pts))
-    w = np.asarray(jax.jit(lambda r: wall_blocks.block_geometry(r, ws.blocks, h, 3).face_weight)(pts))
+    blocks = ws.members(wall_blocks.Blocks).blocks
+    w = np.asarray(jax.jit(lambda r: wall_blocks.block_geometry(r, blocks, h, 3).face_weight)(pts))
     assert ((w > 0.05) & (w < 0.95)).any()  # omega changes among these points
     # the tables' Hermite interpolation is differentiated exactly either way: round-off
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 / h)
@@ -271,7 +273,7 @@ def test_near_wall_compaction_with_blocks_equals_full_evaluation():
 
     chan = Channel(width=((-1.0, 0.2), (0.0, 0.2), (0.0, 0.6), (1.0, 0.6)))
     planes = [walls.plane_wall(p, n) for _, p, n in chan.walls(3)]
-    ws = walls.make_walls(planes, 3, jnp.float64, chan.blocks())
+    ws = walls.make_walls(planes, 3, jnp.float64, (wall_blocks.Blocks(tuple(chan.blocks())),))
     rng = np.random.default_rng(3)
     n = 400
     x = np.stack([rng.uniform(-0.9, 0.9, n), rng.uniform(-0.09, 0.09, n), rng.uniform(0.005, 0.3, n)], -1)
@@ -296,7 +298,7 @@ def test_near_wall_compaction_with_blocks_equals_full_evaluation():
 
 def test_the_blocks_terms_of_the_particles_within_their_reach_alone_equal_the_full_evaluation():
     """A stepped channel's blocks evaluated only for the particles within reach of a block
-    (wall_blocks.within_reach, compacted into block_capacity slots): the same wall geometry
+    (wall_blocks.within_reach, compacted into the Blocks' capacity slots): the same wall geometry
     as evaluating them for every particle, with or without the near-wall buffer around it;
     a block buffer too small falls back to the full evaluation (the same values). The
     particles beyond reach (most of them here) have no block term at all in the full
@@ -305,20 +307,22 @@ def test_the_blocks_terms_of_the_particles_within_their_reach_alone_equal_the_fu
     from jaxsph.channels import Channel
 
     chan = Channel(width=((-1.0, 0.2), (0.0, 0.2), (0.0, 0.6), (0.5, 0.6), (0.7, 0.4), (1.0, 0.4)))
-    ws = walls.make_walls([walls.plane_wall(p, n) for _, p, n in chan.walls(3)], 3, jnp.float64, chan.blocks())
+    planes = [walls.plane_wall(p, n) for _, p, n in chan.walls(3)]
+    ws = walls.make_walls(planes, 3, jnp.float64, (wall_blocks.Blocks(tuple(chan.blocks())),))
     rng = np.random.default_rng(5)
     n = 600
     x = rng.uniform(-0.95, 0.95, n)
     y = rng.uniform(-0.5, 0.5, n) * (np.asarray(chan.width_at(x)) - 0.01)
     pts = jnp.asarray(np.stack([x, y, rng.uniform(0.005, 0.1, n)], -1))
     h = 0.03
-    reach = np.asarray(wall_blocks.within_reach(pts, ws.blocks, h))
+    reach = np.asarray(wall_blocks.within_reach(pts, ws.members(wall_blocks.Blocks).blocks, h))
     assert 0 < reach.sum() < n // 2
     full = jax.jit(lambda p: walls.wall_geometry(p, ws, h, 3))(pts)
     assert np.all(np.asarray(full.faces[2])[~reach] == 0.0)  # no block weight beyond reach
     near = int(walls.near_wall_count(pts, ws, h))
     for cap, blocks_cap in ((near + 10, int(reach.sum()) + 5), (None, 3)):
-        got = jax.jit(lambda p: walls.wall_geometry(p, ws, h, 3, cap, block_capacity=blocks_cap))(pts)
+        sized = ws._replace(solids=(wall_blocks.Blocks(ws.solids[0].blocks, capacity=blocks_cap),))
+        got = jax.jit(lambda p: walls.wall_geometry(p, sized, h, 3, cap))(pts)
         np.testing.assert_allclose(got.corner_gradient, full.corner_gradient, rtol=1e-12, atol=1e-12)
         for a, b in zip(got.integrals, full.integrals):
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
@@ -331,8 +335,9 @@ def test_the_blocks_terms_of_the_particles_within_their_reach_alone_equal_the_fu
     lat = np.stack(np.meshgrid(np.arange(-0.995, 1.0, d), np.arange(-0.295, 0.3, d),
                                np.arange(0.005, 0.1, d), indexing="ij"), -1).reshape(-1, 3)
     lat = lat[np.abs(lat[:, 1]) < np.asarray(chan.width_at(lat[:, 0])) / 2]
-    cap = wall_blocks.capacity(ws.blocks, d, 1.3 * d, (-1.0, -0.3, 0.0), (1.0, 0.3, 0.1))
-    within = int(np.sum(np.asarray(wall_blocks.within_reach(jnp.asarray(lat), ws.blocks, 1.3 * d))))
+    cap = wall_blocks.capacity(ws.members(wall_blocks.Blocks).blocks, d, 1.3 * d, (-1.0, -0.3, 0.0), (1.0, 0.3, 0.1))
+    blocks = ws.members(wall_blocks.Blocks).blocks
+    within = int(np.sum(np.asarray(wall_blocks.within_reach(jnp.asarray(lat), blocks, 1.3 * d))))
     assert within <= cap < lat.shape[0] // 2, (within, cap, lat.shape[0])
 
 

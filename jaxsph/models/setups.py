@@ -14,7 +14,7 @@ from ..loop import driver
 from ..physics import eos, forces, integrator, kernels
 from ..particles import lattice, neighbors as nb_mod
 from ..loop import memory, precision
-from ..physics import obstacles as obstacles_mod, wall_blocks, walls as walls_mod, width as width_mod
+from ..physics import solids as solids_mod, walls as walls_mod, width as width_mod
 from ..physics.coefficients import COEFFICIENTS
 from ..particles.state import ParticleState, Params, check_params
 
@@ -70,15 +70,6 @@ def _domain_walls(case, dim, chan=None):
     return planes
 
 
-def case_obstacles(case) -> tuple:
-    """The case's [[obstacles]] as static :class:`jaxsph.obstacles.Obstacle`'s."""
-    axes = ["x", "y", "z"] if case.dimensions == 3 else ["x", "z"]
-    return tuple(obstacles_mod.Obstacle(lower=tuple(float(ob[a][0]) for a in axes),
-                                        upper=tuple(float(ob[a][1]) for a in axes),
-                                        friction=1.0 if ob["friction"] else 0.0, name=ob["name"])
-                 for ob in case.obstacles)
-
-
 DT_TOLERANCE = 1.0001  # a time step this much above the stability bound is accepted as within it
 
 
@@ -122,9 +113,7 @@ def _setup(case, params, *, h_over_d_max, builder_factory, dt, channel, capacity
         warnings.warn(case.side_walls_note, UserWarning, stacklevel=3)
     with cases_mod.channel_errors():
         planes = _domain_walls(case, dim, chan)  # refuses what the model cannot do, with the reason
-        width_blocks = tuple(chan.blocks()) if chan is not None and dim == 3 else ()
-        bed_blocks = tuple(chan.bed_blocks(dim)) if chan is not None else ()
-        walls = walls_mod.make_walls(planes, dim, dtype, width_blocks + bed_blocks, case_obstacles(case))
+        walls = walls_mod.make_walls(planes, dim, dtype, solids_mod.from_case(case, chan, dim))
     if check_memory and not memory.env_skips_check():  # before the lattice is built
         n0 = memory.particles_of(case, dim, channel=chan)
         memory.check(memory.estimate(case, dim=dim, particles=max(n0, capacity or 0), h_over_d=hd_max))
@@ -157,9 +146,11 @@ def _setup(case, params, *, h_over_d_max, builder_factory, dt, channel, capacity
         if dim == 3 and np.any(chan.tapered(pos[:, 0])):
             # a tapered reach's particles stand dy apart across the width (Channel.across)
             share = np.array([chan.across(x, d)[1] / d for x in pos[:, 0]])
-        if walls.obstacles:  # a channel's fill is level: the lattice inside an obstacle is solid
-            keep = ~np.asarray(obstacles_mod.inside_any(jnp.asarray(pos), walls.obstacles))
-            pos, rho, share = pos[keep], rho[keep], share[keep]
+        if walls.solids:  # a channel's fill is level: the lattice inside a solid (an obstacle) is solid
+            inside = np.zeros(pos.shape[0], bool)
+            for solids in walls.solids:
+                inside |= np.asarray(solids.inside(jnp.asarray(pos)))
+            pos, rho, share = pos[~inside], rho[~inside], share[~inside]
         pos = lattice.jittered(pos, d, case.particles["jitter"], case.particles["seed"])
         vel = np.zeros_like(pos)
     else:
@@ -186,14 +177,13 @@ def _setup(case, params, *, h_over_d_max, builder_factory, dt, channel, capacity
         mass = np.concatenate([mass, np.zeros(capacity - n)])
         active = np.concatenate([active, np.zeros(capacity - n, bool)])
         n = capacity
+    # each set of solids evaluates its terms in a buffer sized for the particles within its reach
+    walls = walls._replace(solids=tuple(s.sized(d=d, h_max=hd_max * d, lower=domain.lower, upper=domain.upper,
+                                                height=BLOCK_REACH_HEIGHT * case.max_fluid_height)
+                                        for s in walls.solids))
     model = forces.Model(dim=dim, d=d, rho0=ph["rho0"], gamma=ph["gamma"], c_s=c_s, gravity=gravity,
                          body_force=body, walls=walls, side_walls=case.side_walls, section=section,
                          h_over_d_max=hd_max, wall_capacity=wall_capacity(pos, walls, hd_max * d),
-                         obstacle_capacity=obstacles_mod.capacity(walls.obstacles, d, hd_max * d, dim)
-                         if walls.obstacles else None,
-                         block_capacity=wall_blocks.capacity(walls.blocks, d, hd_max * d, domain.lower, domain.upper,
-                                                             BLOCK_REACH_HEIGHT * case.max_fluid_height)
-                         if walls.blocks else None,
                          outflow_x=None if chan is None else chan.outflow_x)
     mult = case.neighbors["capacity_multiplier"]
     if case.neighbors["builder"] == "jax-md":

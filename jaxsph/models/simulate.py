@@ -25,7 +25,6 @@ import xarray as xr
 from ..io import cases as cases_mod
 from ..loop import compiler, precision
 from ..particles import neighbors as nb_mod
-from ..physics import obstacles as obstacles_mod
 from ..physics import depth as depth_mod, walls as walls_mod, width as width_mod
 from ..loop import driver
 from ..io import files as io
@@ -290,15 +289,17 @@ def run(case: cases_mod.Case | str, params: Params | None = None, *, progress: b
 
 def _datum_coords(setup_: Setup) -> dict:
     """Coordinates saying what the depth profile (on the axis) and the gauges measure from:
-    the bed, or the top of an obstacle under the point (:func:`jaxsph.obstacles.datum`)."""
+    the bed, or the top of a solid under the point (an obstacle's: :meth:`jaxsph.physics.solids.Solids.datum`)."""
     case, dim = setup_.case, setup_.model.dim
     chan = case.channel_geometry
     bed = (lambda x: np.asarray(chan.bed(x), float)) if chan is not None else \
         (lambda x: np.full(np.shape(x), case.domain["z"][0], float))
     profile = setup_.profile_x[:, None] if dim == 2 else np.stack([setup_.profile_x, 0 * setup_.profile_x], -1)
-    obs = setup_.model.walls.obstacles
-    zp, lp = obstacles_mod.datum(profile, obs, bed(setup_.profile_x))
-    zg, lg = obstacles_mod.datum(setup_.gauge_xy, obs, bed(setup_.gauge_xy[:, 0]))
+    zp, zg = bed(setup_.profile_x), bed(setup_.gauge_xy[:, 0])
+    lp, lg = ["bed"] * len(zp), ["bed"] * len(zg)
+    for solids in setup_.model.walls.solids:
+        zp, lp = solids.datum(profile, zp, lp)
+        zg, lg = solids.datum(setup_.gauge_xy, zg, lg)
     what = "elevation the depth is measured from: the top of an obstacle under the point, else the bed"
     return {"datum_z": ("x", zp, io.cf_attrs("m", what)),
             "datum": ("x", np.asarray(lp, dtype=object), {"long_name": "what the depth on the axis is measured from"}),
@@ -329,7 +330,7 @@ def make_dataset(setup_: Setup, times, records, snapshots, meta, user=()) -> xr.
     coords["y"] = ("y", np.asarray(setup_.section_y, float), io.cf_attrs("m", "distance across the channel from its axis",
                                                                   axis="Y"))
     chan = setup_.case.channel_geometry
-    if model.walls.obstacles or (chan is not None and not chan.planar):
+    if any(s.RAISES_DATUM for s in model.walls.solids) or (chan is not None and not chan.planar):
         coords.update(_datum_coords(setup_))  # over an obstacle from its top, over a profiled bed from the local bed
     if dim == 3:
         coords["gauge_y"] = ("gauge", setup_.gauge_xy[:, 1] if len(setup_.gauge_names) else np.zeros(0),

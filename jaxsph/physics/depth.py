@@ -27,6 +27,7 @@ import numpy as np
 import jax.numpy as jnp
 
 from . import kernels
+from .plane_integrals import ORTHOGONAL_TOL, wall_integrals
 
 VERTICAL_TOL = 1e-9  # |n_z| below this: the wall stands vertically and cuts the horizontal plan
 OMEGA_MIN = 0.1  # below this (a point behind a wall), no correction: the sum there is ~0 anyway
@@ -56,7 +57,7 @@ def depth_at(points, position, mass, active, *, rho0, h, dim: int, walls=None, d
     w = kernels.kernel(dist, h, dim - 1)
     vol = jnp.where(active, mass / rho0, 0.0)
     raw = w @ vol
-    if walls is None or (walls.count == 0 and not walls.blocks):
+    if walls is None or walls.count == 0:  # solids stand among plane walls (make_walls)
         return raw
     if d is None:
         raise ValueError("depth_at: walls= needs d= (the lattice spacing)")
@@ -83,8 +84,6 @@ def half_plane_volume(l, h, d):
     distance ``l`` >= 0 (m): rows at (i + 1/2) d behind it, each a line integral along the
     wall (the 2-D wall table's Sigma), so that it does not depend on the lattice's phase
     along the wall (that ripple is the interior's, under 0.4 % of a layer at h = d)."""
-    from .walls import wall_integrals
-
     l = jnp.asarray(l)
     off = jnp.asarray(_layers(d), l.dtype)
     return jnp.sum(d * wall_integrals(l[..., None] + off, h, 2).plane, -1)
@@ -101,13 +100,13 @@ def quadrant_volume(a, c, h, d):
     return jnp.sum(d * d * kernels.kernel(r, h, 2), (-2, -1))
 
 
-def _signed_half(l, h, d):
+def lattice_signed_half(l, h, d):
     """The lattice sum behind a wall at signed distance l (behind it: 1 - the sum in front)."""
     g = half_plane_volume(jnp.abs(l), h, d)
     return jnp.where(l >= 0, g, 1.0 - g)
 
 
-def _signed_quadrant(a, c, h, d):
+def lattice_signed_quadrant(a, c, h, d):
     """The lattice sum behind both of two walls at right angles, signed distances a, c
     (as :func:`jaxsph.wall_blocks.signed_quadrant`, on the lattice)."""
     A, C = jnp.abs(a), jnp.abs(c)
@@ -133,13 +132,11 @@ def wall_fraction(points, walls, h, d, dim: int):
     2-D (the x line): 1 - sum over the end walls of :func:`line_volume`.
     3-D (the x-y plane): 1 - the half-planes' :func:`half_plane_volume` + the
     :func:`quadrant_volume` of each right-angle pair (counted twice otherwise) - the
-    width-step blocks' (:mod:`jaxsph.wall_blocks`) sums, each block a rectangle of
-    signed quadrants; a block that runs to the box's end is cut at the end wall there,
-    so no region is removed twice. Exact for walls at right angles, with other walls
+    solids' parts in plan (:meth:`jaxsph.physics.solids.Solids.plan_fraction`: the width
+    steps' blocks, each a rectangle of signed quadrants, a block that runs to the box's end
+    cut at the end wall there, so that no region is removed twice). Exact for walls at right angles, with other walls
     further than 2h away.
     """
-    from .walls import ORTHOGONAL_TOL
-
     normals, offsets = vertical_walls(walls, dim)
     dtype = points.dtype
     omega = jnp.ones(points.shape[:1], dtype)
@@ -152,55 +149,6 @@ def wall_fraction(points, walls, h, d, dim: int):
         for b in range(a + 1, normals.shape[0]):
             if abs(float(normals[a] @ normals[b])) < ORTHOGONAL_TOL:
                 omega = omega + quadrant_volume(l[:, a], l[:, b], h, d)
-    for block in _plan_blocks(walls.blocks, normals, offsets):
-        omega = omega - _block_volume(points, block, h, d)
+    for solids in walls.solids:  # the width steps' blocks (jaxsph.physics.solids.Solids.plan_fraction)
+        omega = solids.plan_fraction(omega, points, normals, offsets, h, d)
     return omega
-
-
-def _block_volume(points, block, h, d):
-    """The lattice sum inside one block's rectangle {behind its face, in front of its
-    cap, lo < x < hi}: [Q(face, hi) - Q(face, lo)] - [Q(cap, hi) - Q(cap, lo)] with Q the
-    signed quadrant behind both planes (a missing hi: the half plane; a missing lo: 0).
-    A block beside a tapered reach (its face at an angle to x, so that the lattice is not
-    aligned with it) takes the continuum's 2-D kernel volumes instead (the wall tables':
-    :func:`jaxsph.wall_blocks.signed_quadrant` at the face's angle)."""
-    from .wall_blocks import signed_half, signed_quadrant
-
-    dist = lambda plane: points @ jnp.asarray(plane[0], points.dtype) - plane[1]
-    oblique = abs(float(block.face[0][0])) > 1e-12
-    if oblique:
-        half = lambda l: signed_half(l, h, 2)[0]
-        quad = lambda l, plane, end: signed_quadrant(l, dist(end), h, 2,
-                                                     round(float(np.dot(plane[0], end[0])), 9) or 0.0)[0]
-    else:
-        half = lambda l: _signed_half(l, h, d)
-        quad = lambda l, plane, end: _signed_quadrant(l, dist(end), h, d)
-
-    def behind(plane):  # the sum behind ``plane`` and upstream of hi, downstream of lo
-        l = dist(plane)
-        upper = half(l) if block.hi is None else quad(l, plane, block.hi)
-        lower = 0.0 if block.lo is None else quad(l, plane, block.lo)
-        return upper - lower
-
-    return jnp.maximum(behind(block.face) - behind(block.cap), 0.0)
-
-
-def _plan_blocks(blocks, normals, offsets):
-    """The width-step blocks (vertical faces) in the horizontal plane, a block that runs to -inf / +inf cut at the
-    upstream / downstream end wall where there is one (that region is the wall's)."""
-    from .wall_blocks import Block
-
-    flat = lambda plane: None if plane is None else (np.asarray(plane[0], float)[:2], float(plane[1]))
-    up = [c for n, c in zip(normals, offsets) if np.allclose(n, (1.0, 0.0))]
-    down = [-c for n, c in zip(normals, offsets) if np.allclose(n, (-1.0, 0.0))]
-    out = []
-    for b in blocks:
-        if abs(float(np.asarray(b.face[0], float)[-1])) >= VERTICAL_TOL:
-            continue  # a block of a profiled bed: under the column, as the bed (module docstring)
-        lo, hi = flat(b.lo), flat(b.hi)
-        if lo is None and up:
-            lo = (np.array([1.0, 0.0]), max(up))
-        if hi is None and down:
-            hi = (np.array([1.0, 0.0]), min(down))
-        out.append(Block(face=flat(b.face), lo=lo, hi=hi, cap=flat(b.cap)))
-    return tuple(out)

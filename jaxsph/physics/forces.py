@@ -147,10 +147,8 @@ class Model:
     enters continuity and momentum.  h_over_d_max: the largest h/d the neighbour
     list supports (calibration of h/d builds lists for its upper bound).
     wall_capacity: how many particles near walls the wall tables are evaluated
-    for (see :func:`jaxsph.walls.wall_geometry`; None: all particles).
-    obstacle_capacity: how many of those the obstacles' terms are evaluated for
-    (:func:`jaxsph.obstacles.capacity`; None: all of them). block_capacity: the same for
-    the channel blocks' terms (:func:`jaxsph.wall_blocks.capacity`).
+    for (see :func:`jaxsph.walls.wall_geometry`; None: all particles); each set of solids
+    among the walls has its own (:class:`jaxsph.physics.solids.Solids`).
     outflow_x: an open downstream end (m): particles beyond it leave the run
     (become inactive; the driver counts their mass as outflow, never as a fault).
     batch_axis: the member axis's name where the model runs in a batch of members
@@ -170,8 +168,6 @@ class Model:
     section: width_mod.Section | None = None
     h_over_d_max: float = 1.0
     wall_capacity: int | None = None
-    obstacle_capacity: int | None = None
-    block_capacity: int | None = None
     outflow_x: float | None = None
     velocity_eps: float = 1e-6  # m/s, regularises |v| in Eqs. (8)-(9)
     batch_axis: str | None = None
@@ -192,7 +188,7 @@ class Model:
             arrays = tuple((a.dtype.str, a.shape, a.tobytes()) for a in map(np.asarray, (w.normals, w.offsets,
                                                                                           w.friction)))
             key = (tuple(getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "walls"),
-                   arrays, w.blocks, w.obstacles)
+                   arrays, w.solids)
             object.__setattr__(self, "_value_key", key)
         return key
 
@@ -255,9 +251,7 @@ def rates(state: ParticleState, pairs, params: Params, model: Model, density_ste
 
     drho = _continuity(sets, rho0_state, v, x, params, model, h, beta)
     g = jnp.asarray(model.gravity, dtype)
-    wgeom = walls_mod.wall_geometry(x, model.walls, h, dim, model.wall_capacity,
-                                     batch_axis=model.batch_axis, obstacle_capacity=model.obstacle_capacity,
-                                     block_capacity=model.block_capacity)
+    wgeom = walls_mod.wall_geometry(x, model.walls, h, dim, model.wall_capacity, batch_axis=model.batch_axis)
     drho = jnp.where(act, drho + walls_mod.wall_density_rate(wgeom, v, rho0_state, model.walls), 0.0)
     rho = _momentum_density(rho0_state, drho, density_step, wgeom, act, model)
     p = eos.pressure(rho, model.rho0, model.c_s, model.gamma)

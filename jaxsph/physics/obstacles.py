@@ -291,18 +291,77 @@ def datum(points, obstacles, bed_z):
     a label per point). Over an obstacle's plan the kernel sum counts the water above its
     top, so the depth there is measured from the top (the highest obstacle's, where
     several stand under a point); elsewhere from the bed at ``bed_z`` (M,)."""
-    z = np.asarray(bed_z, float).reshape(-1).copy()
-    pts = np.asarray(points, float)
-    dims = len(obstacles[0].lower) - 1 if obstacles else (pts.shape[-1] if pts.ndim == 2 else 1)
-    pts = pts.reshape(len(z), dims)  # (0, D-1) where there are no gauges
-    labels = ["bed"] * len(z)
-    for k, ob in enumerate(obstacles):
-        over = np.all((pts > np.asarray(ob.lower[:-1])) & (pts < np.asarray(ob.upper[:-1])), -1)
-        for m in np.nonzero(over & (ob.upper[-1] > z))[0]:
-            z[m] = ob.upper[-1]
-            labels[m] = f"top of obstacle {ob.name or k}"
-    return z, labels
+    z = np.asarray(bed_z, float).reshape(-1)
+    return Obstacles(tuple(obstacles)).datum(points, z, ["bed"] * len(z))
 
 
-__all__ = ["Obstacle", "ObstacleGeometry", "box_volume", "box_volumes", "capacity", "contact_velocity", "datum",
+@dataclasses.dataclass(frozen=True)
+class Obstacles:
+    """The case's obstacles (:class:`Obstacle`'s, ``[[obstacles]]``) as a set of solids
+    (:class:`jaxsph.physics.solids.Solids`). capacity: the particles within 2h of them their
+    terms are evaluated for (:func:`capacity`; None: every particle)."""
+
+    obstacles: tuple
+    capacity: int | None = None
+
+    RAISES_DATUM = True  # over an obstacle the depth is its water's, above its top (:func:`datum`)
+
+    @classmethod
+    def from_case(cls, case, channel, dim: int) -> "Obstacles":
+        """The case's [[obstacles]] (validated by the case: :mod:`jaxsph.io.cases`)."""
+        axes = ["x", "y", "z"] if dim == 3 else ["x", "z"]
+        return cls(tuple(Obstacle(lower=tuple(float(ob[a][0]) for a in axes),
+                                  upper=tuple(float(ob[a][1]) for a in axes),
+                                  friction=1.0 if ob["friction"] else 0.0, name=ob["name"])
+                         for ob in case.obstacles))
+
+    def __bool__(self) -> bool:
+        return bool(self.obstacles)
+
+    def sized(self, *, d, h_max, lower, upper, height) -> "Obstacles":
+        return dataclasses.replace(self, capacity=capacity(self.obstacles, d, h_max, len(lower)))
+
+    def inside(self, position):
+        return inside_any(position, self.obstacles)
+
+    def near(self, position, h):
+        return near_any(position, self.obstacles, h)
+
+    def reach(self, position, h):
+        return near_any(position, self.obstacles, h)
+
+    def terms(self, position, l, normals, h, dim: int):
+        """The obstacles' gradient and faces; an obstacle lies inside the domain, apart from the
+        plane walls' half-spaces and the blocks, so its volume adds to theirs with no corner term."""
+        og = geometry(position, self.obstacles, h, dim)
+        return og.extra_gradient, (og.face_distance, og.face_weight, og.face_integrals)
+
+    def face_normals(self) -> np.ndarray:
+        return face_planes(self.obstacles)[0]
+
+    def face_friction(self) -> np.ndarray:
+        return face_planes(self.obstacles)[2]
+
+    def contact_velocity(self, position, velocity, *, l_contact, dt):
+        return contact_velocity(position, velocity, self.obstacles, l_contact=l_contact, dt=dt)
+
+    def plan_fraction(self, omega, points, normals, offsets, h, d):
+        return omega  # the depth over an obstacle is measured from its top (:meth:`datum`)
+
+    def datum(self, points, z, labels):
+        z = np.asarray(z, float).reshape(-1).copy()
+        labels = list(labels)
+        pts = np.asarray(points, float)
+        obstacles = self.obstacles
+        dims = len(obstacles[0].lower) - 1 if obstacles else (pts.shape[-1] if pts.ndim == 2 else 1)
+        pts = pts.reshape(len(z), dims)  # (0, D-1) where there are no gauges
+        for k, ob in enumerate(obstacles):
+            over = np.all((pts > np.asarray(ob.lower[:-1])) & (pts < np.asarray(ob.upper[:-1])), -1)
+            for m in np.nonzero(over & (ob.upper[-1] > z))[0]:
+                z[m] = ob.upper[-1]
+                labels[m] = f"top of obstacle {ob.name or k}"
+        return z, labels
+
+
+__all__ = ["Obstacle", "ObstacleGeometry", "Obstacles", "box_volume", "box_volumes", "capacity", "contact_velocity", "datum",
            "face_planes", "geometry", "inside_any", "near_any", "octant_table", "octant_volume"]

@@ -278,6 +278,9 @@ def corner_volume(l1, l2, h, dim: int, cos_phi: float = 0.0):
     return corner_volume_and_gradient(l1, l2, h, dim, cos_phi)[0]
 
 
+ORTHOGONAL_TOL = 0.02  # |n1 . n2| below this: two planes meet at a right angle (a corner table)
+
+
 def approach_limit(v_n, l, l_contact, dt):
     """The normal velocity change (>= 0, zero unless in contact) that keeps a particle at
     distance ``l`` from a face, approaching it at ``v_n`` (< 0), from coming closer than

@@ -45,8 +45,8 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from . import smallmat
-from .plane_integrals import approach_limit, corner_volume_and_gradient, wall_integrals
+from . import depth, smallmat
+from .plane_integrals import ORTHOGONAL_TOL, approach_limit, corner_volume_and_gradient, wall_integrals
 
 
 @dataclasses.dataclass(frozen=True)
@@ -357,3 +357,130 @@ def contact_velocity(position, velocity, blocks, *, l_contact, dt):
             dv = jnp.where(extent & (l >= 0), approach_limit(smallmat.matmul(velocity, n), l, l_contact, dt), 0.0)
             velocity = velocity + dv[:, None] * n[None, :]
     return velocity
+
+
+def _plan_volume(points, block, h, d):
+    """The lattice sum inside one block's rectangle {behind its face, in front of its
+    cap, lo < x < hi}: [Q(face, hi) - Q(face, lo)] - [Q(cap, hi) - Q(cap, lo)] with Q the
+    signed quadrant behind both planes (a missing hi: the half plane; a missing lo: 0).
+    A block beside a tapered reach (its face at an angle to x, so that the lattice is not
+    aligned with it) takes the continuum's 2-D kernel volumes instead (the wall tables':
+    :func:`signed_quadrant` at the face's angle)."""
+    dist = lambda plane: points @ jnp.asarray(plane[0], points.dtype) - plane[1]
+    oblique = abs(float(block.face[0][0])) > 1e-12
+    if oblique:
+        half = lambda l: signed_half(l, h, 2)[0]
+        quad = lambda l, plane, end: signed_quadrant(l, dist(end), h, 2,
+                                                     round(float(np.dot(plane[0], end[0])), 9) or 0.0)[0]
+    else:
+        half = lambda l: depth.lattice_signed_half(l, h, d)
+        quad = lambda l, plane, end: depth.lattice_signed_quadrant(l, dist(end), h, d)
+
+    def behind(plane):  # the sum behind ``plane`` and upstream of hi, downstream of lo
+        l = dist(plane)
+        upper = half(l) if block.hi is None else quad(l, plane, block.hi)
+        lower = 0.0 if block.lo is None else quad(l, plane, block.lo)
+        return upper - lower
+
+    return jnp.maximum(behind(block.face) - behind(block.cap), 0.0)
+
+
+def _plan_blocks(blocks, normals, offsets):
+    """The width-step blocks (vertical faces) in the horizontal plane, a block that runs to -inf / +inf cut at the
+    upstream / downstream end wall where there is one (that region is the wall's; depth's
+    lattice sums, :func:`jaxsph.physics.depth.wall_fraction`)."""
+    flat = lambda plane: None if plane is None else (np.asarray(plane[0], float)[:2], float(plane[1]))
+    up = [c for n, c in zip(normals, offsets) if np.allclose(n, (1.0, 0.0))]
+    down = [-c for n, c in zip(normals, offsets) if np.allclose(n, (-1.0, 0.0))]
+    out = []
+    for b in blocks:
+        if abs(float(np.asarray(b.face[0], float)[-1])) >= depth.VERTICAL_TOL:
+            continue  # a block of a profiled bed: under the column, as the bed (module docstring)
+        lo, hi = flat(b.lo), flat(b.hi)
+        if lo is None and up:
+            lo = (np.array([1.0, 0.0]), max(up))
+        if hi is None and down:
+            hi = (np.array([1.0, 0.0]), min(down))
+        out.append(Block(face=flat(b.face), lo=lo, hi=hi, cap=flat(b.cap)))
+    return tuple(out)
+
+
+@dataclasses.dataclass(frozen=True)
+class Blocks:
+    """The blocks of a channel (:class:`Block`'s: beside its width steps and tapers in 3-D,
+    under a profiled bed in 2-D and 3-D) as a set of solids (:class:`jaxsph.physics.solids.Solids`).
+
+    blocks: the static blocks, in the channel's order (width steps first, then the bed's).
+    capacity: the particles within reach their terms are evaluated for (:func:`capacity`;
+    None: every particle).
+    """
+
+    blocks: tuple
+    capacity: int | None = None
+
+    RAISES_DATUM = False  # the depth over a bed's block is measured from the bed (the channel's)
+
+    @classmethod
+    def from_case(cls, case, channel, dim: int) -> "Blocks":
+        """The blocks beside the channel's width steps (3-D) and under its profiled bed."""
+        if channel is None:
+            return cls(())
+        return cls((tuple(channel.blocks()) if dim == 3 else ()) + tuple(channel.bed_blocks(dim)))
+
+    def __bool__(self) -> bool:
+        return bool(self.blocks)
+
+    def sized(self, *, d, h_max, lower, upper, height) -> "Blocks":
+        return dataclasses.replace(self, capacity=capacity(self.blocks, d, h_max, lower, upper, height))
+
+    def inside(self, position):
+        return inside_any(position, self.blocks)
+
+    def near(self, position, h):
+        return near_any(position, self.blocks, h)
+
+    def reach(self, position, h):
+        return within_reach(position, self.blocks, h)
+
+    def terms(self, position, l, normals, h, dim: int):
+        """The blocks' gradient with the plane walls' corners at their faces (module docstring).
+
+        The corner of a plane wall (the bed, an end wall) with a face is the plane-pair table
+        weighted by omega; none where the face's block ends before the wall (a bed's block at
+        an end wall: no overlap, :func:`bounded_against`)."""
+        bg = block_geometry(position, self.blocks, h, dim)
+        grad = bg.extra_gradient
+        fn = bg.face_normals
+        wn = np.asarray(normals)
+        ends = bounded_against(self.blocks)
+        pairs = [(a, f) for a in range(len(wn)) for f in range(len(fn))
+                 if abs(float(wn[a] @ fn[f])) < ORTHOGONAL_TOL and not any(np.allclose(wn[a], e, atol=1e-9)
+                                                                         for e in ends[f])]
+        if pairs:  # all in one evaluation (N, P), as the plane walls' corners
+            ia, jf = (np.array(v) for v in zip(*pairs))
+            lf = jnp.maximum(bg.face_distance[:, jf], 0.0)
+            q, dq_a, dq_f = corner_volume_and_gradient(l[:, ia], lf, h, dim)
+            w = bg.face_weight[:, jf]
+            fnj = jnp.asarray(np.stack([fn[f] for f in jf]), position.dtype)
+            # grad (omega Q) = omega grad Q + Q grad omega: without the second term the force is
+            # no gradient where omega changes (past a block's end) and water at rest circulates
+            grad = (grad + smallmat.matmul(w * dq_a, normals[ia]) + smallmat.matmul(w * dq_f, fnj)
+                    + jnp.einsum("np,npd->nd", q, bg.face_weight_gradient[:, jf]))
+        return grad, (bg.face_distance, bg.face_weight, bg.face_integrals)
+
+    def face_normals(self) -> np.ndarray:
+        return np.concatenate([np.stack([n for n, _ in b.faces()]) for b in self.blocks])
+
+    def face_friction(self) -> np.ndarray:
+        return np.ones(sum(len(b.faces()) for b in self.blocks))
+
+    def contact_velocity(self, position, velocity, *, l_contact, dt):
+        return contact_velocity(position, velocity, self.blocks, l_contact=l_contact, dt=dt)
+
+    def plan_fraction(self, omega, points, normals, offsets, h, d):
+        for block in _plan_blocks(self.blocks, normals, offsets):
+            omega = omega - _plan_volume(points, block, h, d)
+        return omega
+
+    def datum(self, points, z, labels):
+        return z, labels

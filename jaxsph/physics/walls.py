@@ -46,9 +46,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..models import collective
-from . import obstacles as obstacles_mod, smallmat, wall_blocks
-from .plane_integrals import (WallIntegrals, approach_limit, corner_volume_and_gradient, corner_volume_gradient,
-                              wall_integrals)
+from . import smallmat, solids as solids_mod
+from .plane_integrals import ORTHOGONAL_TOL, WallIntegrals, approach_limit, corner_volume_gradient, wall_integrals
 
 L_MIN_FRACTION = 0.1  # the laminar wall term uses l >= 0.1 d: it is singular at l -> 0
 EDDY_GAP_FRACTION = 0.5  # Eq. (9)'s eddy friction uses l_b >= d/2: a particle's own half-size (docs/physics.md)
@@ -72,27 +71,29 @@ def friction_rate(l, speed, *, d, bvis, nu_laminar):
 
 
 class Walls(NamedTuple):
-    """A set of plane walls (a pytree).
+    """The plane walls (a pytree) and the solids among them.
 
     normals: (W, D) unit normals pointing into the fluid.
     offsets: (W,) c in ``n . r = c`` (m).
     friction: (W,) 1.0 where the wall has Eq. (9) friction, 0.0 for a frictionless wall.
+    solids: static sets of solids, one per type present (:class:`jaxsph.physics.solids.Solids`:
+    the blocks of a stepped channel or a profiled bed, obstacles in the flow), in
+    :data:`jaxsph.physics.solids.TYPES`' order; their faces follow it.
     """
 
     normals: jnp.ndarray
     offsets: jnp.ndarray
     friction: jnp.ndarray
-    blocks: tuple = ()  # static jaxsph.wall_blocks.Block's: beside a stepped channel (3-D), under a profiled bed
-    obstacles: tuple = ()  # static jaxsph.obstacles.Obstacle's: solid boxes in the flow
-
-    @property
-    def solids(self) -> bool:
-        """Whether there are blocks or obstacles (solids with faces of finite extent)."""
-        return bool(self.blocks or self.obstacles)
+    solids: tuple = ()
 
     @property
     def count(self) -> int:
         return int(self.offsets.shape[0])
+
+    def members(self, kind) -> tuple:
+        """The solid set of type ``kind`` (e.g. :class:`jaxsph.physics.wall_blocks.Blocks`),
+        empty where the walls have none."""
+        return solids_mod.member_of(self.solids, kind)
 
 
 def plane_wall(point, normal, friction: bool = True):
@@ -105,17 +106,16 @@ def plane_wall(point, normal, friction: bool = True):
     return n, float(np.dot(n, np.asarray(point, dtype=float))), 1.0 if friction else 0.0
 
 
-def make_walls(planes, dim: int, dtype=jnp.float32, blocks=(), obstacles=()) -> Walls:
-    """Stack ``plane_wall`` tuples into a :class:`Walls` pytree (with the solid
-    ``blocks`` of a stepped channel, :mod:`jaxsph.wall_blocks`, which need the planes
-    of their caps among ``planes``, and the ``obstacles`` in the flow,
-    :mod:`jaxsph.obstacles`, which stand inside the planes' domain)."""
-    if blocks and not planes:
-        raise ValueError("wall blocks need their cap planes among the walls")
-    if obstacles and not planes:
-        raise ValueError("obstacles need the domain's walls (at least the bed) among the walls")
-    if any(ob.dim != dim for ob in obstacles):
-        raise ValueError(f"obstacles must have {dim} coordinates")
+def make_walls(planes, dim: int, dtype=jnp.float32, solids=()) -> Walls:
+    """Stack ``plane_wall`` tuples into a :class:`Walls` pytree, with the ``solids``
+    (:class:`jaxsph.physics.solids.Solids` sets; empty ones are left out): they stand among
+    the planes (a channel's blocks need their caps among ``planes``, obstacles the domain's
+    walls around them)."""
+    solids = solids_mod.solid_sets(*solids)
+    if solids and not planes:
+        raise ValueError("solids (blocks, obstacles) need the domain's plane walls among the walls")
+    if any(len(n) != dim for s in solids for n in s.face_normals()):
+        raise ValueError(f"solids must have {dim} coordinates")
     if not planes:
         return Walls(jnp.zeros((0, dim), dtype), jnp.zeros((0,), dtype), jnp.zeros((0,), dtype))
     normals = np.stack([p[0] for p in planes])
@@ -125,8 +125,7 @@ def make_walls(planes, dim: int, dtype=jnp.float32, blocks=(), obstacles=()) -> 
         jnp.asarray(normals, dtype),
         jnp.asarray([p[1] for p in planes], dtype),
         jnp.asarray([p[2] for p in planes], dtype),
-        tuple(blocks),
-        tuple(obstacles),
+        solids,
     )
 
 
@@ -155,36 +154,19 @@ class WallGeometry(NamedTuple):
 
 
 def behind_wall(position, walls: Walls):
-    """(N,) bool: behind a plane wall or inside a block or an obstacle (a fault)."""
+    """(N,) bool: behind a plane wall or inside a solid (a fault)."""
     out = jnp.any(wall_distances(position, walls) < 0, -1)
-    if walls.blocks:
-        out = out | wall_blocks.inside_any(position, walls.blocks)
-    if walls.obstacles:
-        out = out | obstacles_mod.inside_any(position, walls.obstacles)
+    for solids in walls.solids:
+        out = out | solids.inside(position)
     return out
 
 
 def _near_solids(position, walls: Walls, h):
-    """(N,) bool: within 2h of a block's or an obstacle's face."""
+    """(N,) bool: within 2h of a solid's face."""
     near = jnp.zeros(position.shape[:1], bool)
-    if walls.blocks:
-        near = near | wall_blocks.near_any(position, walls.blocks, h)
-    if walls.obstacles:
-        near = near | obstacles_mod.near_any(position, walls.obstacles, h)
+    for solids in walls.solids:
+        near = near | solids.near(position, h)
     return near
-
-
-def _block_terms(position, l, walls: Walls, h, dim: int, capacity=None, batch_axis=None):
-    """The blocks' extra gradient (N, D) and faces' (distance, weight, integrals), evaluated
-    only for the particles within reach of a block (:func:`jaxsph.wall_blocks.within_reach`)
-    when ``capacity`` (static) holds them (:func:`_near_only`); beyond reach every term is
-    zero or weighted by omega = 0. In a shallow channel every particle is near the bed and
-    so in the near-wall buffer, while only those beside the steps need the blocks' tables."""
-    terms = lambda x, l_: _block_terms_of(x, l_, walls, h, dim)
-    if capacity is None or capacity >= position.shape[0]:
-        return terms(position, l)
-    return _near_only(terms, (position, l), wall_blocks.within_reach(position, walls.blocks, h), capacity,
-                      batch_axis, h)
 
 
 def _near_only(terms, arrays, near, capacity: int, batch_axis, h):
@@ -205,57 +187,20 @@ def _near_only(terms, arrays, near, capacity: int, batch_axis, h):
     return jax.lax.cond(over, lambda _: terms(*arrays), compact, None)
 
 
-def _block_terms_of(position, l, walls: Walls, h, dim: int):
-    """The blocks' faces and their gradient terms (see :mod:`jaxsph.wall_blocks`) of every
-    particle of ``position``."""
-    bg = wall_blocks.block_geometry(position, walls.blocks, h, dim)
-    grad = bg.extra_gradient
-    fn = bg.face_normals
-    wn = np.asarray(walls.normals)
-    # the corner of a plane wall (the bed, an end wall) with a face: weighted by omega; none
-    # where the face's block ends before the wall (a bed's block at an end wall: no overlap)
-    ends = wall_blocks.bounded_against(walls.blocks)
-    pairs = [(a, f) for a in range(len(wn)) for f in range(len(fn)) if abs(float(wn[a] @ fn[f])) < ORTHOGONAL_TOL
-             and not any(np.allclose(wn[a], e, atol=1e-9) for e in ends[f])]
-    if pairs:  # all in one evaluation (N, P), as in _tabulated
-        ia, jf = (np.array(v) for v in zip(*pairs))
-        lf = jnp.maximum(bg.face_distance[:, jf], 0.0)
-        q, dq_a, dq_f = corner_volume_and_gradient(l[:, ia], lf, h, dim)
-        w = bg.face_weight[:, jf]
-        fnj = jnp.asarray(np.stack([fn[f] for f in jf]), position.dtype)
-        # grad (omega Q) = omega grad Q + Q grad omega: without the second term the force is
-        # no gradient where omega changes (past a block's end) and water at rest circulates
-        grad = (grad + smallmat.matmul(w * dq_a, walls.normals[ia]) + smallmat.matmul(w * dq_f, fnj)
-                + jnp.einsum("np,npd->nd", q, bg.face_weight_gradient[:, jf]))
-    return grad, (bg.face_distance, bg.face_weight, bg.face_integrals)
-
-
-def _obstacle_terms(position, walls: Walls, h, dim: int, capacity, batch_axis):
-    """The obstacles' extra gradient (N, D) and faces' (distance, weight, integrals),
-    evaluated only for the particles within 2h of an obstacle when ``capacity`` (static)
-    holds them (:func:`_near_only`; beyond 2h every term is zero), else for all."""
-    def terms(x):
-        og = obstacles_mod.geometry(x, walls.obstacles, h, dim)
-        return og.extra_gradient, (og.face_distance, og.face_weight, og.face_integrals)
-
-    if capacity is None or capacity >= position.shape[0]:
-        return terms(position)
-    return _near_only(terms, (position,), obstacles_mod.near_any(position, walls.obstacles, h), capacity,
-                      batch_axis, h)
-
-
-def _solid_terms(position, l, walls: Walls, h, dim: int, obstacle_capacity=None, batch_axis=None,
-                 block_capacity=None):
-    """The extra gradient (N, D) of the blocks and obstacles and their faces' (distance,
-    weight, integrals), blocks' faces first. An obstacle lies inside the domain, apart
-    from the planes' half-spaces and the blocks, so its volume adds to theirs with no
-    corner term (:mod:`jaxsph.obstacles`)."""
+def _solid_terms(position, l, walls: Walls, h, dim: int, batch_axis=None):
+    """The extra gradient (N, D) of the solids and their faces' (distance, weight, integrals),
+    the sets' faces in the walls' order. Each set's terms are evaluated only for the particles
+    within its reach when its ``capacity`` (static) holds them (:func:`_near_only`; beyond
+    reach every term is zero or weighted by omega = 0): in a shallow channel every particle
+    is near the bed and so in the near-wall buffer, while only those beside a step or an
+    obstacle need its tables."""
     parts, grad = [], jnp.zeros_like(position)
-    if walls.blocks:
-        g, faces = _block_terms(position, l, walls, h, dim, block_capacity, batch_axis)
-        grad, parts = grad + g, parts + [faces]
-    if walls.obstacles:
-        g, faces = _obstacle_terms(position, walls, h, dim, obstacle_capacity, batch_axis)
+    for solids in walls.solids:
+        terms = lambda x, l_, s=solids: s.terms(x, l_, walls.normals, h, dim)
+        if solids.capacity is None or solids.capacity >= position.shape[0]:
+            g, faces = terms(position, l)
+        else:
+            g, faces = _near_only(terms, (position, l), solids.reach(position, h), solids.capacity, batch_axis, h)
         grad, parts = grad + g, parts + [faces]
     if len(parts) == 1:
         return grad, parts[0]
@@ -288,8 +233,7 @@ def near_wall_count(position, walls: Walls, h) -> jnp.ndarray:
 
 
 def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = None,
-                  batch_axis: str | None = None, obstacle_capacity: int | None = None,
-                  block_capacity: int | None = None) -> WallGeometry:
+                  batch_axis: str | None = None) -> WallGeometry:
     """Distances, wall integrals and corner gradients of every particle (N, ...).
 
     The table lookups (all gathers; ~300 per particle with four walls and their
@@ -301,9 +245,9 @@ def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = No
     particles than ``capacity`` are near walls, the step falls back to the full
     evaluation (``lax.cond``): slower, never wrong. In a batch of members (``batch_axis``,
     :mod:`jaxsph.batch`) the whole batch falls back when one member's buffer is too small,
-    so that the branch stays a branch under ``vmap``. ``obstacle_capacity`` (static): the
-    same for the obstacles' terms among those particles (:func:`jaxsph.obstacles.capacity`),
-    ``block_capacity`` for the blocks' (:func:`jaxsph.wall_blocks.capacity`).
+    so that the branch stays a branch under ``vmap``. Each set of solids evaluates its
+    terms for the particles within its reach in the same way, in a buffer of its own
+    ``capacity`` (:class:`jaxsph.physics.solids.Solids`).
     """
     l = wall_distances(position, walls)
     n = position.shape[0]
@@ -312,8 +256,7 @@ def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = No
         if not walls.solids:
             return _tabulated(l, walls, h, dim)
         wi, grad = _tabulated(l, walls, h, dim)  # blocks and obstacles: their faces too
-        extra, (fl, fw, fi) = _solid_terms(position, l, walls, h, dim, obstacle_capacity, batch_axis,
-                                           block_capacity)
+        extra, (fl, fw, fi) = _solid_terms(position, l, walls, h, dim, batch_axis)
         return wi, grad + extra, (fl, fw, fi)
     if capacity is None or capacity >= n or walls.count == 0:
         out = full(None)
@@ -330,8 +273,7 @@ def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = No
         wi_c, grad_c = _tabulated(l[idx], walls, h, dim)
         if not walls.solids:
             return WallIntegrals(*(put(a) for a in wi_c)), put(grad_c)
-        extra, (fl, fw, fi) = _solid_terms(position[idx], l[idx], walls, h, dim, obstacle_capacity, batch_axis,
-                                           block_capacity)
+        extra, (fl, fw, fi) = _solid_terms(position[idx], l[idx], walls, h, dim, batch_axis)
         # a far particle's face distances are set large (no face within 2h), weights 0
         fl = jnp.full((n,) + fl.shape[1:], 4.0 * h, fl.dtype).at[sel].set(fl, mode="drop")
         return (WallIntegrals(*(put(a) for a in wi_c)), put(grad_c + extra),
@@ -344,20 +286,12 @@ def wall_geometry(position, walls: Walls, h, dim: int, capacity: int | None = No
 
 def _faces(walls: Walls, faces=None):
     """The WallGeometry.faces tuple: the static face normals with the computed arrays
-    and the static friction factors (blocks' faces first, as :func:`_solid_terms`)."""
+    and the static friction factors (the sets' faces in order, as :func:`_solid_terms`)."""
     if faces is None:
         return None
-    normals = [np.stack(n) for n in _face_normals(walls.blocks)]
-    friction = [np.ones(len(n)) for n in normals]
-    if walls.obstacles:
-        on, _, of, _ = obstacles_mod.face_planes(walls.obstacles)
-        normals.append(on)
-        friction.append(of)
-    return (np.concatenate(normals),) + tuple(faces) + (np.concatenate(friction),)
-
-
-def _face_normals(blocks):
-    return [[n for n, _ in b.faces()] for b in blocks]
+    normals = np.concatenate([s.face_normals() for s in walls.solids])
+    friction = np.concatenate([s.face_friction() for s in walls.solids])
+    return (normals,) + tuple(faces) + (friction,)
 
 
 def wall_density_rate(geom: WallGeometry, velocity, rho, walls: Walls):
@@ -446,10 +380,8 @@ def contact_velocity(position, velocity, walls: Walls, *, l_contact, dt):
     l = wall_distances(position, walls)  # (N, W)
     dv = approach_limit(smallmat.matmul(velocity, walls.normals.T), l, l_contact, dt)
     velocity = velocity + smallmat.matmul(dv, walls.normals)
-    if walls.blocks:  # the faces of a width step (wall_blocks.contact_velocity)
-        velocity = wall_blocks.contact_velocity(position, velocity, walls.blocks, l_contact=l_contact, dt=dt)
-    if walls.obstacles:
-        velocity = obstacles_mod.contact_velocity(position, velocity, walls.obstacles, l_contact=l_contact, dt=dt)
+    for solids in walls.solids:  # their faces, within each face's extent
+        velocity = solids.contact_velocity(position, velocity, l_contact=l_contact, dt=dt)
     return velocity
 
 
@@ -499,9 +431,8 @@ def side_wall_friction(velocity, *, h, d, bvis, nu_laminar, kappa3, velocity_eps
     return -2.0 * kappa3 * (rate * tangential_factor(wi.beta1, wi.gamma1, 3))[:, None] * velocity
 
 
-# Corners of two orthogonal walls: the quadrant behind both is counted once
-# (plane_integrals.corner_volume).
-ORTHOGONAL_TOL = 0.02  # |n1 . n2| below this: treated as a right-angle corner
+# Corners of two orthogonal walls (|n1 . n2| < ORTHOGONAL_TOL): the quadrant behind both is
+# counted once (plane_integrals.corner_volume).
 
 
 def corner_pairs(walls: Walls) -> tuple:
