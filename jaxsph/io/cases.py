@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import channels
 from ..physics.coefficients import COEFFICIENTS
+from . import channels
 
 REQUIRED = object()
 

@@ -125,9 +125,9 @@ def saint_venant_error():
 
 
 def _run(args) -> int:
-    from . import cases, files as io
     from ..loop import interrupts
     from ..models import simulate
+    from . import cases, files as io
 
     case = cases.load_case(args.case)
     if args.set:

@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-
 CONVENTIONS = "CF-1.8"
 
 #: The paper the solver implements, as results cite it.
@@ -46,6 +45,7 @@ def _git_commit(folder: Path) -> str:
 def _software() -> tuple:
     import jax
     import jaxlib
+
     from .._version import __version__
     device = jax.devices()[0]
     return (("jaxsph_version", __version__),

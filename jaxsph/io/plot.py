@@ -13,7 +13,6 @@ carries its quantity and unit.
 from __future__ import annotations
 
 import itertools
-
 import os
 from pathlib import Path
 

@@ -30,8 +30,8 @@ from typing import Any, Callable
 import jax
 import numpy as np
 
-from . import interrupts, precision
 from ..io import restart
+from . import interrupts, precision
 
 MAX_REALLOCATIONS = 8
 

@@ -37,12 +37,12 @@ import xarray as xr
 
 from ..io import cases as cases_mod
 from ..loop import compiler, driver, precision
-from . import observables, stepping
+from ..particles.state import Params
 from ..physics import walls as walls_mod
+from . import observables, stepping
 from .collective import AXIS
 from .faults import fault_message
 from .setups import Setup, grown_wall_capacity, initial_neighbors, params_from_case, setup
-from ..particles.state import Params
 
 
 def stack(trees):

@@ -30,14 +30,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..io import cases as cases_mod
-from ..loop import compiler, precision
-from . import collapse, coupling, faults, observables, outflow, simulate, stepping
-from ..physics import depth as depth_mod, kernels
-from ..loop import driver, memory
-from ..io import files as io
+from ..io import cases as cases_mod, files as io
+from ..loop import compiler, driver, memory, precision
 from ..particles import neighbors as nb_mod
 from ..particles.state import Params
+from ..physics import depth as depth_mod, kernels
+from . import collapse, coupling, faults, observables, outflow, simulate, stepping
 
 
 @dataclasses.dataclass

@@ -7,10 +7,10 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from ..physics import forces, walls as walls_mod
 from ..particles import neighbors as nb_mod
-from .outflow import outside_box
 from ..particles.state import ParticleState
+from ..physics import forces, walls as walls_mod
+from .outflow import outside_box
 
 FAULT_NONFINITE = 1
 FAULT_BEHIND_WALL = 2

@@ -9,10 +9,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import collective
-from ..physics import forces, walls as walls_mod
 from ..particles import neighbors as nb_mod
 from ..particles.state import ParticleState
+from ..physics import forces, walls as walls_mod
+from . import collective
 
 
 def outflow(state: ParticleState, x_out: float) -> ParticleState:

@@ -463,8 +463,8 @@ def make_dataset(s: Setup, times, records, wall, compile_s, n_steps, courant, st
     """The result Dataset (CF-style attributes), the SPH runs' variable names and units."""
     import xarray as xr
 
-    from ..io import files as io
     from .._version import __version__
+    from ..io import files as io
 
     case = s.case
     a = io.cf_attrs

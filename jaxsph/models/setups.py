@@ -10,13 +10,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..io import cases as cases_mod
-from ..loop import driver
-from ..physics import eos, forces, integrator, kernels
+from ..loop import driver, memory, precision
 from ..particles import lattice, neighbors as nb_mod
-from ..loop import memory, precision
-from ..physics import solids as solids_mod, walls as walls_mod, width as width_mod
+from ..particles.state import Params, ParticleState, check_params
+from ..physics import eos, forces, integrator, kernels, solids as solids_mod, walls as walls_mod, width as width_mod
 from ..physics.coefficients import COEFFICIENTS
-from ..particles.state import ParticleState, Params, check_params
 
 
 def params_from_case(case: cases_mod.Case) -> Params:

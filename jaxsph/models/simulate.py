@@ -22,20 +22,19 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from ..io import cases as cases_mod
-from ..loop import compiler, precision
-from ..particles import neighbors as nb_mod
-from ..physics import depth as depth_mod, walls as walls_mod, width as width_mod
-from ..loop import driver
-from ..io import files as io
-from . import observables as observables_mod
 from .._version import __version__
-from ..loop.driver import MAX_REALLOCATIONS, Interrupted, Progress, SimulationError  # noqa: F401  (the model's interface)
+from ..io import cases as cases_mod, files as io
+from ..loop import compiler, driver, precision
+from ..loop.driver import (MAX_REALLOCATIONS, Interrupted, Progress,  # noqa: F401  (the model's interface)
+                           SimulationError)
+from ..particles import neighbors as nb_mod
+from ..particles.state import Params, ParticleState
+from ..physics import depth as depth_mod, walls as walls_mod, width as width_mod
+from . import observables as observables_mod
 from .faults import FAULT_BEHIND_WALL, FAULT_NONFINITE, FAULT_OUTSIDE, fault_check, fault_message  # noqa: F401
 from .outflow import escaped, warn_if_escaped
 from .setups import (DT_TOLERANCE, Setup, grown_wall_capacity, initial_neighbors, params_from_case,  # noqa: F401
                      section_grid, section_of, setup, wall_capacity)
-from ..particles.state import ParticleState, Params
 from .stepping import make_advance, make_step, scan_steps  # noqa: F401
 
 __all__ = ["FAULT_BEHIND_WALL", "FAULT_NONFINITE", "FAULT_OUTSIDE", "DT_TOLERANCE", "MAX_REALLOCATIONS",

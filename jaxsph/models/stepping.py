@@ -7,9 +7,9 @@ import jax
 import jax.numpy as jnp
 
 from ..loop import compiler
-from . import faults
-from ..physics import forces, integrator, walls as walls_mod
 from ..particles import neighbors as nb_mod
+from ..physics import forces, integrator, walls as walls_mod
+from . import faults
 from .outflow import escape_open_faces, outflow
 
 

@@ -35,8 +35,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..models import collective
 from ..loop import compiler
+from ..models import collective
 
 
 def _jax_md(*names):

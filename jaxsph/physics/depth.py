@@ -23,8 +23,8 @@ reaches down to the bed, so it needs nothing.
 """
 from __future__ import annotations
 
-import numpy as np
 import jax.numpy as jnp
+import numpy as np
 
 from . import kernels
 from .plane_integrals import ORTHOGONAL_TOL, wall_integrals

@@ -35,8 +35,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..particles.state import Params, ParticleState
 from . import eos, kernels, walls as walls_mod, width as width_mod
-from ..particles.state import ParticleState, Params
 
 
 class PairRows(NamedTuple):

@@ -26,6 +26,7 @@ import numpy as np
 
 from . import plane_integrals, walls as walls_mod
 
+
 class SideWalls(enum.StrEnum):
     """The 2-D model's side-wall friction (Eq. 9): the width average of the 3-D side walls over
     b(x), the paper's slab of width d, or none. A str: it compares equal to its value and is
