@@ -33,6 +33,17 @@ def lake(d: float, level: float, t_end: float, output_interval: float, snapshots
                     "tailwater_depth": level, "downstream": "wall"}})
 
 
+def damped_rounds(case, setup_, state, rounds: int, d: float):
+    """``rounds`` runs of ``case`` (its t_end each) from ``state``, the velocities set to zero after
+    each (kinetic damping); returns the last state and each round's largest move (in d)."""
+    moves = []
+    for _ in range(rounds):
+        _, end = jaxsph.run(case, setup_=dataclasses.replace(setup_, initial=state), return_state=True)
+        moves.append(float(np.max(np.linalg.norm(np.asarray(end.position - state.position), axis=1))) / d)
+        state = dataclasses.replace(end, velocity=jnp.zeros_like(end.velocity))
+    return state, moves
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--d", type=float, default=0.01)
@@ -43,12 +54,8 @@ def main():
     a = ap.parse_args()
     d = a.d
     damped = lake(d, a.level, a.interval, a.interval, False)
-    s = setup(damped)
-    state, moves, t0 = s.initial, [], time.perf_counter()
-    for _ in range(a.rounds):
-        _, end = jaxsph.run(damped, setup_=dataclasses.replace(s, initial=state), return_state=True)
-        moves.append(float(np.max(np.linalg.norm(np.asarray(end.position - state.position), axis=1))) / d)
-        state = dataclasses.replace(end, velocity=jnp.zeros_like(end.velocity))
+    s, t0 = setup(damped), time.perf_counter()
+    state, moves = damped_rounds(damped, s, s.initial, a.rounds, d)
     print(f"{a.rounds} damped rounds of {a.interval} s ({time.perf_counter() - t0:.0f} s): largest move per "
           f"round (d) {np.round(moves, 3).tolist()}")
     free = lake(d, a.level, a.t_end, a.t_end / 4, True)

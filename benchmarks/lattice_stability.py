@@ -31,6 +31,7 @@ import jaxsph
 from jaxsph import cases, kernels
 from jaxsph.plane_integrals import wall_integrals
 from jaxsph.setups import setup
+from lake_relaxation import damped_rounds
 
 LENGTH = 1.8
 
@@ -68,11 +69,8 @@ def run_one(a, lattice: str, periodic: bool):
     damped = lake(d, a.level, a.interval, a.interval, periodic, False)
     s = setup(damped)
     state = staggered(s.initial, d) if lattice == "staggered" else s.initial
-    moves, t0 = [], time.perf_counter()
-    for _ in range(a.rounds):
-        _, end = jaxsph.run(damped, setup_=dataclasses.replace(s, initial=state), return_state=True)
-        moves.append(float(np.max(np.linalg.norm(np.asarray(end.position - state.position), axis=1))) / d)
-        state = dataclasses.replace(end, velocity=jnp.zeros_like(end.velocity))
+    t0 = time.perf_counter()
+    state, _ = damped_rounds(damped, s, state, a.rounds, d)
     free = lake(d, a.level, a.t_end, a.t_end / 4, periodic, True)
     ds = jaxsph.run(free, setup_=dataclasses.replace(setup(free), initial=state))
     drift, p0 = drift_in_d(ds, d, periodic)
