@@ -86,6 +86,57 @@ def _walls_with_box(dim, dtype=jnp.float64):
     return walls.make_walls(planes, dim, dtype, (obstacles.Obstacles((box,)),)), box
 
 
+def test_the_walls_take_a_solid_type_through_the_protocol_alone():
+    """A solid type the walls have never seen (here a class of its own that delegates to the
+    obstacles' functions) acts through jaxsph.physics.solids.Solids alone: the walls' geometry,
+    faults and contact with it are the built-in obstacles' to the last bit. A set that is not a
+    Solids is refused, an empty one left out."""
+    import dataclasses
+
+    from jaxsph.physics import solids
+
+    @dataclasses.dataclass(frozen=True)
+    class Boxes:  # the protocol's members, nothing else
+        inner: obstacles.Obstacles
+        RAISES_DATUM = True
+
+        @property
+        def capacity(self):
+            return self.inner.capacity
+
+        @classmethod
+        def from_case(cls, case, channel, dim):
+            return cls(obstacles.Obstacles.from_case(case, channel, dim))
+
+        def __bool__(self):
+            return bool(self.inner)
+
+        def sized(self, **kw):
+            return Boxes(self.inner.sized(**kw))
+
+        def __getattr__(self, name):  # inside, near, reach, terms, faces, contact, plan_fraction, datum
+            return getattr(self.inner, name)
+
+    dim = 2
+    ws, box = _walls_with_box(dim)
+    planes = [walls.plane_wall([0.0] * dim, [0.0] * (dim - 1) + [1.0])]
+    sets = (Boxes(obstacles.Obstacles((box,))), Boxes(obstacles.Obstacles(())))
+    other = walls.make_walls(planes, dim, jnp.float64, sets)
+    assert len(other.solids) == 1 and isinstance(other.solids[0], solids.Solids)
+    x = jnp.asarray(np.random.default_rng(4).uniform([0.0, 0.0], [1.0, 0.4], (200, dim)))
+    h = 0.03
+    a, b = walls.wall_geometry(x, ws, h, dim), walls.wall_geometry(x, other, h, dim)
+    for u, v in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(np.asarray(u), np.asarray(v))
+    assert np.any(np.asarray(walls.behind_wall(x, other)))  # inside the box: a fault
+    np.testing.assert_array_equal(np.asarray(walls.behind_wall(x, ws)), np.asarray(walls.behind_wall(x, other)))
+    v = jnp.asarray(np.random.default_rng(5).normal(size=(200, dim)))
+    np.testing.assert_array_equal(np.asarray(walls.contact_velocity(x, v, ws, l_contact=0.001, dt=0.01)),
+                                  np.asarray(walls.contact_velocity(x, v, other, l_contact=0.001, dt=0.01)))
+    with pytest.raises(TypeError, match="not a set of solids"):
+        walls.make_walls(planes, dim, jnp.float64, ((box,),))
+
+
 def test_near_wall_compaction_with_obstacles_equals_full_evaluation():
     """The near-wall buffer holds the particles near obstacles too, and the obstacles' own
     buffer those near an obstacle: the same terms as the full evaluation (float64, to
