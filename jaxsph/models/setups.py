@@ -147,7 +147,7 @@ def _setup(case, params, *, h_over_d_max, builder_factory, dt, channel, capacity
         if walls.solids:  # a channel's fill is level: the lattice inside a solid (an obstacle) is solid
             inside = np.zeros(pos.shape[0], bool)
             for solids in walls.solids:
-                inside |= np.asarray(solids.inside(jnp.asarray(pos)))
+                inside |= solids.inside(pos, xp=np)
             pos, rho, share = pos[~inside], rho[~inside], share[~inside]
         pos = lattice.jittered(pos, d, case.particles["jitter"], case.particles["seed"])
         vel = np.zeros_like(pos)

@@ -248,12 +248,12 @@ def capacity(obstacles, d: float, h_max: float, dim: int) -> int:
     return int(np.ceil(CAPACITY_MARGIN * shell / d**dim)) + 1
 
 
-def inside_any(position, obstacles):
-    """(N,) bool: inside some obstacle (a fault)."""
-    out = jnp.zeros(position.shape[:1], bool)
+def inside_any(position, obstacles, xp=jnp):
+    """(N,) bool: inside some obstacle (a fault). ``xp=np``: on numpy arrays (the set-up's fill)."""
+    out = xp.zeros(position.shape[:1], bool)
     for ob in obstacles:
-        lo, hi = (jnp.asarray(v, position.dtype) for v in (ob.lower, ob.upper))
-        out = out | jnp.all((position > lo) & (position < hi), -1)
+        lo, hi = (xp.asarray(v, position.dtype) for v in (ob.lower, ob.upper))
+        out = out | xp.all((position > lo) & (position < hi), -1)
     return out
 
 
@@ -321,8 +321,8 @@ class Obstacles:
     def sized(self, *, d, h_max, lower, upper, height) -> "Obstacles":
         return dataclasses.replace(self, capacity=capacity(self.obstacles, d, h_max, len(lower)))
 
-    def inside(self, position):
-        return inside_any(position, self.obstacles)
+    def inside(self, position, xp=jnp):
+        return inside_any(position, self.obstacles, xp)
 
     def near(self, position, h):
         return near_any(position, self.obstacles, h)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
 
+import jax.numpy as jnp
 import numpy as np
 
 from . import obstacles, wall_blocks
@@ -53,8 +54,9 @@ class Solids(Protocol):
         """The same set with its :attr:`capacity` for a box [lower, upper] (m), particles of
         size d (m), kernels up to h_max (m) and water up to ``height`` above the box's floor."""
 
-    def inside(self, position):
-        """(N,) bool: inside a solid (a fault; the initial fill leaves those particles out)."""
+    def inside(self, position, xp=jnp):
+        """(N,) bool: inside a solid (a fault; the initial fill leaves those particles out).
+        ``xp=np``: on numpy arrays (the set-up's fill, before anything is compiled)."""
 
     def near(self, position, h):
         """(N,) bool: within 2h of a face or inside: in the near-wall set of the walls' tables."""

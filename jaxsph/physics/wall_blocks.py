@@ -240,15 +240,17 @@ def block_geometry(position, blocks, h, dim: int) -> BlockGeometry:
     return BlockGeometry(jnp.sum(vol, -1), grad, normals, lf, weights, fi, dweights)
 
 
-def inside_any(position, blocks):
-    """(N,) bool: inside some block's solid (a fault)."""
-    out = jnp.zeros(position.shape[:1], bool)
+def inside_any(position, blocks, xp=jnp):
+    """(N,) bool: inside some block's solid (a fault). ``xp=np``: on numpy arrays (the set-up's
+    fill, no JAX operation to compile)."""
+    dist = _dist if xp is jnp else (lambda x, plane: x @ np.asarray(plane[0], float) - plane[1])
+    out = xp.zeros(position.shape[:1], bool)
     for b in blocks:
-        ins = (_dist(position, b.face) < 0) & (_dist(position, b.cap) > 0)
+        ins = (dist(position, b.face) < 0) & (dist(position, b.cap) > 0)
         if b.hi is not None:
-            ins = ins & (_dist(position, b.hi) < 0)
+            ins = ins & (dist(position, b.hi) < 0)
         if b.lo is not None:
-            ins = ins & (_dist(position, b.lo) > 0)
+            ins = ins & (dist(position, b.lo) > 0)
         out = out | ins
     return out
 
@@ -433,8 +435,8 @@ class Blocks:
     def sized(self, *, d, h_max, lower, upper, height) -> "Blocks":
         return dataclasses.replace(self, capacity=capacity(self.blocks, d, h_max, lower, upper, height))
 
-    def inside(self, position):
-        return inside_any(position, self.blocks)
+    def inside(self, position, xp=jnp):
+        return inside_any(position, self.blocks, xp)
 
     def near(self, position, h):
         return near_any(position, self.blocks, h)
